@@ -55,8 +55,28 @@ def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
     return np.stack([xd, yd], axis=-1)
 
 
-def undistort_normalized(xy_distorted: np.ndarray, dist: np.ndarray, *, iterations: int = 8) -> np.ndarray:
-    """Invert :func:`distort_normalized` by Newton's method (vectorised).
+def _distort_and_jacobian(xy: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distorted coordinates (N, 2) and their Jacobian entries (N, 4) = (dxd/dx, dxd/dy, dyd/dx, dyd/dy)."""
+    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = d
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    num = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    den = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    rad = num / den
+    drad = ((k1 + r2 * (2 * k2 + 3 * k3 * r2)) * den - num * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / (den * den)
+    px = s1 + 2 * s2 * r2
+    py = s3 + 2 * s4 * r2
+    xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) + r2 * (s1 + s2 * r2)
+    yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y + r2 * (s3 + s4 * r2)
+    j = np.stack([rad + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x + 2 * x * px,
+                  2 * x * y * drad + 2 * p1 * x + 2 * p2 * y + 2 * y * px,
+                  2 * x * y * drad + 2 * p1 * x + 2 * p2 * y + 2 * x * py,
+                  rad + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x + 2 * y * py], axis=1)
+    return np.stack([xd, yd], axis=1), j
+
+
+def undistort_normalized(xy_distorted: np.ndarray, dist: np.ndarray, *, iterations: int = 10) -> np.ndarray:
+    """Invert :func:`distort_normalized` by Newton's method with the analytic Jacobian (vectorised).
 
     Parameters
     ----------
@@ -65,28 +85,23 @@ def undistort_normalized(xy_distorted: np.ndarray, dist: np.ndarray, *, iteratio
 
     Returns
     -------
-    (N, 2) float64 ideal normalised coordinates; round trip error below 1e-12 for realistic lenses.
+    (N, 2) float64 ideal normalised coordinates; round-trip error below 1e-12 for realistic lenses.
     """
-    target = np.asarray(xy_distorted, dtype=np.float64)
-    dist = np.asarray(dist, dtype=np.float64)
-    if not np.any(dist):
+    target = np.asarray(xy_distorted, dtype=np.float64).reshape(-1, 2)
+    d = _pad_dist(np.asarray(dist, dtype=np.float64).reshape(-1))
+    if not np.any(d):
         return target.copy()
     xy = target.copy()
-    h = 1e-7
     for _ in range(iterations):
-        f = distort_normalized(xy, dist) - target
-        jx = (distort_normalized(xy + [h, 0], dist) - distort_normalized(xy - [h, 0], dist)) / (2 * h)
-        jy = (distort_normalized(xy + [0, h], dist) - distort_normalized(xy - [0, h], dist)) / (2 * h)
-        a, c = jx[..., 0], jx[..., 1]
-        b, d = jy[..., 0], jy[..., 1]
-        det = a * d - b * c
-        det = np.where(np.abs(det) < 1e-15, 1e-15, det)
-        dx = (d * f[..., 0] - b * f[..., 1]) / det
-        dy = (-c * f[..., 0] + a * f[..., 1]) / det
-        xy[..., 0] -= dx
-        xy[..., 1] -= dy
+        f, j = _distort_and_jacobian(xy, d)
+        f -= target
         if np.max(np.abs(f)) < 1e-15:
             break
+        a, b, c, e = j.T
+        det = a * e - b * c
+        det = np.where(np.abs(det) < 1e-15, 1e-15, det)
+        xy[:, 0] -= (e * f[:, 0] - b * f[:, 1]) / det
+        xy[:, 1] -= (-c * f[:, 0] + a * f[:, 1]) / det
     return xy
 
 

@@ -53,8 +53,9 @@ def test_undistort_inverts_distort_and_agrees_with_cv2():
     rng = np.random.default_rng(1)
     cam = _camera(DISTS[5], rng)
     xy = rng.uniform(-0.4, 0.4, size=(1000, 2))
-    back = undistort_normalized(distort_normalized(xy, cam.dist), cam.dist)
-    np.testing.assert_allclose(back, xy, atol=1e-12)
+    for dist in DISTS.values():  # every model, thin prism and rational terms included
+        back = undistort_normalized(distort_normalized(xy, dist), dist)
+        np.testing.assert_allclose(back, xy, atol=1e-12)
     uv = rng.uniform(0, 2000, size=(200, 2))
     ref = cv2.undistortPoints(uv[:, None], cam.K, cam.dist, None, np.eye(3), np.eye(3),
                               (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14))[:, 0]

@@ -1,0 +1,359 @@
+"""On-disk layouts (CONVENTIONS.md): rig, capture session, template and reconstructed sequence.
+
+Readers validate and raise ``ValueError``/``FileNotFoundError`` naming the file and field; writers are
+atomic (:mod:`hmdo_geom.fileio`) and every output folder records its provenance.
+
+Session::
+
+    session/manifest.json            rig name, fps, frame count, cameras (name, serial), trigger log
+    session/timestamps.csv           frame,camera,timestamp_s
+    session/cams/<camera>/<frame:06d>.png   (or .jpg, or session/cams/<camera>.mp4)
+    session/background/<camera>.png  optional background plates
+    session/truth/...                synthetic sessions only: ground truth (never read by reconstruction)
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import platform
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hmdo_geom import __version__
+from hmdo_geom.fileio import atomic_write_text, read_image, read_json, sha256_file, write_json
+
+SESSION_SCHEMA_VERSION = 1
+IMAGE_EXTS = (".png", ".jpg", ".jpeg")
+VIDEO_EXTS = (".mp4", ".avi", ".mkv")
+
+
+def provenance(tool: str, *, config: dict | None = None, seed: int | None = None,
+               inputs: Iterable[str | os.PathLike] = ()) -> dict:
+    """What made an output: tool, package version, time, platform, config, seed and input hashes."""
+    return {
+        "tool": tool,
+        "package": "hmdo-geom",
+        "version": __version__,
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "config": config or {},
+        "seed": seed,
+        "inputs": {str(p): sha256_file(p) for p in inputs},
+    }
+
+
+# -- capture session -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SessionLayout:
+    """Paths of a capture session folder (nothing is read or created)."""
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+
+    @property
+    def manifest(self) -> Path:
+        return self.root / "manifest.json"
+
+    @property
+    def timestamps(self) -> Path:
+        return self.root / "timestamps.csv"
+
+    @property
+    def cams(self) -> Path:
+        return self.root / "cams"
+
+    @property
+    def truth(self) -> Path:
+        return self.root / "truth"
+
+    def image(self, camera: str, frame: int, ext: str = ".png") -> Path:
+        return self.cams / camera / f"{frame:06d}{ext}"
+
+    def background(self, camera: str) -> Path:
+        return self.root / "background" / f"{camera}.png"
+
+    def truth_image(self, kind: str, camera: str, frame: int) -> Path:
+        """``truth/<kind>/<camera>/<frame:06d>.png`` (kind: masks, hand_masks, instance, depth)."""
+        return self.truth / kind / camera / f"{frame:06d}.png"
+
+
+@dataclass(frozen=True, kw_only=True)
+class SessionManifest:
+    """``manifest.json`` of a session.
+
+    Attributes
+    ----------
+    rig_name : str
+    fps : float, trigger rate, Hz
+    n_frames : int
+    cameras : list of {"name": str, "serial": str}, rig order
+    trigger_log : list of dict, what the trigger reported (empty for synthetic sessions)
+    synthetic : bool, True when ``truth/`` holds ground truth
+    provenance : dict
+    extra : dict, stage-specific fields (e.g. the depth scale of truth depth maps)
+    """
+
+    rig_name: str
+    fps: float
+    n_frames: int
+    cameras: list[dict]
+    trigger_log: list = field(default_factory=list)
+    synthetic: bool = False
+    provenance: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"schema_version": SESSION_SCHEMA_VERSION, "rig_name": self.rig_name, "fps": self.fps,
+                "n_frames": self.n_frames, "cameras": self.cameras, "trigger_log": self.trigger_log,
+                "synthetic": self.synthetic, "provenance": self.provenance, **self.extra}
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str) -> SessionManifest:
+        if not isinstance(d, dict):
+            raise ValueError(f"{source}: expected a JSON object, got {type(d).__name__}")
+        if d.get("schema_version") != SESSION_SCHEMA_VERSION:
+            raise ValueError(f"{source}: schema_version: expected {SESSION_SCHEMA_VERSION}, "
+                             f"got {d.get('schema_version')!r}")
+        for key in ("rig_name", "fps", "n_frames", "cameras"):
+            if key not in d:
+                raise ValueError(f"{source}: {key}: missing field")
+        if not isinstance(d["n_frames"], int) or d["n_frames"] < 0:
+            raise ValueError(f"{source}: n_frames: expected a non-negative integer, got {d['n_frames']!r}")
+        if not isinstance(d["fps"], (int, float)) or d["fps"] <= 0:
+            raise ValueError(f"{source}: fps: expected a positive number, got {d['fps']!r}")
+        cams = d["cameras"]
+        if not isinstance(cams, list) or not all(isinstance(c, dict) and "name" in c for c in cams):
+            raise ValueError(f"{source}: cameras: expected a list of {{'name', 'serial'}} objects")
+        known = {"schema_version", "rig_name", "fps", "n_frames", "cameras", "trigger_log", "synthetic",
+                 "provenance"}
+        return cls(rig_name=str(d["rig_name"]), fps=float(d["fps"]), n_frames=d["n_frames"], cameras=cams,
+                   trigger_log=list(d.get("trigger_log", [])), synthetic=bool(d.get("synthetic", False)),
+                   provenance=dict(d.get("provenance", {})),
+                   extra={k: v for k, v in d.items() if k not in known})
+
+
+def write_session_manifest(root: str | os.PathLike, manifest: SessionManifest) -> Path:
+    return write_json(SessionLayout(Path(root)).manifest, manifest.to_dict())
+
+
+def write_timestamps(root: str | os.PathLike, rows: Sequence[tuple[int, str, float]]) -> Path:
+    """``timestamps.csv`` with one row per (frame, camera, timestamp_s)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["frame", "camera", "timestamp_s"])
+    for frame, cam, ts in rows:
+        w.writerow([int(frame), cam, f"{float(ts):.9f}"])
+    return atomic_write_text(SessionLayout(Path(root)).timestamps, buf.getvalue())
+
+
+@dataclass(frozen=True, kw_only=True)
+class Session:
+    """A capture session as found on disk.
+
+    Attributes
+    ----------
+    root : Path
+    manifest : SessionManifest or None (None: an unsynchronised folder of images per camera)
+    camera_names : list of str, manifest order (sorted folder names when there is no manifest)
+    frames : dict camera -> list of image Paths, frame order (empty for video sessions)
+    videos : dict camera -> video Path
+    """
+
+    root: Path
+    manifest: SessionManifest | None
+    camera_names: list[str]
+    frames: dict[str, list[Path]]
+    videos: dict[str, Path]
+
+    @property
+    def layout(self) -> SessionLayout:
+        return SessionLayout(self.root)
+
+    @property
+    def n_frames(self) -> int:
+        if self.manifest is not None:
+            return self.manifest.n_frames
+        return min((len(v) for v in self.frames.values()), default=0)
+
+    @property
+    def has_truth(self) -> bool:
+        return self.layout.truth.is_dir()
+
+    def image(self, camera: str, frame: int) -> np.ndarray:
+        """(H, W, 3) uint8 RGB image of ``camera`` at ``frame``."""
+        if camera not in self.camera_names:
+            raise ValueError(f"{self.root}: no camera {camera!r}; cameras are {self.camera_names}")
+        if camera in self.videos:
+            import cv2
+
+            cap = cv2.VideoCapture(str(self.videos[camera]))
+            try:
+                cap.set(cv2.CAP_PROP_POS_FRAMES, frame)
+                ok, img = cap.read()
+            finally:
+                cap.release()
+            if not ok:
+                raise ValueError(f"{self.videos[camera]}: cannot read frame {frame}")
+            return np.ascontiguousarray(img[:, :, ::-1])
+        paths = self.frames[camera]
+        if not 0 <= frame < len(paths):
+            raise ValueError(f"{self.root}: frame {frame} out of range [0, {len(paths)}) for {camera!r}")
+        return read_image(paths[frame])
+
+    def timestamps(self) -> dict[tuple[int, str], float]:
+        """{(frame, camera): seconds} from ``timestamps.csv`` (empty when absent)."""
+        path = self.layout.timestamps
+        if not path.is_file():
+            return {}
+        out = {}
+        with open(path, newline="") as f:
+            for i, row in enumerate(csv.DictReader(f), start=2):
+                try:
+                    out[(int(row["frame"]), row["camera"])] = float(row["timestamp_s"])
+                except (KeyError, TypeError, ValueError):
+                    raise ValueError(f"{path}: line {i}: expected frame,camera,timestamp_s, got {row}") from None
+        return out
+
+
+def read_session(root: str | os.PathLike) -> Session:
+    """Open a session folder and check it is complete.
+
+    A folder with ``manifest.json`` must hold every camera it names, each with ``n_frames`` images
+    (or one video). Without a manifest, every sub-folder of ``cams/`` (or of the root) holding images
+    is a camera of an unsynchronised session (good for intrinsics only).
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no such session folder")
+    layout = SessionLayout(root)
+    manifest = None
+    if layout.manifest.is_file():
+        manifest = SessionManifest.from_dict(read_json(layout.manifest), str(layout.manifest))
+        names = [c["name"] for c in manifest.cameras]
+        cams_dir = layout.cams
+    else:
+        cams_dir = layout.cams if layout.cams.is_dir() else root
+        names = sorted(p.name for p in cams_dir.iterdir() if p.is_dir() and _images_in(p))
+        names += sorted(p.stem for p in cams_dir.iterdir() if p.suffix.lower() in VIDEO_EXTS)
+        if not names:
+            raise ValueError(f"{root}: no manifest.json and no camera folders of images under {cams_dir}")
+    frames: dict[str, list[Path]] = {}
+    videos: dict[str, Path] = {}
+    for name in names:
+        folder = cams_dir / name
+        vids = [cams_dir / f"{name}{e}" for e in VIDEO_EXTS if (cams_dir / f"{name}{e}").is_file()]
+        if folder.is_dir():
+            frames[name] = _images_in(folder)
+        elif vids:
+            videos[name] = vids[0]
+            frames[name] = []
+        else:
+            raise ValueError(f"{layout.manifest}: cameras: camera {name!r} has neither {folder} nor a video")
+        if manifest is not None and name in frames and name not in videos \
+                and len(frames[name]) != manifest.n_frames:
+            raise ValueError(f"{folder}: expected {manifest.n_frames} frames (manifest n_frames), "
+                             f"found {len(frames[name])}")
+    return Session(root=root, manifest=manifest, camera_names=names, frames=frames, videos=videos)
+
+
+def _images_in(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTS and not p.name.startswith("."))
+
+
+# -- template --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TemplateLayout:
+    """Paths of a template folder: ``template.ply``, ``template.json``, ``graph.npz``."""
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+
+    @property
+    def mesh(self) -> Path:
+        return self.root / "template.ply"
+
+    @property
+    def report(self) -> Path:
+        return self.root / "template.json"
+
+    @property
+    def graph(self) -> Path:
+        return self.root / "graph.npz"
+
+
+def write_template(root: str | os.PathLike, mesh, report: dict, *, graph: dict | None = None,
+                   prov: dict | None = None) -> TemplateLayout:
+    """Write ``template.ply``, ``template.json`` (the report plus provenance) and optionally ``graph.npz``."""
+    from hmdo_geom.fileio import atomic_path
+    from hmdo_geom.mesh.io import save_mesh
+
+    layout = TemplateLayout(Path(root))
+    save_mesh(layout.mesh, mesh)
+    if graph is not None:
+        with atomic_path(layout.graph) as tmp, open(tmp, "wb") as f:
+            np.savez_compressed(f, **graph)
+    write_json(layout.report, {**report, "provenance": prov or provenance("write_template")})
+    return layout
+
+
+def read_template(root: str | os.PathLike):
+    """(mesh, report dict) of a template folder; the mesh must be watertight and genus 0."""
+    from hmdo_geom.mesh.io import load_mesh
+    from hmdo_geom.mesh.topology import topology_report
+
+    layout = TemplateLayout(Path(root))
+    if not layout.mesh.is_file():
+        raise FileNotFoundError(f"{layout.mesh}: no template mesh (expected {layout.root}/template.ply)")
+    mesh = load_mesh(layout.mesh)
+    report = read_json(layout.report) if layout.report.is_file() else {}
+    problems = topology_report(mesh).problems()
+    if problems:
+        raise ValueError(f"{layout.mesh}: not a watertight genus-0 template: {'; '.join(problems)}")
+    return mesh, report
+
+
+# -- reconstructed sequence -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SequenceLayout:
+    """Paths of a reconstructed sequence folder (CONVENTIONS.md)."""
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+
+    def hand(self, frame: int, hand: str = "") -> Path:
+        return self.root / "hand" / (f"{frame:06d}_{hand}.ply" if hand else f"{frame:06d}.ply")
+
+    def object(self, frame: int) -> Path:
+        return self.root / "object" / f"{frame:06d}.ply"
+
+    def contact(self, frame: int, ext: str = ".npz") -> Path:
+        return self.root / "contact" / f"{frame:06d}{ext}"
+
+    def overlay(self, frame: int, camera: str) -> Path:
+        return self.root / "overlays" / camera / f"{frame:06d}.png"
+
+    @property
+    def poses(self) -> Path:
+        return self.root / "poses.json"
+
+    @property
+    def report(self) -> Path:
+        return self.root / "report.json"
+
+    @property
+    def manifest(self) -> Path:
+        return self.root / "manifest.json"
