@@ -1,0 +1,66 @@
+"""The ``hmdo`` command: one entry point, one subcommand group per package.
+
+Every command has ``--help`` with an example, exits 0 on success and 2 on bad input with one clear
+line on stderr (``hmdo: error: <file>: <field>: <what was expected>``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+
+from hmdo_geom import __version__
+
+log = logging.getLogger("hmdo")
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Keeps the examples' line breaks and shows defaults."""
+
+
+def add_command(group: argparse._SubParsersAction, name: str, func, *, help: str, example: str
+                ) -> argparse.ArgumentParser:
+    """Add a subcommand whose ``--help`` ends with an example; ``func(args) -> int | None`` runs it."""
+    p = group.add_parser(name, help=help, description=help, epilog=f"example:\n  {example}",
+                         formatter_class=HelpFormatter)
+    p.set_defaults(func=func)
+    return p
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hmdo", formatter_class=HelpFormatter,
+        description="HMDO-geom: multi-view capture and reconstruction of hands manipulating deformable objects.",
+        epilog="example:\n  hmdo synth rig --out rig.json\n"
+               "  hmdo synth render --rig rig.json --kind tiger --out session")
+    parser.add_argument("--version", action="version", version=f"hmdo-geom {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    groups = parser.add_subparsers(dest="group", metavar="GROUP")
+    groups.required = True
+    from hmdo_geom.synth import cli as synth_cli
+
+    synth_cli.register(groups)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)
+    logging.basicConfig(level=level, format="%(levelname).1s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError, NotADirectoryError, IsADirectoryError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"hmdo: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hmdo: interrupted (rerun the same command to resume)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

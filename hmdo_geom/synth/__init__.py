@@ -1,0 +1,1 @@
+"""The synthetic world: rigs, dolls, rendering."""
