@@ -187,8 +187,14 @@ class RayCaster:
     Scenes are built lazily and kept: one per body (used when poses or a subset of bodies are
     given), and one holding every body (the fast path: no poses, all bodies, a single Embree call).
     Posed bodies are handled by transforming the rays into each body's frame, so one BVH serves
-    every pose; the nearest hit over bodies wins (ties go to the lower id).
+    every pose; the nearest hit over bodies wins (ties go to the lower id). When a call carries more
+    than ``rebuild_factor`` rays per triangle of a posed body (whole images against a doll), moving
+    the mesh and building a throw-away BVH is cheaper than moving the rays, and is done instead; the
+    results agree to float32 rounding.
     """
+
+    #: Rays per triangle above which a posed body is served by a BVH of the moved mesh (see _posed_scene).
+    rebuild_factor = 16
 
     def __init__(self, meshes: Sequence[TriMesh] | TriMesh, *, nthreads: int = 0) -> None:
         if isinstance(meshes, TriMesh):
@@ -236,6 +242,22 @@ class RayCaster:
             time.perf_counter() - t0,
         )
         return scene
+
+    def _posed_scene(self, i: int, pose: Pose | None, n_rays: int
+                     ) -> tuple[o3d.t.geometry.RaycastingScene, Pose | None]:
+        """The scene serving body ``i`` at ``pose`` for ``n_rays`` rays, and the pose left to apply to the rays.
+
+        Moving the rays costs ~50 ns each, a new BVH ~0.6 µs per triangle (measured on 2 cores), so
+        when there are more than :attr:`rebuild_factor` rays per triangle the mesh is moved into the
+        world and a BVH is built for this call instead; otherwise the cached body-frame BVH serves
+        the pose through transformed rays.
+        """
+        if pose is None or n_rays <= self.rebuild_factor * len(self._arrays[i][1]):
+            return self._scene([i]), pose
+        R, t = pose
+        v, f = self._arrays[i]
+        moved = (v @ R.T.astype(np.float32) + t.astype(np.float32)).astype(np.float32)
+        return _scene_from_arrays([(np.ascontiguousarray(moved), f)], nthreads=self._nthreads), None
 
     # -- argument checks ------------------------------------------------------------------------
 
@@ -310,19 +332,16 @@ class RayCaster:
         if len(ids) == 1 or (not poses and len(ids) == self.n_bodies):
             # One Embree call: the one body asked for, or the scene holding all (unposed) bodies.
             body = ids[0] if len(ids) == 1 else None
-            pose = poses.get(body) if body is not None else None
+            if body is None:
+                scene, pose = self._scene(None), None
+            else:
+                scene, pose = self._posed_scene(body, poses.get(body), n)
             _pack_rays(rays, o, d, pose)
-            scene = self._scene(None if body is None else [body])
             res = scene.cast_rays(o3d.core.Tensor.from_numpy(rays.reshape(n, 6)), nthreads=self._nthreads)
             gid = res["geometry_ids"].numpy().view(np.int32).astype(np.int64)  # INVALID_ID -> -1
             if body is not None and body != 0:
                 gid[gid >= 0] = body
-            n_body = res["primitive_normals"].numpy()
-            if pose is None:
-                normals = n_body.astype(np.float64)
-            else:  # world normals R n (rows: n R^T); misses stay zero
-                normals = np.empty(n_body.shape, dtype=np.float64)
-                _rows_times_matrix(n_body, pose[0].T, normals)
+            normals = _world_normals(res["primitive_normals"].numpy(), gid >= 0, None if pose is None else pose[0])
             return RayHits(
                 t_hit=res["t_hit"].numpy().astype(np.float64).reshape(lead),
                 geometry_id=gid.reshape(lead),
@@ -339,11 +358,11 @@ class RayCaster:
         normals = np.zeros((n, 3), dtype=np.float64)
         packed_identity = False
         for i in ids:
-            pose = poses.get(i)
+            scene, pose = self._posed_scene(i, poses.get(i), n)
             if pose is not None or not packed_identity:
                 _pack_rays(rays, o, d, pose)
                 packed_identity = pose is None
-            res = self._scene([i]).cast_rays(
+            res = scene.cast_rays(
                 o3d.core.Tensor.from_numpy(rays.reshape(n, 6)), nthreads=self._nthreads
             )
             t_i = res["t_hit"].numpy()
@@ -356,11 +375,7 @@ class RayCaster:
             np.copyto(tri, res["primitive_ids"].numpy().view(np.int32), where=better)
             better3 = better[:, None]
             np.copyto(uv, res["primitive_uvs"].numpy(), where=better3)
-            n_i = res["primitive_normals"].numpy()
-            if pose is not None:
-                n_world = np.empty(n_i.shape, dtype=np.float64)
-                _rows_times_matrix(n_i, pose[0].T, n_world)
-                n_i = n_world
+            n_i = _world_normals(res["primitive_normals"].numpy(), better, None if pose is None else pose[0])
             np.copyto(normals, n_i, where=better3)
         return RayHits(
             t_hit=best_t.astype(np.float64).reshape(lead),
@@ -459,7 +474,7 @@ class RayCaster:
                     packed_identity = True
             else:
                 R, t = pose
-                _rows_times_matrix(p, R, q, offset=t @ R)
+                q[...] = (p - t) @ R  # rows: Rᵀ (p − t)
                 packed_identity = False
             occ = self._scene([i]).compute_occupancy(
                 o3d.core.Tensor.from_numpy(q.reshape(n, 3)), nthreads=self._nthreads, nsamples=nsamples
@@ -469,37 +484,33 @@ class RayCaster:
 
 
 def _pack_rays(rays: np.ndarray, o: np.ndarray, d: np.ndarray, pose: Pose | None) -> None:
-    """Write ``[o, d]`` (world) or ``[Rᵀ(o − t), Rᵀd]`` (body frame of ``pose``) into float32 ``rays``."""
+    """Write ``[o, d]`` (world) or ``[Rᵀ(o − t), Rᵀd]`` (body frame of ``pose``) into float32 ``rays``.
+
+    The body-frame transform is one float32 (N, 6) @ (6, 6) product over the packed world rays
+    (what Embree consumes anyway): on 2M rays ~12 ms on top of the ~30 ms packing, where separate
+    float64 (N, 3) products into the strided halves took ~65 ms.
+    """
     if pose is None:
         rays[..., :3] = o
         rays[..., 3:] = d
-    else:
-        R, t = pose
-        # row vectors: (Rᵀ (o − t))ᵀ = oᵀ R − tᵀ R
-        _rows_times_matrix(o, R, rays[..., :3], offset=t @ R)
-        _rows_times_matrix(d, R, rays[..., 3:])
+        return
+    R, t = pose
+    world = np.empty_like(rays)
+    world[..., :3] = o
+    world[..., 3:] = d
+    M = np.zeros((6, 6), dtype=np.float32)
+    M[:3, :3] = R  # row vectors: (Rᵀ x)ᵀ = xᵀ R
+    M[3:, 3:] = R
+    np.matmul(world, M, out=rays)
+    rays[..., :3] -= (t @ R).astype(np.float32)
 
 
-def _rows_times_matrix(
-    x: np.ndarray, M: np.ndarray, out: np.ndarray, offset: np.ndarray | None = None
-) -> None:
-    """``out[...] = x @ M − offset`` for (..., 3) rows and a 3×3 ``M``, in float64, without BLAS.
-
-    OpenBLAS threads a skinny (N, 3) @ (3, 3) product and, on a busy 2-core machine, its spinning
-    threads made it 10× slower than these nine single-threaded passes (measured: 550 ms against
-    75 ms for 2M rows under load; 49 ms against 73 ms when idle).
-    """
-    acc = np.empty(x.shape[:-1], dtype=np.float64)
-    tmp = np.empty_like(acc)
-    for j in range(3):
-        np.multiply(x[..., 0], M[0, j], out=acc)
-        np.multiply(x[..., 1], M[1, j], out=tmp)
-        acc += tmp
-        np.multiply(x[..., 2], M[2, j], out=tmp)
-        acc += tmp
-        if offset is not None:
-            acc -= offset[j]
-        out[..., j] = acc
+def _world_normals(n_body: np.ndarray, hit: np.ndarray, R: np.ndarray | None) -> np.ndarray:
+    """(N, 3) float64 world normals ``R n`` of the hits (misses stay zero)."""
+    normals = n_body.astype(np.float64)
+    if R is not None:
+        normals[hit] = normals[hit] @ R.T
+    return normals
 
 
 def cast_rays(mesh: TriMesh | Sequence[TriMesh], origins: np.ndarray, directions: np.ndarray) -> RayHits:

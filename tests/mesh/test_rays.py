@@ -152,7 +152,8 @@ def test_barycentric_uv_reconstructs_hit_point(sphere, caster):
     assert np.all(w[~h] == 0)
 
 
-def test_posed_body_matches_explicitly_transformed_mesh():
+@pytest.mark.parametrize("rebuild_factor", [0, 10**9], ids=["mesh-moved", "rays-moved"])
+def test_posed_body_matches_explicitly_transformed_mesh(rebuild_factor):
     rng = np.random.default_rng(3)
     m = o3d.geometry.TriangleMesh.create_torus(
         torus_radius=0.08, tube_radius=0.03, radial_resolution=40, tubular_resolution=20
@@ -161,6 +162,7 @@ def test_posed_body_matches_explicitly_transformed_mesh():
     R = random_rotation(rng)
     t = np.array([0.05, -0.03, 0.6])
     posed = RayCaster([torus])
+    posed.rebuild_factor = rebuild_factor  # both ways of serving a pose must agree with a moved mesh
     moved = RayCaster([torus.transformed(R, t)])
     # rays from a camera at the origin towards the torus' neighbourhood
     n = 20000
