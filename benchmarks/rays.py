@@ -108,9 +108,8 @@ def main() -> None:
         t_render, t_cast = interleaved([lambda r=renderer, b=body: r.render(b),
                                         lambda c=casts: [f() for f in c]], reps)
         w, h = renderer.cameras[0].size_wh
-        budget = 1.0 if scale == 0.25 else float("nan")
-        print(f"{w}×{h:<7d} {t_render:9.3f} {t_cast:11.3f} {t_render / t_cast:11.2f} {budget:9.2f} "
-              f"{budget / t_render:14.2f}")
+        budget = f"{1.0:9.2f} {1.0 / t_render:14.2f}" if scale == 0.25 else f"{'–':>9s} {'–':>14s}"
+        print(f"{w}×{h:<7d} {t_render:9.3f} {t_cast:11.3f} {t_render / t_cast:11.2f} {budget}")
 
 
 if __name__ == "__main__":

@@ -7,6 +7,8 @@ line on stderr (``hmdo: error: <file>: <field>: <what was expected>``).
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
 import logging
 import sys
 from collections.abc import Sequence
@@ -14,6 +16,26 @@ from collections.abc import Sequence
 from hmdo_geom import __version__
 
 log = logging.getLogger("hmdo")
+
+#: Modules contributing a subcommand group through ``register(groups)``, in help order. A module
+#: whose package is not installed is skipped; any other import error propagates.
+COMMAND_GROUPS = (
+    "hmdo_geom.synth.cli",
+    "template_builder.cli",
+    "calibration.cli",
+    "hmdo_geom.capture.cli",
+    "hmdo_geom.hand.cli",
+    "hmdo_geom.objpose.cli",
+    "hmdo_geom.deform.cli",
+    "hmdo_geom.pipeline_cli",
+)
+
+
+def _module_exists(name: str) -> bool:
+    parent = name.rpartition(".")[0]
+    if parent and not _module_exists(parent):
+        return False
+    return importlib.util.find_spec(name) is not None
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
@@ -40,9 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     groups = parser.add_subparsers(dest="group", metavar="GROUP")
     groups.required = True
-    from hmdo_geom.synth import cli as synth_cli
-
-    synth_cli.register(groups)
+    for name in COMMAND_GROUPS:
+        if _module_exists(name):
+            importlib.import_module(name).register(groups)
     return parser
 
 

@@ -11,6 +11,10 @@ import numpy as np
 
 log = logging.getLogger("hmdo.synth")
 
+#: Modules adding ``hmdo synth`` subcommands through ``register_synth(subparsers)`` (hands and
+#: sequences, scans, calibration boards); missing ones are skipped.
+SYNTH_EXTENSIONS = ("hmdo_geom.synth.hand_cli", "hmdo_geom.synth.scan_cli", "hmdo_geom.synth.board_cli")
+
 
 def register(groups: argparse._SubParsersAction) -> None:
     from hmdo_geom.cli import HelpFormatter, add_command
@@ -58,6 +62,14 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--noise", type=float, default=2.0, help="sensor read noise, 8-bit DN")
     p.add_argument("--no-shadows", action="store_true")
     p.add_argument("--seed", type=int, default=0, help="motion and noise seed")
+
+    import importlib
+
+    from hmdo_geom.cli import _module_exists
+
+    for name in SYNTH_EXTENSIONS:
+        if _module_exists(name):
+            importlib.import_module(name).register_synth(sub)
 
 
 def cmd_rig(args: argparse.Namespace) -> int:
