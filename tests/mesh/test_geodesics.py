@@ -3,21 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
 import pytest
 
 from hmdo_geom.mesh.geodesics import HeatGeodesicSolver, heat_geodesic_distance
+from hmdo_geom.mesh.primitives import icosphere
 from hmdo_geom.mesh.trimesh import TriMesh
 
 R_SPHERE = 0.1
-
-
-def icosphere(radius: float, level: int) -> TriMesh:
-    m = o3d.geometry.TriangleMesh.create_icosahedron(1.0).subdivide_midpoint(level)
-    v = np.asarray(m.vertices)
-    return TriMesh(
-        vertices=v / np.linalg.norm(v, axis=1, keepdims=True) * radius, faces=np.asarray(m.triangles)
-    )
 
 
 def great_circle(mesh: TriMesh, sources) -> np.ndarray:

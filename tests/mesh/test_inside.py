@@ -9,18 +9,11 @@ import open3d as o3d
 import pytest
 
 from hmdo_geom.mesh.inside import InsideTester, contains
+from hmdo_geom.mesh.primitives import icosphere
 from hmdo_geom.mesh.trimesh import TriMesh
 
 R_SPHERE = 0.1
 SIDE = 0.1
-
-
-def icosphere(radius: float, level: int) -> TriMesh:
-    m = o3d.geometry.TriangleMesh.create_icosahedron(1.0).subdivide_midpoint(level)
-    v = np.asarray(m.vertices)
-    return TriMesh(
-        vertices=v / np.linalg.norm(v, axis=1, keepdims=True) * radius, faces=np.asarray(m.triangles)
-    )
 
 
 def cube() -> TriMesh:

@@ -6,18 +6,11 @@ import numpy as np
 import open3d as o3d
 import pytest
 
+from hmdo_geom.mesh.primitives import icosphere
 from hmdo_geom.mesh.rays import RayCaster, RayHits, cast_rays
 from hmdo_geom.mesh.trimesh import TriMesh
 
 R_SPHERE = 0.1
-
-
-def icosphere(radius: float, level: int, center=(0.0, 0.0, 0.0)) -> TriMesh:
-    """Icosahedron subdivided ``level`` times, vertices projected onto the sphere (outward faces)."""
-    m = o3d.geometry.TriangleMesh.create_icosahedron(1.0).subdivide_midpoint(level)
-    v = np.asarray(m.vertices)
-    v = v / np.linalg.norm(v, axis=1, keepdims=True) * radius + np.asarray(center)
-    return TriMesh(vertices=v, faces=np.asarray(m.triangles))
 
 
 def inradius(mesh: TriMesh, center=(0.0, 0.0, 0.0)) -> float:

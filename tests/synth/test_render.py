@@ -2,19 +2,10 @@ import numpy as np
 import pytest
 from scipy.ndimage import binary_dilation
 
-from hmdo_geom.mesh.trimesh import TriMesh
+from hmdo_geom.mesh.primitives import icosphere
 from hmdo_geom.synth.render import RenderOptions, RigRenderer, SceneBody
 from hmdo_geom.synth.rig import SynthRigOptions, make_rig
 from hmdo_geom.transforms import rotvec_to_matrix
-
-
-def icosphere(radius: float, subdivisions: int = 4) -> TriMesh:
-    import open3d as o3d
-
-    m = o3d.geometry.TriangleMesh.create_icosahedron(1.0).subdivide_loop(subdivisions)
-    v = np.asarray(m.vertices)
-    v = v / np.linalg.norm(v, axis=1, keepdims=True) * radius
-    return TriMesh(vertices=v, faces=np.asarray(m.triangles))
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +19,7 @@ def renderer(rig):
 
 
 def test_masks_agree_with_projected_vertices(rig, renderer):
-    ball = icosphere(0.07)
+    ball = icosphere(0.07, 4)
     pose = (rotvec_to_matrix(np.array([0.3, -0.2, 1.0])), np.array([0.01, -0.02, 0.09]))
     views = renderer.render([SceneBody(mesh=ball, world_from_body=pose)])
     world = ball.transformed(*pose).vertices
@@ -55,7 +46,7 @@ def test_masks_agree_with_projected_vertices(rig, renderer):
 
 
 def test_hand_occludes_object_and_instances_are_exclusive(rig, renderer):
-    obj = SceneBody(mesh=icosphere(0.06), instance_id=1, world_from_body=(np.eye(3), np.array([0, 0, 0.07])))
+    obj = SceneBody(mesh=icosphere(0.06, 4), instance_id=1, world_from_body=(np.eye(3), np.array([0, 0, 0.07])))
     full = renderer.render([obj])
     cam0 = renderer.cameras[0]
     # a small "hand" sphere (instance 2) between camera 0 and the object

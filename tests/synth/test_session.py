@@ -3,18 +3,15 @@ import pytest
 
 from hmdo_geom.dataset import SessionLayout, read_session
 from hmdo_geom.fileio import read_image, read_json
+from hmdo_geom.mesh.primitives import box
 from hmdo_geom.mesh.trimesh import TriMesh
 from hmdo_geom.synth.render import RenderOptions
 from hmdo_geom.synth.rig import SynthRigOptions, make_rig
 from hmdo_geom.synth.session import DEPTH_SCALE, SynthSessionOptions, object_trajectory, write_synth_session
 
 
-def _box(half=(0.05, 0.04, 0.06)) -> TriMesh:
-    import open3d as o3d
-
-    hx, hy, hz = half
-    m = o3d.geometry.TriangleMesh.create_box(2 * hx, 2 * hy, 2 * hz).translate((-hx, -hy, 0.0))
-    return TriMesh(vertices=np.asarray(m.vertices), faces=np.asarray(m.triangles))
+def _box() -> TriMesh:
+    return box((0.10, 0.08, 0.12), center=(0.0, 0.0, 0.06))  # base on the table, top at 0.12 m
 
 
 OPTS = SynthSessionOptions(n_frames=3, fps=60.0, render=RenderOptions(scale=0.0625))
