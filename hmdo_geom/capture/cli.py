@@ -1,0 +1,211 @@
+"""``hmdo capture …``: emulate-trigger, record, audit."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import threading
+import time
+from pathlib import Path
+
+log = logging.getLogger("hmdo.capture")
+
+EMULATE = "emulate"
+
+
+def register(groups: argparse._SubParsersAction) -> None:
+    from hmdo_geom.cli import HelpFormatter, add_command
+
+    cap = groups.add_parser("capture", help="trigger generator, cameras, recording and audit",
+                            description="Serial-triggered multi-camera capture (paper §3.1).",
+                            formatter_class=HelpFormatter,
+                            epilog="example:\n  hmdo synth rig --out rig.json\n"
+                                   "  hmdo capture record --rig rig.json --trigger emulate --cameras sim "
+                                   "--frames 10 --rate 30 --out session\n  hmdo capture audit session")
+    sub = cap.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = add_command(sub, "emulate-trigger", cmd_emulate,
+                    help="run the trigger-generator emulator on a pty (or TCP) and print its port",
+                    example="hmdo capture emulate-trigger --port-file port.txt --duration 60")
+    p.add_argument("--port-file", type=Path, help="also write the pty path to this file")
+    p.add_argument("--duration", type=float, default=0.0, help="seconds to run (0: until Ctrl-C)")
+    p.add_argument("--serial", default="EMU0001", help="serial number ID? answers")
+    p.add_argument("--model", default=None, help="model ID? answers (default HMDO-TRIG; others test clients)")
+    p.add_argument("--disconnect-after", type=int, help="fault injection: pull the cable after N pulses")
+    p.add_argument("--no-pulse-reports", action="store_true", help="do not send PULSE lines")
+    p.add_argument("--tcp", action="store_true", help="listen on socket://127.0.0.1:PORT instead of a pty")
+
+    p = add_command(sub, "record", cmd_record,
+                    help="arm the cameras, run the trigger, write every frame, timestamps and manifest",
+                    example="hmdo capture record --rig rig.json --trigger /dev/rfcomm0 --cameras sim "
+                            "--frames 100 --rate 30 --out session")
+    p.add_argument("--rig", required=True, type=Path, help="rig.json (camera names and order)")
+    p.add_argument("--trigger", required=True,
+                   help=f"port or URL of the generator (/dev/ttyUSB0, /dev/rfcomm0, socket://h:p) or "
+                        f"'{EMULATE}' for an in-process emulator wired to the cameras")
+    p.add_argument("--cameras", required=True, choices=("sim", "opencv", "genicam"), help="camera backend")
+    p.add_argument("--frames", required=True, type=int, help="frames (trigger pulses) to capture")
+    p.add_argument("--rate", required=True, type=float, help="trigger rate, Hz (1–200)")
+    p.add_argument("--out", required=True, type=Path, help="session folder to create")
+    p.add_argument("--format", default="png", choices=("png", "jpg", "npy"), help="frame file format")
+    p.add_argument("--writers", type=int, default=2, help="writer threads")
+    p.add_argument("--queue", type=int, default=64, help="frames buffered before the writers")
+    p.add_argument("--no-fsync", action="store_true", help="rename without fsync (faster, less durable)")
+    p.add_argument("--exposure-ms", type=float, default=4.0, help="exposure time, milliseconds")
+    p.add_argument("--timeout", type=float, default=0.5, help="serial reply timeout, seconds")
+    p.add_argument("--retries", type=int, default=2, help="serial retries per command")
+    g = p.add_argument_group("sim cameras")
+    g.add_argument("--scale", type=float, default=0.0625, help="image size relative to the rig's")
+    g.add_argument("--kind", default="tiger", help="doll kind to render")
+    g.add_argument("--replay", type=Path, help="replay this session/folder instead of rendering")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--stop-camera-after", action="append", default=[], metavar="NAME=K",
+                   help="fault injection: camera NAME delivers only K frames")
+    g.add_argument("--onboard", action="store_true",
+                   help="cameras cache the take and are downloaded afterwards (as the paper's)")
+    g.add_argument("--disconnect-after", type=int, help="fault injection (emulate): pull the cable after N pulses")
+    g = p.add_argument_group("opencv / genicam cameras")
+    g.add_argument("--source", nargs="+", help="opencv: one device index, /dev/videoN or file per rig camera")
+    g.add_argument("--cti", type=Path, help="genicam: the vendor's GenTL producer")
+    g.add_argument("--serials", nargs="+", help="genicam: camera serial numbers in rig order")
+
+    p = add_command(sub, "audit", cmd_audit,
+                    help="check a session: frames per camera, gaps, duplicates, jitter, skew vs the trigger log",
+                    example="hmdo capture audit session --json audit.json --max-skew-ms 2")
+    p.add_argument("session", type=Path, help="session folder")
+    p.add_argument("--json", type=Path, help="also write the report as JSON")
+    p.add_argument("--max-skew-ms", type=float, default=2.0, help="inter-camera skew tolerance, ms")
+    p.add_argument("--max-jitter-frac", type=float, default=0.25, help="interval jitter tolerance, fraction of 1/fps")
+    p.add_argument("--max-trigger-residual-frac", type=float, default=0.25,
+                   help="camera-vs-trigger-log residual tolerance, fraction of 1/fps")
+    p.add_argument("--decode", action="store_true", help="decode every image (slower, catches corrupt files)")
+
+
+def cmd_emulate(args: argparse.Namespace) -> int:
+    from hmdo_geom.capture.emulator import EmulatorOptions, TriggerEmulator
+    from hmdo_geom.fileio import atomic_write_text
+
+    kw = {"serial": args.serial, "disconnect_after": args.disconnect_after,
+          "report_pulses": not args.no_pulse_reports}
+    if args.model:
+        kw["model"] = args.model
+    if args.duration < 0:
+        raise ValueError(f"--duration: expected >= 0 seconds, got {args.duration}")
+    with TriggerEmulator(EmulatorOptions(**kw), tcp=args.tcp) as emu:
+        if args.port_file:
+            atomic_write_text(args.port_file, emu.port + "\n")
+        print(emu.port, flush=True)
+        end = time.monotonic() + args.duration if args.duration else float("inf")
+        try:
+            while time.monotonic() < end:
+                time.sleep(0.1)
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def _parse_stop_after(items: list[str]) -> dict[str, int]:
+    out = {}
+    for it in items:
+        name, eq, k = it.partition("=")
+        if not eq or not k.isdigit():
+            raise ValueError(f"--stop-camera-after: expected NAME=K (K frames), got {it!r}")
+        out[name] = int(k)
+    return out
+
+
+def _make_cameras(args: argparse.Namespace, rig, progress):
+    names = rig.names
+    if args.cameras == "sim":
+        from hmdo_geom.capture.backends.sim import SimOptions, make_sim_cameras
+
+        if args.replay is not None and not args.replay.is_dir():
+            raise FileNotFoundError(f"--replay: {args.replay}: no such folder")
+        opts = SimOptions(scale=args.scale, kind=args.kind, seed=args.seed, fps=args.rate, replay=args.replay)
+        return make_sim_cameras(rig, opts, stop_after=_parse_stop_after(args.stop_camera_after),
+                                onboard_buffer=args.onboard, progress=progress)
+    if args.cameras == "opencv":
+        from hmdo_geom.capture.backends.opencv import OpenCVCamera
+
+        if not args.source or len(args.source) != len(names):
+            raise ValueError(f"--source: expected {len(names)} sources (one per rig camera {names}), "
+                             f"got {len(args.source or [])}")
+        return [OpenCVCamera(n, s) for n, s in zip(names, args.source, strict=True)]
+    from hmdo_geom.capture.backends.genicam import GenICamCamera
+
+    if args.cti is None or not args.serials or len(args.serials) != len(names):
+        raise ValueError(f"--cti and --serials: expected a .cti file and {len(names)} serials (rig order), "
+                         f"got {args.cti}, {len(args.serials or [])} serials")
+    return [GenICamCamera(n, args.cti, s) for n, s in zip(names, args.serials, strict=True)]
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from hmdo_geom.capture.backends.base import CameraConfig, TriggerMode
+    from hmdo_geom.capture.client import ClientOptions, NoDeviceError, TriggerClient, TriggerError, WrongDeviceError
+    from hmdo_geom.capture.emulator import EmulatorOptions, TriggerEmulator
+    from hmdo_geom.capture.protocol import check_count, check_rate
+    from hmdo_geom.capture.recorder import ImageFormat, RecordOptions, record_session
+    from hmdo_geom.rig import load_rig
+
+    check_rate(args.rate)
+    check_count(args.frames)
+    rig = load_rig(args.rig)
+    if args.disconnect_after is not None and args.trigger != EMULATE:
+        raise ValueError(f"--disconnect-after: only with --trigger {EMULATE}")
+    mode = TriggerMode.SOFTWARE if args.cameras == "opencv" else TriggerMode.HARDWARE
+    options = RecordOptions(n_frames=args.frames, rate_hz=args.rate, image_format=ImageFormat(args.format),
+                            writers=args.writers, queue_size=args.queue, fsync=not args.no_fsync,
+                            camera=CameraConfig(trigger_mode=mode, exposure_s=args.exposure_ms * 1e-3))
+    bar_render = tqdm(total=args.frames, desc="preparing cameras", unit="frame", disable=None, leave=False)
+    cameras = _make_cameras(args, rig, lambda k, n: bar_render.update(k - bar_render.n))
+    emu = None
+    if args.trigger == EMULATE:
+        emu = TriggerEmulator(EmulatorOptions(disconnect_after=args.disconnect_after)).start()
+        port = emu.port
+    else:
+        port = args.trigger
+    bar = tqdm(total=args.frames * len(cameras), desc="capture", unit="frame", disable=None)
+    stop = threading.Event()
+    try:
+        with TriggerClient(port, ClientOptions(timeout_s=args.timeout, retries=args.retries)) as trig:
+            result = record_session(args.out, cameras, trig, options, rig_name=args.rig.stem,
+                                    pulse_source=emu.subscribe if emu is not None else None,
+                                    progress=lambda k, n: bar.update(k - bar.n), stop_event=stop)
+    except (NoDeviceError, WrongDeviceError) as exc:
+        raise ValueError(str(exc)) from None
+    except TriggerError as exc:
+        print(f"hmdo: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        bar.close()
+        bar_render.close()
+        if emu is not None:
+            emu.close()
+    n = sum(len(v) for v in result.written.values())
+    log.info("%s: %d frames written (%d cameras × %d), %d pulses, %.1f s", result.root, n, len(cameras),
+             args.frames, result.pulses, result.duration_s)
+    if result.interrupted:
+        print(f"hmdo: interrupted: {n} frames kept and listed in {result.root}/manifest.json", file=sys.stderr)
+        return 130
+    if not result.complete:
+        print(f"hmdo: error: capture incomplete ({n} of {args.frames * len(cameras)} frames): "
+              f"{'; '.join(result.faults)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_audit(args: argparse.Namespace) -> int:
+    from hmdo_geom.capture.audit import AuditOptions, audit_session, format_report
+    from hmdo_geom.fileio import write_json
+
+    opts = AuditOptions(max_skew_s=args.max_skew_ms * 1e-3, max_jitter_frac=args.max_jitter_frac,
+                        max_trigger_residual_frac=args.max_trigger_residual_frac, check_decode=args.decode)
+    report = audit_session(args.session, opts)
+    print(format_report(report))
+    if args.json:
+        write_json(args.json, report.to_dict())
+    return 0 if report.ok else 1
