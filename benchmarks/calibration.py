@@ -1,0 +1,204 @@
+"""Calibration benchmark: prints a table (never run as a test).
+
+1. Synthetic rig (default: the paper's 10 cameras × 100 frames, rendered ChArUco board at --scale):
+   errors of the calibrated rig against the true one, and the time of detection + calibration
+   (rendering excluded), beside aniposelib's ``CameraGroup.calibrate_rows`` on the same detections
+   (when aniposelib is installed; it is a benchmark-only peer).
+2. Real: OpenCV's stereo chessboard set (../shared/data/calib/opencv_stereo): left fx, RMS, baseline
+   against the published figures and the reference files.
+
+Usage::
+
+    .venv/bin/python benchmarks/calibration.py [--cameras 10] [--frames 100] [--scale 0.25] [--work DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+# this script is named like the package it measures: keep its own folder off the import path
+sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np  # noqa: E402
+
+from calibration.boards import Board  # noqa: E402
+from calibration.bundle import calibrate_rig  # noqa: E402
+from calibration.detect import DetectOptions, SessionDetections, detect_board, detect_session  # noqa: E402
+from calibration.diagnostics import compare_rigs, metric_check  # noqa: E402
+from hmdo_geom.dataset import read_session  # noqa: E402
+from hmdo_geom.fileio import read_image  # noqa: E402
+from hmdo_geom.rig import Rig, load_rig  # noqa: E402
+
+BOARD = Board(squares_xy=(7, 5), square_size=0.05, marker_size=0.035)
+
+
+def synthetic(args) -> list[dict]:
+    from hmdo_geom.synth.board import BoardSessionOptions, write_board_session
+    from hmdo_geom.synth.rig import SynthRigOptions, make_rig
+
+    root = Path(args.work) / f"board_{args.cameras}x{args.frames}_s{args.scale}"
+    rig = make_rig(SynthRigOptions(n_cameras=args.cameras), seed=0)
+    t0 = time.perf_counter()
+    write_board_session(root, rig, BOARD, options=BoardSessionOptions(n_frames=args.frames, scale=args.scale), seed=0)
+    t_render = time.perf_counter() - t0
+    true = load_rig(root / "truth" / "rig.json")
+    t0 = time.perf_counter()
+    dets = detect_session(read_session(root), BOARD, options=DetectOptions(workers=2))
+    t_det = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    cal = calibrate_rig(dets, BOARD)
+    t_cal = time.perf_counter() - t0
+    rows = []
+    if not cal.ok:
+        rows.append({"tool": "hmdo calib", "note": cal.reason})
+    else:
+        s = compare_rigs(cal.rig, true).summary()
+        m = metric_check(cal.bundle, BOARD)
+        rows.append({"tool": "hmdo calib (LM rig BA)", **s, "rms_px": cal.bundle.rms_px, "detect_s": t_det,
+                     "calib_s": t_cal, "metric_rms_mm": m.get("rms_error_mm", float("nan"))})
+    rows.append(aniposelib_peer(dets, true, t_det))
+    if args.sfm_frames:
+        rows.append(sfm_row(args, rig))
+    n_img = sum(len(v) for v in dets.views.values())
+    n_ok = sum(len(dets.usable(c)) for c in dets.cameras)
+    print(f"\nsynthetic: {args.cameras} cameras × {args.frames} frames at {true[0].size_wh[0]}×{true[0].size_wh[1]} "
+          f"(scale {args.scale}); board found in {n_ok}/{n_img} images; rendering took {t_render:.0f} s (untimed)")
+    return rows
+
+
+def sfm_row(args, rig) -> dict:
+    """The feature-based path on a moving textured panel: intrinsics known (fixed), scale from one distance."""
+    from calibration.sfm import SfmOptions, calibrate_sfm
+    from hmdo_geom.synth.board import BoardSessionOptions, write_texture_session
+
+    root = Path(args.work) / f"texture_{args.cameras}x{args.sfm_frames}_s{args.scale}"
+    write_texture_session(root, rig, seed=0, options=BoardSessionOptions(n_frames=args.sfm_frames, scale=args.scale,
+                                                                         max_tilt_deg=35, center_spread=0.10))
+    true = load_rig(root / "truth" / "rig.json")
+    a, b = true.names[0], true.names[len(true) // 2]
+    d = float(np.linalg.norm(true[a].center - true[b].center))
+    t0 = time.perf_counter()
+    res = calibrate_sfm(read_session(root), root / "work",
+                        options=SfmOptions(intrinsics=true, known_distance=(a, b, d)))
+    t = time.perf_counter() - t0
+    if not res.ok:
+        return {"tool": "hmdo calib sfm", "note": res.reason}
+    s = compare_rigs(res.rig, true).summary()
+    return {"tool": f"hmdo calib sfm ({args.sfm_frames} frames, K known, scale {a}-{b})", **s, "rms_px": res.rms_px,
+            "detect_s": 0.0, "calib_s": t, "metric_rms_mm": float("nan")}
+
+
+def aniposelib_peer(dets: SessionDetections, true: Rig, t_det: float) -> dict:
+    try:
+        from aniposelib.boards import CharucoBoard
+        from aniposelib.cameras import Camera as ACamera
+        from aniposelib.cameras import CameraGroup
+    except ImportError as exc:
+        return {"tool": "aniposelib", "note": f"not installed ({exc})"}
+    import contextlib
+    import io
+
+    board = CharucoBoard(BOARD.squares_xy[0], BOARD.squares_xy[1], square_length=BOARD.square_size,
+                         marker_length=BOARD.marker_size, marker_bits=4, dict_size=50)
+    cams = [ACamera(name=c, size=tuple(dets.size_wh[c])) for c in dets.cameras]
+    group = CameraGroup(cams)
+    rows = [[{"framenum": d.frame, "corners": d.corners.astype(np.float32).reshape(-1, 1, 2),
+              "ids": d.ids.astype(np.int32).reshape(-1, 1)} for d in dets.usable(c)] for c in dets.cameras]
+    t0 = time.perf_counter()
+    with contextlib.redirect_stdout(io.StringIO()):
+        err = group.calibrate_rows(rows, board, init_intrinsics=True, init_extrinsics=True, verbose=False)
+    t = time.perf_counter() - t0
+    from hmdo_geom.camera import Camera
+    from hmdo_geom.transforms import rotvec_to_matrix
+
+    est = []
+    for c in group.cameras:
+        K = np.asarray(c.get_camera_matrix(), np.float64)
+        K[0, 1] = 0
+        dist = np.zeros(5)
+        d = np.asarray(c.get_distortions(), np.float64).reshape(-1)
+        dist[: min(5, d.size)] = d[:5]
+        est.append(Camera(name=c.get_name(), size_wh=tuple(c.get_size()), K=K, dist=dist,
+                          R=rotvec_to_matrix(np.asarray(c.get_rotation(), np.float64).reshape(3)),
+                          t=np.asarray(c.get_translation(), np.float64).reshape(3)))
+    s = compare_rigs(Rig(cameras=tuple(est)), true).summary()
+    return {"tool": "aniposelib calibrate_rows", **s, "rms_px": float(err), "detect_s": t_det, "calib_s": t,
+            "metric_rms_mm": float("nan")}
+
+
+def real_stereo(shared: Path) -> dict:
+    import cv2
+
+    root = shared / "calib" / "opencv_stereo"
+    if not root.is_dir():
+        return {"note": f"{root} absent"}
+    board = Board(type="chessboard", squares_xy=(10, 7), square_size=1.0)
+    dets = SessionDetections(cameras=["left", "right"])
+    t0 = time.perf_counter()
+    for side in dets.cameras:
+        for p in sorted(root.glob(f"{side}*.jpg")):
+            d = detect_board(read_image(p), board, camera=side, frame=int(p.stem[-2:]), path=str(p))
+            dets.views.setdefault(side, {})[d.frame] = d
+            dets.size_wh[side] = d.image_size_wh
+    cal = calibrate_rig(dets, board)
+    t = time.perf_counter() - t0
+    fs = cv2.FileStorage(str(root / "reference_extrinsic.yml"), cv2.FILE_STORAGE_READ)
+    T_ref = fs.getNode("T").mat().reshape(3)
+    fs.release()
+    left, right = cal.rig["left"], cal.rig["right"]
+    return {"left_fx": left.K[0, 0], "left_cx": left.K[0, 2], "left_cy": left.K[1, 2],
+            "intrinsics_rms_left": cal.intrinsics["left"].rms_px, "rig_rms": cal.bundle.rms_px,
+            "baseline": float(np.linalg.norm(right.t)), "baseline_ref": float(np.linalg.norm(T_ref)), "T": right.t,
+            "seconds": t}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cameras", type=int, default=10)
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--scale", type=float, default=0.25)
+    ap.add_argument("--sfm-frames", type=int, default=6, help="frames of the textured-panel SfM run (0: skip)")
+    ap.add_argument("--work", default="/tmp/hmdo_calib_bench", help="where the rendered session is cached")
+    ap.add_argument("--shared", default=str(Path(__file__).resolve().parents[2] / "shared" / "data"))
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    rows = synthetic(args)
+    print("\n| tool | max rot err (°) | max centre err (mm) | max focal err (%) | max pp err (px) | RMS (px) "
+          "| board lengths RMS (mm) | detect (s) | calibrate (s) | total (s) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        if "note" in r:
+            print(f"| {r['tool']} | {r['note']} |||||||||")
+            continue
+        print(f"| {r['tool']} | {r['max_rotation_deg']:.4f} | {r['max_center_mm']:.3f} | {r['max_abs_focal_pct']:.4f} "
+              f"| {r['max_principal_px']:.2f} | {r['rms_px']:.3f} | {r['metric_rms_mm']:.3f} | {r['detect_s']:.1f} "
+              f"| {r['calib_s']:.1f} | {r['detect_s'] + r['calib_s']:.1f} |")
+    ours = [r for r in rows if r["tool"].startswith("hmdo") and "note" not in r]
+    peer = [r for r in rows if r["tool"].startswith("aniposelib") and "note" not in r]
+    if ours and peer:
+        print(f"\ncalibration time ratio aniposelib / hmdo: {peer[0]['calib_s'] / ours[0]['calib_s']:.2f}")
+    print("goals (10 cameras): rotation ≤ 0.02°, centre ≤ 0.5 mm, focal ≤ 0.1 %, RMS ≤ 0.3 px, "
+          "detection + BA ≤ 60 s on 2 cores")
+    s = real_stereo(Path(args.shared))
+    print("\nreal: OpenCV stereo chessboard set (13 pairs, 9×6 corners, square units)")
+    if "note" in s:
+        print(s["note"])
+        return
+    print("| quantity | measured | reference | within |")
+    print("|---|---:|---:|---|")
+    print(f"| left fx (px) | {s['left_fx']:.2f} | 536.07 | {100 * abs(s['left_fx'] / 536.07 - 1):.2f} % (goal 1 %) |")
+    print(f"| left cx, cy (px) | {s['left_cx']:.2f}, {s['left_cy']:.2f} | 342.37, 235.53 | |")
+    print(f"| left RMS, intrinsics only (px) | {s['intrinsics_rms_left']:.3f} | 0.41 | goal ≤ 0.45 |")
+    print(f"| stereo rig RMS after BA (px) | {s['rig_rms']:.3f} | 0.45 | goal ≤ 0.45 |")
+    print(f"| baseline (squares) | {s['baseline']:.4f} | 3.344 (file: {s['baseline_ref']:.4f}) "
+          f"| {100 * abs(s['baseline'] / 3.344 - 1):.2f} % (goal 1 %) |")
+    print(f"| T (squares) | {np.round(s['T'], 3).tolist()} | [-3.344, 0.042, 0.053] | |")
+    print(f"| time detect + calibrate (s) | {s['seconds']:.1f} | | |")
+
+
+if __name__ == "__main__":
+    main()

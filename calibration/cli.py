@@ -1,0 +1,273 @@
+"""``hmdo calib …``: board, charuco, intrinsics, sfm, check, convert."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("hmdo.calib")
+
+
+def register(groups: argparse._SubParsersAction) -> None:
+    from hmdo_geom.cli import HelpFormatter, add_command
+
+    g = groups.add_parser("calib", help="calibrate a camera rig (ChArUco/chessboard or features)",
+                          description="Calibrate a multi-camera rig: board detection, intrinsics, extrinsics, one "
+                                      "global rig bundle adjustment; diagnostics and format conversion.",
+                          formatter_class=HelpFormatter,
+                          epilog="example:\n  hmdo calib board --out board.png --json board.json\n"
+                                 "  hmdo calib charuco session --board board.json --out rig.json")
+    sub = g.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = add_command(sub, "board", cmd_board, help="write a printable board PNG (size printed on it) and its board.json",
+                    example="hmdo calib board --squares 7 5 --square 0.05 --marker 0.035 --dpi 300 --out board.png "
+                            "--json board.json")
+    p.add_argument("--out", required=True, type=Path, help="PNG to write")
+    p.add_argument("--json", type=Path, help="board.json to write beside it")
+    p.add_argument("--type", default="charuco", choices=("charuco", "chessboard"))
+    p.add_argument("--squares", type=int, nargs=2, default=(7, 5), metavar=("COLS", "ROWS"))
+    p.add_argument("--square", type=float, default=0.05, help="square size, metres")
+    p.add_argument("--marker", type=float, default=0.035, help="marker size, metres (ChArUco)")
+    p.add_argument("--dictionary", default="DICT_4X4_50")
+    p.add_argument("--legacy", action="store_true", help="OpenCV < 4.6 ChArUco layout")
+    p.add_argument("--dpi", type=float, default=300.0)
+
+    for name, func, helptext, example in (
+            ("charuco", cmd_charuco, "calibrate a synchronised rig from board views (ChArUco or chessboard)",
+             "hmdo calib charuco session --board session/board.json --out calib/rig.json"),
+            ("intrinsics", cmd_intrinsics, "intrinsics only, each camera from its own board pictures (extrinsics "
+                                           "marked unknown)",
+             "hmdo calib intrinsics pictures/ --board board.json --out rig.json")):
+        p = add_command(sub, name, func, help=helptext, example=example)
+        p.add_argument("session", type=Path, help="capture session (or a folder of images per camera)")
+        p.add_argument("--board", required=True, type=Path, help="board.json")
+        p.add_argument("--out", required=True, type=Path, help="rig.json to write (report and coverage beside it)")
+        p.add_argument("--workers", type=int, default=2, help="detection threads")
+        p.add_argument("--fix-k3", action="store_true", help="keep k3 = 0")
+        if name == "charuco":
+            p.add_argument("--initial", type=Path, help="rig.json whose intrinsics to start from")
+            p.add_argument("--fix-intrinsics", action="store_true", help="keep the --initial intrinsics fixed")
+            p.add_argument("--easymocap", type=Path, help="also write intri.yml/extri.yml into this folder")
+            p.add_argument("--colmap", type=Path, help="also write a COLMAP text model into this folder")
+            p.add_argument("--repeatability", type=int, default=0, metavar="N",
+                           help="recalibrate on N random 70 %% subsets of the frames; report each parameter's std")
+
+    p = add_command(sub, "check", cmd_check, help="check a rig against a board session (rig held fixed): "
+                                                  "reprojection per camera/frame, metric lengths",
+                    example="hmdo calib check rig.json session --board session/board.json")
+    p.add_argument("rig", type=Path)
+    p.add_argument("session", type=Path)
+    p.add_argument("--board", type=Path, help="board.json (default: SESSION/board.json)")
+    p.add_argument("--out", type=Path, help="report JSON to write")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--truth", type=Path, help="a true rig.json (synthetic sessions): compare, exit 1 when a "
+                                              "tolerance is exceeded")
+    p.add_argument("--max-rotation-deg", type=float, default=0.02)
+    p.add_argument("--max-center-mm", type=float, default=0.5)
+    p.add_argument("--max-focal-pct", type=float, default=0.1)
+    p.add_argument("--max-rms-px", type=float, default=0.3)
+
+    p = add_command(sub, "convert", cmd_convert, help="convert rig.json ↔ EasyMocap intri/extri.yml ↔ COLMAP text",
+                    example="hmdo calib convert rig.json --to easymocap --out easymocap/")
+    p.add_argument("source", type=Path, help="rig.json, a folder with intri.yml + extri.yml, or a COLMAP text folder")
+    p.add_argument("--to", required=True, choices=("rig", "easymocap", "colmap"))
+    p.add_argument("--out", required=True, type=Path, help="rig.json (--to rig) or a folder")
+
+    try:
+        from calibration.sfm import register_sfm
+    except ImportError:  # the feature-based path is optional
+        return
+    register_sfm(sub)
+
+
+def _board(path: Path | None, session: Path):
+    from calibration.boards import load_board
+
+    return load_board(path if path is not None else session / "board.json")
+
+
+def _detect(session_root: Path, board, workers: int):
+    from tqdm import tqdm
+
+    from calibration.detect import DetectOptions, detect_session
+    from hmdo_geom.dataset import read_session
+
+    session = read_session(session_root)
+    with tqdm(desc="detect", unit="image", disable=None) as bar:
+        def prog(done, total):
+            bar.total = total
+            bar.update(done - bar.n)
+        dets = detect_session(session, board, options=DetectOptions(workers=workers), progress=prog)
+    n_ok = sum(len(dets.usable(c)) for c in dets.cameras)
+    n_all = sum(len(v) for v in dets.views.values())
+    if n_ok == 0:
+        raise ValueError(f"{session_root}: the board ({board.type} {board.squares_xy[0]}×{board.squares_xy[1]}"
+                         f"{', ' + board.dictionary if board.type == 'charuco' else ''}) was found in none of "
+                         f"{n_all} images: check the board definition")
+    return session, dets
+
+
+def _write_outputs(out: Path, rig, report: dict, dets, board, args, session_root: Path) -> None:
+    from calibration.diagnostics import coverage_image
+    from hmdo_geom.dataset import provenance
+    from hmdo_geom.fileio import write_json, write_png
+    from hmdo_geom.rig import Rig, save_rig
+
+    cfg = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "func"}
+    prov = provenance(f"hmdo calib {args.command}", config=cfg,
+                      inputs=[p for p in (args.board, session_root / "manifest.json") if p and Path(p).is_file()])
+    rig = Rig(cameras=rig.cameras, name=rig.name, metadata={**rig.metadata, "provenance": prov,
+                                                            "calibration": {"rms_px": report.get("rms_px")}})
+    save_rig(out, rig)
+    write_json(out.with_name(out.stem + "_report.json"), {**report, "provenance": prov,
+                                                          "images": dets.records(), "board": board.to_dict()})
+    for c in dets.cameras:
+        write_png(out.parent / "coverage" / f"{c}.png", coverage_image(dets.usable(c), dets.size_wh[c]))
+
+
+def cmd_board(args: argparse.Namespace) -> int:
+    from calibration.boards import Board, printable_board, save_board
+    from hmdo_geom.fileio import write_png
+
+    kw = {"marker_size": args.marker, "dictionary": args.dictionary, "legacy_pattern": args.legacy} \
+        if args.type == "charuco" else {"marker_size": 0.0}
+    board = Board(type=args.type, squares_xy=tuple(args.squares), square_size=args.square, **kw)
+    img = printable_board(board, dpi=args.dpi)
+    write_png(args.out, img)
+    if args.json:
+        save_board(args.json, board)
+    w, h = board.size_m
+    log.info("wrote %s: %d×%d px at %g dpi (%.0f×%.0f mm board)", args.out, img.shape[1], img.shape[0], args.dpi,
+             1000 * w, 1000 * h)
+    return 0
+
+
+def cmd_charuco(args: argparse.Namespace) -> int:
+    from calibration.bundle import BundleOptions, calibrate_rig
+    from calibration.convert import write_colmap_text, write_easymocap
+    from calibration.diagnostics import covisibility_report, metric_check, reprojection_report
+    from calibration.intrinsics import IntrinsicsOptions
+    from hmdo_geom.rig import load_rig
+
+    board = _board(args.board, args.session)
+    session, dets = _detect(args.session, board, args.workers)
+    if session.manifest is None:
+        raise ValueError(f"{args.session}: no manifest.json: an unsynchronised session gives intrinsics only "
+                         f"(use `hmdo calib intrinsics`)")
+    initial = load_rig(args.initial) if args.initial else None
+    if args.fix_intrinsics and initial is None:
+        raise ValueError("--fix-intrinsics: needs --initial rig.json")
+    cal = calibrate_rig(dets, board, intrinsics_options=IntrinsicsOptions(fix_k3=args.fix_k3),
+                        bundle_options=BundleOptions(refine_intrinsics=not args.fix_intrinsics, fix_k3=args.fix_k3),
+                        initial=initial, rig_name=session.manifest.rig_name)
+    if not cal.ok:
+        raise ValueError(cal.reason)
+    names = dets.cameras
+    report = {**reprojection_report(cal.bundle, names),
+              "covisibility": covisibility_report(cal.extrinsics.covisibility, names),
+              "metric_check": metric_check(cal.bundle, board),
+              "intrinsics_only_rms_px": {n: r.rms_px for n, r in cal.intrinsics.items()},
+              "bundle": {"message": cal.bundle.message, **cal.bundle.metadata}}
+    if args.repeatability:
+        from calibration.diagnostics import repeatability
+
+        report["repeatability"] = repeatability(dets, board, n_resamples=args.repeatability, initial=initial,
+                                                bundle_options=BundleOptions(refine_intrinsics=not args.fix_intrinsics))
+    _write_outputs(args.out, cal.rig, report, dets, board, args, args.session)
+    if args.easymocap:
+        write_easymocap(args.easymocap, cal.rig)
+    if args.colmap:
+        write_colmap_text(args.colmap, cal.rig)
+    worst = max(report["per_camera"].items(), key=lambda kv: kv[1]["rms_px"] or 0)
+    log.info("wrote %s: %d cameras, RMS %.3f px (worst %s %.3f px), metric check %s", args.out, len(cal.rig),
+             cal.bundle.rms_px, worst[0], worst[1]["rms_px"] or float("nan"),
+             f"{report['metric_check'].get('rms_error_mm', float('nan')):.3f} mm RMS")
+    return 0
+
+
+def cmd_intrinsics(args: argparse.Namespace) -> int:
+    from calibration.intrinsics import IntrinsicsOptions, calibrate_intrinsics
+    from hmdo_geom.rig import Rig
+
+    board = _board(args.board, args.session)
+    _, dets = _detect(args.session, board, args.workers)
+    results = {n: calibrate_intrinsics(dets.usable(n), board, dets.size_wh[n], name=n,
+                                       options=IntrinsicsOptions(fix_k3=args.fix_k3)) for n in dets.cameras}
+    bad = [r.reason for r in results.values() if not r.ok]
+    if bad:
+        raise ValueError("; ".join(bad))
+    rig = Rig(cameras=tuple(r.camera for r in results.values()), name=args.session.name,
+              metadata={"extrinsics": "unknown"})
+    report = {"rms_px": float(np.sqrt(np.mean([r.rms_px ** 2 for r in results.values()]))),
+              "per_camera": {n: {"rms_px": r.rms_px, "n_views": len(r.frames), "per_view_rms_px": r.per_view_rms_px}
+                             for n, r in results.items()}, "extrinsics": "unknown"}
+    _write_outputs(args.out, rig, report, dets, board, args, args.session)
+    log.info("wrote %s: intrinsics of %d cameras (extrinsics unknown), RMS %s", args.out, len(rig),
+             ", ".join(f"{n} {r.rms_px:.3f} px" for n, r in results.items()))
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from calibration.diagnostics import check_rig, metric_check, reprojection_report
+    from hmdo_geom.fileio import write_json
+    from hmdo_geom.rig import load_rig
+
+    rig = load_rig(args.rig)
+    board = _board(args.board, args.session)
+    _, dets = _detect(args.session, board, args.workers)
+    res = check_rig(rig, dets, board)
+    if res is None:
+        raise ValueError(f"{args.session}: no board view usable for checking {args.rig}")
+    report = {**reprojection_report(res, [n for n in dets.cameras if n in rig.names]),
+              "metric_check": metric_check(res, board)}
+    status = 0
+    if args.truth:
+        from calibration.diagnostics import compare_rigs
+
+        s = compare_rigs(rig, load_rig(args.truth)).summary()
+        report["against_truth"] = s
+        over = [f"{k} {v:.4g} > {lim:g}" for k, v, lim in (
+            ("rotation_deg", s["max_rotation_deg"], args.max_rotation_deg),
+            ("center_mm", s["max_center_mm"], args.max_center_mm),
+            ("focal_pct", s["max_abs_focal_pct"], args.max_focal_pct), ("rms_px", res.rms_px, args.max_rms_px))
+            if v > lim]
+        log.info("against %s: max rotation %.4f°, centre %.3f mm, focal %.4f %%, principal point %.2f px", args.truth,
+                 s["max_rotation_deg"], s["max_center_mm"], s["max_abs_focal_pct"], s["max_principal_px"])
+        if over:
+            log.warning("out of tolerance: %s", "; ".join(over))
+            status = 1
+    if args.out:
+        write_json(args.out, report)
+    for n, d in report["per_camera"].items():
+        log.info("%s: RMS %s px over %d corners in %d frames", n,
+                 "n/a" if d["rms_px"] is None else f"{d['rms_px']:.3f}", d["n_observations"], d["n_frames"])
+    log.info("check: RMS %.3f px; board lengths %s", res.rms_px, report["metric_check"])
+    return status
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    from calibration.convert import read_colmap_text, read_easymocap, write_colmap_text, write_easymocap
+    from hmdo_geom.rig import load_rig, save_rig
+
+    src = args.source
+    if src.is_file() and src.suffix == ".json":
+        rig = load_rig(src)
+    elif (src / "intri.yml").is_file():
+        rig = read_easymocap(src / "intri.yml", src / "extri.yml")
+    elif (src / "cameras.txt").is_file():
+        rig = read_colmap_text(src)
+    else:
+        raise FileNotFoundError(f"{src}: expected rig.json, a folder with intri.yml + extri.yml, or a COLMAP text "
+                                f"model (cameras.txt, images.txt)")
+    if args.to == "rig":
+        save_rig(args.out, rig)
+    elif args.to == "easymocap":
+        write_easymocap(args.out, rig)
+    else:
+        write_colmap_text(args.out, rig)
+    log.info("wrote %s (%s): %d cameras", args.out, args.to, len(rig))
+    return 0

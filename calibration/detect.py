@@ -1,0 +1,189 @@
+"""Board detection in images and over a whole capture session (all cameras × frames, in a thread pool).
+
+Every image gets a :class:`ImageDetection` record — found corners with sub-pixel positions (OpenCV
+pixel origin: (0, 0) is the centre of the top-left pixel), or the reason nothing usable was found.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from calibration.boards import Board, BoardType
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class DetectOptions:
+    """Attributes
+    ----------
+    min_corners : int, fewest corners for a usable view (ChArUco; a chessboard needs all)
+    subpix_window : int, half-size of cv2.cornerSubPix's search window, pixels
+    workers : int, threads (OpenCV releases the GIL while detecting)
+    """
+
+    min_corners: int = 6
+    subpix_window: int = 5
+    workers: int = 2
+
+
+@dataclass(frozen=True, kw_only=True)
+class ImageDetection:
+    """What was found in one image.
+
+    Attributes
+    ----------
+    camera : str
+    frame : int
+    ids : (N,) int64 corner ids (:meth:`Board.corner_points` rows)
+    corners : (N, 2) float64 pixels, OpenCV origin
+    image_size_wh : (width, height)
+    reason : str, empty when usable, else why the view is not used
+    path : str, the image file (or "")
+    """
+
+    camera: str
+    frame: int
+    ids: np.ndarray
+    corners: np.ndarray
+    image_size_wh: tuple[int, int]
+    reason: str = ""
+    path: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return not self.reason
+
+    def record(self) -> dict:
+        return {"camera": self.camera, "frame": self.frame, "path": self.path, "n_corners": int(len(self.ids)),
+                "ok": self.ok, "reason": self.reason}
+
+
+def _gray(image: np.ndarray, board: Board) -> np.ndarray:
+    import cv2
+
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    if img.dtype != np.uint8:
+        raise ValueError(f"image: expected uint8, got {img.dtype}")
+    return 255 - img if board.inverted else img
+
+
+def detect_board(image: np.ndarray, board: Board, *, options: DetectOptions | None = None, camera: str = "",
+                 frame: int = 0, path: str = "") -> ImageDetection:
+    """Find the board's corners in one RGB or grey uint8 image.
+
+    Returns
+    -------
+    ImageDetection; ``reason`` says why nothing usable was found (never raises for a missed board).
+    """
+    import cv2
+
+    o = options or DetectOptions()
+    gray = _gray(image, board)
+    size = (gray.shape[1], gray.shape[0])
+    empty = dict(camera=camera, frame=frame, ids=np.zeros(0, np.int64), corners=np.zeros((0, 2)),
+                 image_size_wh=size, path=path)
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+    if board.type is BoardType.CHESSBOARD:
+        flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        found, pts = cv2.findChessboardCorners(gray, board.inner_xy, flags=flags)
+        if not found:
+            return ImageDetection(**empty, reason="chessboard not found")
+        pts = cv2.cornerSubPix(gray, pts, (o.subpix_window, o.subpix_window), (-1, -1), crit)
+        return ImageDetection(**{**empty, "ids": np.arange(board.n_corners), "corners": pts.reshape(-1, 2)
+                                 .astype(np.float64)})
+    det = cv2.aruco.CharucoDetector(board.cv_board())
+    ch_corners, ch_ids, marker_corners, _ = det.detectBoard(gray)
+    if ch_ids is None or len(ch_ids) < o.min_corners:
+        n_m = 0 if marker_corners is None else len(marker_corners)
+        n_c = 0 if ch_ids is None else len(ch_ids)
+        return ImageDetection(**empty, reason=f"{n_c} ChArUco corners from {n_m} markers (need {o.min_corners})")
+    pts = ch_corners  # CharucoDetector refines each corner with a window fitted to its marker gaps
+    ids = ch_ids.reshape(-1).astype(np.int64)
+    order = np.argsort(ids)
+    return ImageDetection(**{**empty, "ids": ids[order], "corners": pts.reshape(-1, 2).astype(np.float64)[order]})
+
+
+@dataclass(kw_only=True)
+class SessionDetections:
+    """Detections of a session: ``views[camera][frame]`` and the image sizes per camera.
+
+    Attributes
+    ----------
+    cameras : list of str, session order
+    views : dict camera -> dict frame -> ImageDetection (every image tried, usable or not)
+    size_wh : dict camera -> (width, height)
+    """
+
+    cameras: list[str]
+    views: dict[str, dict[int, ImageDetection]] = field(default_factory=dict)
+    size_wh: dict[str, tuple[int, int]] = field(default_factory=dict)
+
+    def usable(self, camera: str) -> list[ImageDetection]:
+        return [d for _, d in sorted(self.views.get(camera, {}).items()) if d.ok]
+
+    def records(self) -> list[dict]:
+        return [d.record() for c in self.cameras for _, d in sorted(self.views.get(c, {}).items())]
+
+    def to_npz_dict(self) -> dict:
+        """Flat arrays for ``np.savez``: cam index, frame, corner id, u, v per observation."""
+        rows = [(ci, d.frame, i, u, v) for ci, c in enumerate(self.cameras) for d in self.usable(c)
+                for i, (u, v) in zip(d.ids, d.corners, strict=True)]
+        a = np.array(rows, dtype=np.float64).reshape(-1, 5)
+        return {"camera": a[:, 0].astype(np.int64), "frame": a[:, 1].astype(np.int64),
+                "corner_id": a[:, 2].astype(np.int64), "uv": a[:, 3:5], "camera_names": np.array(self.cameras)}
+
+
+def detect_session(session, board: Board, *, options: DetectOptions | None = None,
+                   frames: list[int] | None = None, cameras: list[str] | None = None,
+                   progress: Callable[[int, int], None] | None = None) -> SessionDetections:
+    """Detect the board in every (camera, frame) image of a session, in ``options.workers`` threads.
+
+    Parameters
+    ----------
+    session : hmdo_geom.dataset.Session
+    frames : frame indices to use (default all); for an unsynchronised session each camera's own images
+    progress : callable(done, total), optional
+
+    Raises
+    ------
+    ValueError : an image cannot be read (naming the file), or the session holds no images
+    """
+    o = options or DetectOptions()
+    cams = list(cameras or session.camera_names)
+    jobs = []
+    for cam in cams:
+        n = len(session.frames.get(cam, [])) if session.manifest is None else session.n_frames
+        for k in (frames if frames is not None else range(n)):
+            if k < n:
+                jobs.append((cam, k))
+    if not jobs:
+        raise ValueError(f"{session.root}: empty session: no images to detect a board in")
+
+    def run(job: tuple[str, int]) -> ImageDetection:
+        cam, k = job
+        path = session.frames[cam][k] if session.frames.get(cam) else Path(str(session.videos.get(cam, "")))
+        img = session.image(cam, k)
+        return detect_board(img, board, options=o, camera=cam, frame=k, path=str(path))
+
+    out = SessionDetections(cameras=cams)
+    with ThreadPoolExecutor(max_workers=max(1, o.workers)) as pool:
+        for i, det in enumerate(pool.map(run, jobs)):
+            out.views.setdefault(det.camera, {})[det.frame] = det
+            out.size_wh.setdefault(det.camera, det.image_size_wh)
+            if det.image_size_wh != out.size_wh[det.camera]:
+                raise ValueError(f"{det.path}: image size {det.image_size_wh} differs from camera {det.camera!r}'s "
+                                 f"other images {out.size_wh[det.camera]}")
+            if progress is not None:
+                progress(i + 1, len(jobs))
+    n_ok = sum(len(out.usable(c)) for c in cams)
+    log.info("board found in %d of %d images", n_ok, len(jobs))
+    return out

@@ -1,0 +1,64 @@
+"""``hmdo synth board``: a ChArUco board moved through the rig's volume, rendered into every camera."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+log = logging.getLogger("hmdo.synth")
+
+
+def register_synth(sub: argparse._SubParsersAction) -> None:
+    from hmdo_geom.cli import add_command
+
+    p = add_command(sub, "board", cmd_board,
+                    help="render a synthetic calibration session: a ChArUco board moving through the rig's volume "
+                         "(true board poses and rig in truth/)",
+                    example="hmdo synth board --rig rig.json --out board_session --frames 40 --scale 0.25")
+    p.add_argument("--rig", required=True, type=Path, help="rig.json (full resolution)")
+    p.add_argument("--out", required=True, type=Path, help="session folder (existing images are kept: resume)")
+    p.add_argument("--board", type=Path, help="board.json (default: ChArUco 7×5 squares of 50 mm, 35 mm markers)")
+    p.add_argument("--frames", type=int, default=40)
+    p.add_argument("--scale", type=float, default=0.25, help="image scale (0.25: 2048×1536 → 512×384)")
+    p.add_argument("--supersample", type=int, default=2, help="rays per pixel along each axis")
+    p.add_argument("--noise", type=float, default=2.0, help="sensor noise, 8-bit DN")
+    p.add_argument("--max-tilt", type=float, default=50.0, help="board normal within this angle of +z (or of the "
+                                                               "direction to a random camera, --face-cameras), degrees")
+    p.add_argument("--face-cameras", action="store_true", help="each frame the board faces a random camera")
+    p.add_argument("--spread", type=float, default=0.20, help="board centres within this radius, metres")
+    p.add_argument("--blind", action="append", default=[], metavar="CAMERA",
+                   help="a camera that never sees the board (repeatable; exercises a cut-off rig)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def default_board():
+    from calibration.boards import Board
+
+    return Board(squares_xy=(7, 5), square_size=0.05, marker_size=0.035, dictionary="DICT_4X4_50")
+
+
+def cmd_board(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from calibration.boards import load_board
+    from hmdo_geom.rig import load_rig
+    from hmdo_geom.synth.board import BoardSessionOptions, write_board_session
+
+    rig = load_rig(args.rig)
+    board = load_board(args.board) if args.board else default_board()
+    unknown = sorted(set(args.blind) - set(rig.names))
+    if unknown:
+        raise ValueError(f"--blind: no camera {unknown} in {args.rig}; cameras are {rig.names}")
+    center = rig.metadata.get("options", {}).get("workspace_center", (0.0, 0.0, 0.15))
+    opts = BoardSessionOptions(n_frames=args.frames, scale=args.scale, supersample=args.supersample,
+                               noise_dn=args.noise, max_tilt_deg=args.max_tilt, center_spread=args.spread,
+                               blind_cameras=tuple(args.blind), face_cameras=args.face_cameras)
+    with tqdm(total=len(rig) * args.frames, desc="render board", unit="image", disable=None) as bar:
+        res = write_board_session(args.out, rig, board, options=opts, seed=args.seed, center=tuple(center),
+                                  progress=lambda done, total: bar.update(done - bar.n))
+    vis = res["visible"]
+    log.info("wrote %s: %d frames × %d cameras (%d rendered, %d kept); whole board inside the image per camera: %s",
+             args.out, res["n_frames"], len(rig), res["n_rendered"], res["n_skipped"],
+             ", ".join(f"{c.name} {len(vis.get(c.name, []))}" for c in rig))
+    return 0
