@@ -1,7 +1,7 @@
 """The twelve zodiac plush dolls of HMDO (paper §3.2, §5.1) as procedural, textured templates.
 
 Each doll is a signed distance field: ellipsoids, capsules and tapered capsules joined by polynomial
-smooth unions (:mod:`hmdo_geom.synth.sdf`) in a chibi sitting pose (big head, stubby limbs, flat
+smooth unions (:mod:`hmdo_geom.mesh.sdf`) in a chibi sitting pose (big head, stubby limbs, flat
 base). The field is sampled on a narrow-band grid, extracted with marching cubes (libigl) and
 isotropically remeshed (pymeshlab) to the paper's template budget: 6,000–13,000 vertices and
 12,000–25,000 faces, one watertight, 2-manifold, genus-0, outward-oriented component.
@@ -20,12 +20,16 @@ from dataclasses import dataclass
 
 import igl
 import numpy as np
-import pymeshlab
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
+from hmdo_geom.mesh.remesh import (
+    RemeshOptions,
+    closed_genus0_problem,
+    min_angle_deg,
+    remesh_to_vertex_count,
+    signed_volume,
+)
+from hmdo_geom.mesh.sdf import Chain, Ellipsoid, RoundCone, Shape, rotation, sample_narrow_band, smooth_max, smooth_min
 from hmdo_geom.mesh.trimesh import TriMesh
-from hmdo_geom.synth.sdf import Chain, Ellipsoid, RoundCone, Shape, rotation, sample_narrow_band, smooth_max, smooth_min
 
 logger = logging.getLogger(__name__)
 
@@ -71,6 +75,10 @@ class DollOptions:
     vertex_tolerance: float = 0.08
     polish_below_deg: float = 15.0
     color_noise: float = 0.07
+
+    def remesh_options(self) -> RemeshOptions:
+        return RemeshOptions(iterations=self.remesh_iterations, vertex_tolerance=self.vertex_tolerance,
+                             polish_below_deg=self.polish_below_deg)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -518,105 +526,6 @@ def _field(spec: _Spec, p: np.ndarray, blend_scale: float, band: float) -> np.nd
 # --------------------------------------------------------------------------- remeshing and checks
 
 
-def _remesh(V: np.ndarray, F: np.ndarray, target: int, opts: DollOptions) -> tuple[np.ndarray, np.ndarray,
-                                                                                  float]:
-    """Isotropic remeshing of the marching-cubes mesh to about ``target`` vertices; edge length (m) too."""
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32)))
-    ms.meshing_remove_duplicate_vertices()
-    ms.meshing_remove_null_faces()
-    ms.meshing_remove_unreferenced_vertices()
-    area = float(ms.get_geometric_measures()["surface_area"])
-    # a closed mesh of equilateral triangles of edge L has F = 2V and area F * sqrt(3)/4 * L^2; the
-    # remesher's edges come out a little longer on average, hence the 0.97
-    aim = min(max(target, 6300), 12200)  # keep clear of the budget's ends (polishing moves V a little)
-    edge = 0.97 * float(np.sqrt(2.0 * area / (np.sqrt(3.0) * aim)))
-    cur = ms.current_mesh()
-    V0, F0 = np.array(cur.vertex_matrix()), np.array(cur.face_matrix())
-    for attempt in range(3):
-        ms = pymeshlab.MeshSet()
-        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V0, face_matrix=F0))
-        ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PureValue(edge),
-                                                iterations=opts.remesh_iterations, featuredeg=180.0,
-                                                checksurfdist=False)
-        nv = ms.current_mesh().vertex_number()
-        if (abs(nv / aim - 1.0) <= opts.vertex_tolerance and 6150 <= nv <= 12350) or attempt == 2:
-            break
-        logger.debug("remesh attempt %d: %d vertices for %d wanted", attempt, nv, aim)
-        edge *= float(np.sqrt(nv / aim))
-    for _ in range(2):  # an occasional sliver (thin curved parts) goes away with a couple more iterations
-        cur = ms.current_mesh()
-        if _min_angle_deg(cur.vertex_matrix(), cur.face_matrix()).min() >= opts.polish_below_deg:
-            break
-        ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PureValue(edge), iterations=2,
-                                                featuredeg=180.0, checksurfdist=False)
-    ms.meshing_remove_unreferenced_vertices()
-    out = ms.current_mesh()
-    return (np.asarray(out.vertex_matrix(), dtype=np.float64), np.asarray(out.face_matrix(), dtype=np.int64),
-            edge)
-
-
-def _signed_volume(V: np.ndarray, F: np.ndarray) -> float:
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
-
-
-def _topology_problem(V: np.ndarray, F: np.ndarray) -> str | None:
-    """Why ``(V, F)`` is not a closed, oriented, 2-manifold genus-0 single component (None if it is)."""
-    nv, nf = len(V), len(F)
-    if nf == 0:
-        return "no faces"
-    if np.any((F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])):
-        return "faces with repeated vertices"
-    if len(np.unique(F)) != nv:
-        return f"{nv - len(np.unique(F))} unreferenced vertices"
-    he = F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)  # half-edge h belongs to face h // 3
-    key = he[:, 0] * nv + he[:, 1]
-    order = np.argsort(key)
-    if np.any(np.diff(key[order]) == 0):
-        return "a directed edge used twice (inconsistent orientation or non-manifold edge)"
-    twin_key = he[:, 1] * nv + he[:, 0]
-    pos = np.searchsorted(key[order], twin_key)
-    pos = np.minimum(pos, len(key) - 1)
-    has_twin = key[order][pos] == twin_key
-    if not np.all(has_twin):
-        return f"{int((~has_twin).sum())} boundary half-edges (not watertight)"
-    twin = order[pos]
-    n_edges = len(he) // 2
-    # fans: corner (face, vertex) graph; corners around a vertex joined across shared edges
-    corner_from = np.arange(3 * nf)
-    corner_at_twin_end = 3 * (twin // 3) + (twin % 3 + 1) % 3
-    g = coo_matrix((np.ones(3 * nf), (corner_from, corner_at_twin_end)), shape=(3 * nf, 3 * nf))
-    n_fans, _ = connected_components(g, directed=False)
-    if n_fans != nv:
-        return f"{n_fans - nv} non-manifold vertices"
-    adj = coo_matrix((np.ones(len(he)), (he[:, 0], he[:, 1])), shape=(nv, nv))
-    n_comp, _ = connected_components(adj, directed=False)
-    if n_comp != 1:
-        return f"{n_comp} connected components"
-    chi = nv - n_edges + nf
-    if chi != 2:
-        return f"Euler characteristic {chi} (genus {(2 - chi) / 2:g}), expected 2 (genus 0)"
-    if _signed_volume(V, F) <= 0:
-        return "non-positive volume (inward orientation)"
-    tri = V[F]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    if area.min() <= 1e-4 * area.mean():
-        return f"degenerate face (area {area.min():.3g} m^2 vs mean {area.mean():.3g} m^2)"
-    return None
-
-
-def _min_angle_deg(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    tri = V[F]
-    ang = []
-    for i in range(3):
-        u = tri[:, (i + 1) % 3] - tri[:, i]
-        w = tri[:, (i + 2) % 3] - tri[:, i]
-        cos = np.einsum("ij,ij->i", u, w) / (np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1))
-        ang.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
-    return np.min(ang, axis=0)
-
-
 # --------------------------------------------------------------------------- the generator
 
 
@@ -676,14 +585,14 @@ def make_doll(kind: str, *, seed: int = 0, target_vertices: int = 8000,
 
     S, GV, (nx, ny, nz) = sample_narrow_band(field, lo, hi, opts.grid_step, opts.coarse_factor)
     V, F, _ = igl.marching_cubes(S, GV, nx, ny, nz, 0.0)
-    if _signed_volume(V, F) < 0:
+    if signed_volume(V, F) < 0:
         F = F[:, ::-1]
     t1 = time.perf_counter()
-    V, F, edge = _remesh(V, F, int(target_vertices), opts)
-    if _signed_volume(V, F) < 0:
+    V, F, edge = remesh_to_vertex_count(V, F, int(target_vertices), opts.remesh_options())
+    if signed_volume(V, F) < 0:
         F = np.ascontiguousarray(F[:, ::-1])
     t2 = time.perf_counter()
-    problem = _topology_problem(V, F)
+    problem = closed_genus0_problem(V, F)
     if problem is None and not VERTEX_RANGE[0] <= len(V) <= VERTEX_RANGE[1]:
         problem = f"{len(V)} vertices, outside {VERTEX_RANGE}"
     if problem is None and not FACE_RANGE[0] <= len(F) <= FACE_RANGE[1]:
@@ -698,7 +607,7 @@ def make_doll(kind: str, *, seed: int = 0, target_vertices: int = 8000,
     lo_v, hi_v = V.min(axis=0), V.max(axis=0)
     V = V - np.array([(lo_v[0] + hi_v[0]) / 2, (lo_v[1] + hi_v[1]) / 2, lo_v[2]])
     mesh = TriMesh(vertices=V, faces=F, vertex_colors=colors)
-    min_angle = float(_min_angle_deg(V, F).min())
+    min_angle = float(min_angle_deg(V, F).min())
     mesh = mesh.copy_with(vertex_normals=mesh.compute_vertex_normals(), metadata={
         "generator": GENERATOR, "generator_version": GENERATOR_VERSION, "kind": kind, "seed": int(seed),
         "target_vertices": int(target_vertices), "edge_length": edge * scale, "min_angle_deg": min_angle,

@@ -1,0 +1,103 @@
+"""``hmdo synth hand`` and ``hmdo synth sequence``: the open hand model and interaction sequences."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("hmdo.synth")
+
+
+def register_synth(sub: argparse._SubParsersAction) -> None:
+    from hmdo_geom.cli import add_command
+
+    p = add_command(sub, "hand", cmd_hand, help="write the open hand model's rest surface (watertight, genus 0)",
+                    example="hmdo synth hand --out hand.ply --side right --model hand_model.npz")
+    p.add_argument("--out", required=True, type=Path, help="mesh file to write (.ply, .obj or .off)")
+    p.add_argument("--side", choices=("right", "left"), default="right")
+    p.add_argument("--model", type=Path, help="also write the whole model (mesh, weights, skeleton) as .npz")
+
+    p = add_command(sub, "sequence", cmd_sequence,
+                    help="render a synthetic hand–doll interaction session with ground truth (110 fps)",
+                    example="hmdo synth sequence --doll tiger --form squeeze --frames 60 --out seq/")
+    p.add_argument("--doll", required=True, help="a doll kind (tiger, rabbit, …) or a mesh file in the doll frame")
+    p.add_argument("--form", choices=("poke", "pinch", "squeeze", "rotate"), default="squeeze")
+    p.add_argument("--frames", type=int, default=60)
+    p.add_argument("--fps", type=float, default=110.0)
+    p.add_argument("--out", required=True, type=Path, help="session folder (complete frames are kept: resume)")
+    p.add_argument("--rig", type=Path, help="rig.json (default: the synthetic 10-camera rig, seed 0)")
+    p.add_argument("--scale", type=float, default=0.25, help="image scale (0.25: 2048×1536 → 512×384)")
+    p.add_argument("--noise-px", type=float, default=2.0, help="simulated detector noise, pixels")
+    p.add_argument("--outlier-rate", type=float, default=0.02, help="simulated detector outlier fraction")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def cmd_hand(args: argparse.Namespace) -> int:
+    from hmdo_geom.hand.model import HandModel
+    from hmdo_geom.mesh.io import save_mesh
+    from hmdo_geom.mesh.topology import topology_report
+
+    t0 = time.perf_counter()
+    if args.model is not None:
+        model = HandModel.build(args.side)
+        mesh = model.posed_mesh(model.zero_pose())
+        model.save(args.model)
+    else:
+        from hmdo_geom.hand.surface import make_hand_surface
+
+        mesh = make_hand_surface(args.side)
+    rep = topology_report(mesh)
+    save_mesh(args.out, mesh)
+    ext = 100 * np.subtract(rep.bbox_max, rep.bbox_min)
+    log.info("wrote %s: %s hand, %d vertices, %d faces, %.1f×%.1f×%.1f cm, watertight=%s genus=%s (%.1f s)",
+             args.out, args.side, rep.n_vertices, rep.n_faces, *ext, rep.is_watertight, rep.genus,
+             time.perf_counter() - t0)
+    return 0
+
+
+def cmd_sequence(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from hmdo_geom.hand.model import HandModel
+    from hmdo_geom.rig import load_rig
+    from hmdo_geom.synth.dolls import DOLL_KINDS, make_doll
+    from hmdo_geom.synth.keypoints import SimulatedDetectorOptions
+    from hmdo_geom.synth.render import RenderOptions
+    from hmdo_geom.synth.rig import make_rig
+    from hmdo_geom.synth.sequence import SequenceOptions, write_interaction_sequence
+
+    if args.frames < 1:
+        raise ValueError(f"--frames: expected at least 1, got {args.frames}")
+    if args.doll in DOLL_KINDS:
+        doll, name = make_doll(args.doll, seed=args.seed, target_vertices=7000), args.doll
+    else:
+        from hmdo_geom.mesh.io import load_mesh
+
+        path = Path(args.doll)
+        if not path.is_file():
+            raise FileNotFoundError(f"--doll: {args.doll!r} is neither a doll kind ({', '.join(DOLL_KINDS)}) "
+                                    "nor a mesh file")
+        doll, name = load_mesh(path), path.stem
+    rig = load_rig(args.rig) if args.rig is not None else make_rig(seed=0)
+    t0 = time.perf_counter()
+    model = HandModel.build("right")
+    opts = SequenceOptions(form=args.form, n_frames=args.frames, fps=args.fps,
+                           render=RenderOptions(scale=args.scale, seed=args.seed),
+                           detector=SimulatedDetectorOptions(noise_px=args.noise_px, outlier_rate=args.outlier_rate))
+    with tqdm(total=args.frames, desc="sequence", unit="frame", disable=args.frames < 2) as bar:
+        rep = write_interaction_sequence(args.out, rig, doll, options=opts, hand=model, seed=args.seed,
+                                         doll_name=name, progress=lambda d, n: bar.update(d - bar.n))
+    pen = [max(f.get("max_penetration_mm", 0.0), f.get("max_hand_penetration_mm", 0.0)) for f in rep["frames"]]
+    bad = [f["frame"] for f in rep["frames"] if not f.get("converged", True)]
+    if bad:
+        log.warning("contact solve stopped above its %.1f mm tolerance in frames %s (see truth/contact.json)",
+                    0.1, bad)
+    disp = [f.get("max_displacement_mm", 0.0) for f in rep["frames"]]
+    log.info("wrote %s: %s %s, %d frames at %.0f fps; max interpenetration %.3f mm, max contact displacement "
+             "%.1f mm (%.1f s)", args.out, args.form, name, args.frames, args.fps, max(pen), max(disp),
+             time.perf_counter() - t0)
+    return 0

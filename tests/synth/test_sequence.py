@@ -1,0 +1,146 @@
+"""Synthetic hand–doll sequences: session layout, ground truth, contact solve, determinism, simulated detector."""
+
+import json
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from hmdo_geom.dataset import read_session
+from hmdo_geom.hand.model import HandModel
+from hmdo_geom.mesh.io import load_mesh
+from hmdo_geom.mesh.trimesh import TriMesh
+from hmdo_geom.synth.dolls import make_doll
+from hmdo_geom.synth.keypoints import SimulatedDetectorOptions, detect
+from hmdo_geom.synth.render import RenderOptions
+from hmdo_geom.synth.rig import make_rig
+from hmdo_geom.synth.sequence import (
+    ContactOptions,
+    InteractionForm,
+    SequenceOptions,
+    plan_motion,
+    solve_contact_deformation,
+    write_interaction_sequence,
+)
+
+
+@pytest.fixture(scope="module")
+def hand() -> HandModel:
+    return HandModel.build("right")
+
+
+@pytest.fixture(scope="module")
+def tiger() -> TriMesh:
+    return make_doll("tiger", seed=0, target_vertices=6300)
+
+
+def _sphere(radius: float, center, resolution: int = 30) -> TriMesh:
+    m = o3d.geometry.TriangleMesh.create_sphere(radius=radius, resolution=resolution)
+    return TriMesh(vertices=np.asarray(m.vertices) + np.asarray(center), faces=np.asarray(m.triangles))
+
+
+def _depth_inside(points: np.ndarray, mesh: TriMesh) -> float:
+    """Deepest point of ``points`` inside the closed ``mesh`` (metres, 0 if none), an independent check."""
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+                        o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    sd = scene.compute_signed_distance(o3d.core.Tensor(points.astype(np.float32)), nsamples=5).numpy()
+    return float(max(0.0, -sd.min()))
+
+
+def test_contact_solve_pushes_out_and_keeps_volume():
+    ball = _sphere(0.05, [0, 0, 0.05], 40)
+    finger = _sphere(0.01, [0.056, 0, 0.05], 20)  # 4 mm into the ball's side
+    res = solve_contact_deformation(ball, finger.vertices, finger.faces)
+    assert res.converged and res.n_constrained > 0
+    deformed = ball.copy_with(vertices=res.vertices)
+    assert _depth_inside(res.vertices, finger) <= 1e-3
+    assert _depth_inside(finger.vertices, deformed) <= 1e-3
+    assert res.volume_ratio == pytest.approx(1.0, abs=0.01)
+    moved = np.linalg.norm(res.vertices - ball.vertices, axis=1)
+    assert moved.max() > 3e-3  # the dent is there
+    base = ball.vertices[:, 2] < ContactOptions().base_height
+    np.testing.assert_allclose(res.vertices[base], ball.vertices[base], atol=1e-9)
+
+
+def test_rotate_motion_carries_hand_with_doll(hand, tiger):
+    n = 30
+    mo = plan_motion(hand, tiger, "rotate", n_frames=n, seed=2)
+    yaw = [np.arctan2(R[1, 0], R[0, 0]) for R in mo.object_R]
+    turn = np.rad2deg(np.angle(np.exp(1j * (yaw[-1] - yaw[0]))))
+    assert turn == pytest.approx(35.0, abs=0.5)
+    assert mo.object_t[-1, 2] == pytest.approx(0.03, abs=1e-6)
+    # during the hold the contact tips stay put in the doll frame while the doll turns
+    hold = [k for k in range(n) if mo.press[k] > 0.999]
+    assert len(hold) >= 2
+    tips = list(mo.contact_tips)
+    local = [(hand.keypoints(mo.theta[k])[tips] - mo.object_t[k]) @ mo.object_R[k] for k in hold]
+    assert np.abs(local[0] - local[-1]).max() < 1e-3
+    lo, hi = HandModel.limits()
+    assert np.all(mo.theta[:, 6:] >= lo[6:] - 1e-12) and np.all(mo.theta[:, 6:] <= hi[6:] + 1e-12)
+
+
+def _write(out, hand, tiger, seed=0):
+    opts = SequenceOptions(form=InteractionForm.POKE, n_frames=3, render=RenderOptions(scale=0.05, seed=seed))
+    return write_interaction_sequence(out, make_rig(seed=0), tiger, options=opts, hand=hand, seed=seed,
+                                      doll_name="tiger")
+
+
+def test_sequence_session_truth_and_determinism(hand, tiger, tmp_path):
+    rep = _write(tmp_path / "a", hand, tiger)
+    s = read_session(tmp_path / "a")
+    assert s.n_frames == 3 and len(s.camera_names) == 10 and s.has_truth
+    img = s.image(s.camera_names[0], 1)
+    assert img.shape[2] == 3 and img.dtype == np.uint8
+    truth = tmp_path / "a" / "truth"
+    poses = json.loads((truth / "hand_poses.json").read_text())["hands"][0]["frames"]
+    for f in poses:
+        np.testing.assert_allclose(f["keypoints"], hand.keypoints(np.array(f["theta"])), atol=1e-9)
+    # frame 1 is pressed: the doll is dented, nothing interpenetrates by more than 1 mm either way
+    assert rep["frames"][1]["max_displacement_mm"] > 2.0
+    obj = json.loads((truth / "object_poses.json").read_text())["frames"]
+    for k in range(3):
+        d = load_mesh(truth / "object" / f"{k:06d}.ply")
+        hm = load_mesh(truth / "hand" / f"{k:06d}.ply")
+        R, t = np.array(obj[k]["R"]), np.array(obj[k]["t"])
+        world = d.transformed(R, t)
+        assert _depth_inside(world.vertices, hm) <= 1e-3
+        assert _depth_inside(hm.vertices, world) <= 1e-3
+        np.testing.assert_array_equal(d.faces, tiger.faces)
+    masks = sorted((truth / "hand_masks").rglob("*.png"))
+    assert len(masks) == 30
+    kp2d = json.loads((tmp_path / "a" / "kp2d.json").read_text())
+    assert kp2d["backend"] == "simulated" and len(kp2d["frames"]) == 3
+    v = kp2d["frames"][1]["views"][s.camera_names[0]][0]
+    assert len(v["points"]) == 21 and len(v["confidence"]) == 21
+    # same seed, same everything
+    _write(tmp_path / "b", hand, tiger)
+    for rel in ("truth/hand_poses.json", "truth/contact.json", "kp2d.json", "truth/object/000001.ply",
+                f"cams/{s.camera_names[3]}/000001.png"):
+        assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
+
+
+def test_simulated_detector_noise_matches_configuration(hand):
+    cam = make_rig(seed=0)[0]
+    kp = hand.rest_keypoints + np.array([0.0, 0.0, 0.15])
+    rng = np.random.default_rng(0)
+    opts = SimulatedDetectorOptions(noise_px=2.0, outlier_rate=0.0)
+    res = [detect(cam, kp, [], rng, opts) for _ in range(400)]
+    err = np.concatenate([r.points - r.true_points for r in res])
+    assert np.abs(err.mean(axis=0)).max() < 0.05
+    assert err.std(axis=0) == pytest.approx([2.0, 2.0], rel=0.03)
+    conf = np.concatenate([r.confidence for r in res])
+    assert conf.mean() == pytest.approx(0.9, abs=0.01)
+    # outliers at the configured rate (binomial, 4 sigma)
+    opts = SimulatedDetectorOptions(noise_px=2.0, outlier_rate=0.1)
+    out = np.concatenate([detect(cam, kp, [], rng, opts).outlier for _ in range(400)])
+    assert abs(out.mean() - 0.1) < 4 * np.sqrt(0.1 * 0.9 / out.size)
+    # an occluder between the camera and the hand: every keypoint hidden, confidence drops, more noise
+    mid = 0.5 * (cam.center + kp.mean(axis=0))
+    wall = _sphere(0.08, mid)
+    opts = SimulatedDetectorOptions(noise_px=2.0, occluded_noise_px=6.0, outlier_rate=0.0)
+    occ = [detect(cam, kp, [wall], rng, opts) for _ in range(200)]
+    assert all(r.occluded.all() for r in occ)
+    assert np.concatenate([r.confidence for r in occ]).mean() == pytest.approx(0.3, abs=0.02)
+    err = np.concatenate([r.points - r.true_points for r in occ])
+    assert err.std(axis=0) == pytest.approx([6.0, 6.0], rel=0.05)
