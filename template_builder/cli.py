@@ -1,0 +1,180 @@
+"""``hmdo template …``: fuse an RGB-D scan, repair a mesh into a template, build its graph, check it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("hmdo.template")
+
+
+def register(groups: argparse._SubParsersAction) -> None:
+    from hmdo_geom.cli import HelpFormatter, add_command
+
+    g = groups.add_parser("template", help="build a doll template: fuse, repair, graph, check",
+                          description="RGB-D scan → coarse mesh → watertight genus-0 template + deformation graph.",
+                          formatter_class=HelpFormatter,
+                          epilog="example:\n  hmdo synth scan --doll tiger --out scan\n"
+                                 "  hmdo template fuse --scan scan --out fused.ply\n"
+                                 "  hmdo template repair --mesh fused.ply --out template\n"
+                                 "  hmdo template check --template template")
+    sub = g.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = add_command(sub, "fuse", cmd_fuse, help="TSDF-fuse an RGB-D scan folder into a coarse coloured mesh",
+                    example="hmdo template fuse --scan scan --out fused.ply --voxel 0.003")
+    p.add_argument("--scan", required=True, type=Path, help="folder with color/, depth/ (+ intrinsics.json, poses)")
+    p.add_argument("--out", required=True, type=Path, help="mesh to write (.ply); a .json report is written beside")
+    p.add_argument("--estimate-poses", action="store_true", help="ignore given poses and estimate them")
+    p.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"),
+                   help="pinhole intrinsics when the folder has no intrinsics.json")
+    p.add_argument("--depth-scale", type=float, help="depth units per metre (default: intrinsics.json or 1000)")
+    p.add_argument("--voxel", type=float, default=0.003, help="TSDF voxel size, metres")
+    p.add_argument("--depth-max", type=float, default=1.5, help="ignore depths beyond, metres")
+    p.add_argument("--weight-threshold", type=float, default=2.0, help="minimum TSDF weight on the surface")
+    p.add_argument("--crop-min", type=float, nargs=3, metavar=("X", "Y", "Z"), help="crop box corner, world, m")
+    p.add_argument("--crop-max", type=float, nargs=3, metavar=("X", "Y", "Z"), help="crop box corner, world, m")
+    p.add_argument("--keep-table", action="store_true", help="do not remove the dominant plane")
+    p.add_argument("--keep-all", action="store_true", help="keep every piece (not only the largest)")
+
+    p = add_command(sub, "repair", cmd_repair,
+                    help="repair a mesh into a watertight genus-0 template (template.ply/json, graph.npz)",
+                    example="hmdo template repair --mesh fused.ply --out template --vertices 9000")
+    p.add_argument("--mesh", required=True, type=Path, help="input mesh (.ply, .obj, .off)")
+    p.add_argument("--out", required=True, type=Path, help="template folder to write")
+    p.add_argument("--vertices", type=int, default=9000, help="target vertex count (paper: 6,000–13,000)")
+    p.add_argument("--edge-length", type=float, help="target edge length, metres (overrides --vertices)")
+    p.add_argument("--no-remesh", action="store_true", help="keep the repaired connectivity")
+    p.add_argument("--volumetric", action="store_true", help="always run the volumetric genus-0 pass")
+    p.add_argument("--voxels", type=int, default=128, help="voxels along the longest side (volumetric pass)")
+    p.add_argument("--graph-nodes", type=int, default=300, help="deformation-graph nodes (0: no graph.npz)")
+    p.add_argument("--seed", type=int, default=0)
+
+    p = add_command(sub, "graph", cmd_graph, help="(re)build graph.npz for a template folder",
+                    example="hmdo template graph --template template --nodes 300")
+    p.add_argument("--template", required=True, type=Path, help="template folder (template.ply)")
+    p.add_argument("--nodes", type=int, default=300)
+    p.add_argument("--k", type=int, default=4, help="nodes per vertex")
+    p.add_argument("--seed", type=int, default=0)
+
+    p = add_command(sub, "check", cmd_check,
+                    help="print a template's validity report; exit 1 when it is not a valid template",
+                    example="hmdo template check --template template")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--template", type=Path, help="template folder (template.ply)")
+    src.add_argument("--mesh", type=Path, help="any mesh file")
+    p.add_argument("--max-faces", type=int, default=25000)
+
+
+def _load(path: Path):
+    from hmdo_geom.mesh.io import load_mesh
+
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such mesh file")
+    return load_mesh(path)
+
+
+def cmd_fuse(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from hmdo_geom.dataset import provenance
+    from hmdo_geom.fileio import write_json
+    from hmdo_geom.mesh.io import save_mesh
+    from template_builder.fuse import FuseOptions, fuse_rgbd, read_rgbd_folder
+
+    K = None
+    if args.intrinsics:
+        fx, fy, cx, cy = args.intrinsics
+        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+    seq = read_rgbd_folder(args.scan, K=K, depth_scale=args.depth_scale)
+    opts = FuseOptions(voxel_size=args.voxel, depth_max=args.depth_max, weight_threshold=args.weight_threshold,
+                       use_poses=not args.estimate_poses, crop_min=args.crop_min, crop_max=args.crop_max,
+                       remove_plane=not args.keep_table, keep_largest=not args.keep_all)
+    with tqdm(total=len(seq.color_paths), desc="fuse", unit="frame", disable=None) as bar:
+        res = fuse_rgbd(seq, opts, progress=lambda i, n: bar.update(1))
+    if res.reason:
+        raise ValueError(f"{args.scan}: fusion failed: {res.reason}")
+    save_mesh(args.out, res.mesh)
+    write_json(args.out.with_suffix(".json"), {
+        "pose_source": res.pose_source, "timings_s": res.timings_s, "n_vertices": len(res.mesh.vertices),
+        "n_faces": len(res.mesh.faces), "plane": None if res.plane is None else res.plane.tolist(),
+        "cam_from_world": [p.tolist() for p in res.cam_from_world],
+        "provenance": provenance("hmdo template fuse", config=vars_json(args))})
+    log.info("wrote %s: %d vertices (%s poses, %.3f s/frame)", args.out, len(res.mesh.vertices), res.pose_source,
+             res.timings_s["per_frame"])
+    return 0
+
+
+def vars_json(args: argparse.Namespace) -> dict:
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "func"}
+
+
+def cmd_repair(args: argparse.Namespace) -> int:
+    from hmdo_geom.dataset import provenance, write_template
+    from template_builder.graph import GraphOptions, build_deformation_graph
+    from template_builder.repair import RepairOptions, repair_mesh
+    from template_builder.report import build_report
+
+    mesh = _load(args.mesh)
+    opts = RepairOptions(target_vertices=args.vertices, target_edge_length=args.edge_length,
+                         remesh=not args.no_remesh, force_volumetric=args.volumetric,
+                         voxel_resolution=args.voxels)
+    t0 = time.perf_counter()
+    res = repair_mesh(mesh, opts)
+    t_rep = time.perf_counter() - t0
+    graph = None
+    t_graph = 0.0
+    if args.graph_nodes and res.valid:
+        t1 = time.perf_counter()
+        graph = build_deformation_graph(res.mesh, GraphOptions(n_nodes=args.graph_nodes, seed=args.seed)).to_npz_dict()
+        t_graph = time.perf_counter() - t1
+    report = build_report(input_mesh=mesh, output_mesh=res.mesh, input_report=res.input_report,
+                          check=res.check.to_dict(), steps=res.steps, volumetric=res.volumetric,
+                          timings={"repair": t_rep, "graph": t_graph})
+    write_template(args.out, res.mesh, report, graph=graph,
+                   prov=provenance("hmdo template repair", config=vars_json(args), seed=args.seed,
+                                   inputs=[args.mesh]))
+    h = report["hausdorff_to_input"]
+    log.info("wrote %s: valid=%s, %d vertices, Hausdorff mean %.3g m (%.3f%%), max %.3g m, %.1f s", args.out,
+             res.valid, len(res.mesh.vertices), h["mean"], h["mean_pct_diag"], h["max"], t_rep)
+    if not res.valid:
+        log.error("template not valid: %s", "; ".join(res.check.problems))
+        return 1
+    return 0
+
+
+def cmd_graph(args: argparse.Namespace) -> int:
+    from hmdo_geom.dataset import TemplateLayout
+    from hmdo_geom.fileio import atomic_path
+    from template_builder.graph import GraphOptions, build_deformation_graph
+
+    layout = TemplateLayout(args.template)
+    mesh = _load(layout.mesh)
+    g = build_deformation_graph(mesh, GraphOptions(n_nodes=args.nodes, k=args.k, seed=args.seed))
+    with atomic_path(layout.graph) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, **g.to_npz_dict())
+    log.info("wrote %s: %d nodes, %d edges", layout.graph, len(g.nodes), len(g.edges))
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from hmdo_geom.dataset import TemplateLayout
+    from template_builder.repair import check_template
+
+    path = TemplateLayout(args.template).mesh if args.template else args.mesh
+    chk = check_template(_load(path), max_faces=args.max_faces)
+    out = {"mesh": str(path), **chk.to_dict()}
+    if args.template and TemplateLayout(args.template).graph.is_file():
+        from template_builder.graph import DeformationGraph
+
+        g = DeformationGraph.from_npz(TemplateLayout(args.template).graph)
+        out["graph"] = {"nodes": len(g.nodes), "edges": len(g.edges), "k": g.k,
+                        "matches_mesh": int(len(g.vertex_nodes)) == chk.report.n_vertices}
+    sys.stdout.write(json.dumps(out, indent=2) + "\n")
+    return 0 if chk.valid else 1

@@ -1,0 +1,649 @@
+"""Repair a mesh into a valid template: one piece, watertight, 2-manifold, genus 0, outward, remeshed.
+
+Steps of :func:`repair_mesh` (each timed and logged in :attr:`RepairResult.steps`):
+
+1. *clean*: merge coincident vertices, drop duplicate, degenerate (zero-area) faces and unreferenced
+   vertices (pymeshlab);
+2. *largest piece*: keep the edge-connected component of largest area, repair non-manifold edges
+   (remove faces) and vertices (split), keep the largest piece again;
+3. *fill holes*: close every boundary loop (pymeshlab ``meshing_close_holes`` with no size limit,
+   first refusing self-intersecting fills, then allowing them);
+4. *genus 0*: when the surface still is not a closed genus-0 surface (handles, left-over holes,
+   non-manifold fills), a volumetric pass: generalised winding number on a voxel grid (libigl
+   ``fast_winding_number``), largest solid component with cavities filled, morphological closing of
+   increasing radius until the solid has no tunnel (Euler characteristic of the voxel complex),
+   pruning of the closing's fill-ins that are not needed to keep genus 0, marching cubes of the
+   solid's signed distance, then vertices away from the fill-ins projected back onto the input;
+5. *orient* faces coherently and outward (positive volume);
+6. *remesh* isotropically to a target vertex count or edge length (pymeshlab explicit remeshing),
+   re-checked; colours are carried over from the input by closest point;
+7. *check* (:func:`check_template`): one component, 2-manifold, no boundary, genus 0, outward, no
+   self-intersecting faces.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hmdo_geom.mesh.topology import TopologyReport, topology_report
+from hmdo_geom.mesh.trimesh import TriMesh
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(kw_only=True)
+class RepairOptions:
+    """Settings of :func:`repair_mesh`.
+
+    Attributes
+    ----------
+    target_vertices : int
+        Vertex count aimed at by isotropic remeshing (the paper's templates: 6,000–13,000).
+    target_edge_length : float or None, metres
+        Edge length for remeshing; overrides ``target_vertices`` when given.
+    remesh : bool
+        Remesh at all (False keeps the repaired connectivity).
+    remesh_iterations : int
+        Iterations of pymeshlab's isotropic explicit remeshing per pass.
+    max_faces : int
+        Upper bound on the output face count (the paper: 25,000).
+    voxel_resolution : int
+        Voxels along the longest bounding-box side in the volumetric pass.
+    max_closing_radius : int
+        Largest closing radius tried, voxels.
+    force_volumetric : bool
+        Run the volumetric pass even when hole filling already gave a genus-0 surface.
+    project_back : bool
+        In the volumetric pass, project vertices away from the fill-ins back onto the input surface.
+    """
+
+    target_vertices: int = 9000
+    target_edge_length: float | None = None
+    remesh: bool = True
+    remesh_iterations: int = 6
+    max_faces: int = 25000
+    voxel_resolution: int = 128
+    max_closing_radius: int = 24
+    force_volumetric: bool = False
+    project_back: bool = True
+
+    def __post_init__(self) -> None:
+        if self.target_vertices < 100:
+            raise ValueError(f"RepairOptions.target_vertices: got {self.target_vertices}, expected >= 100")
+        if self.target_edge_length is not None and not self.target_edge_length > 0:
+            raise ValueError(f"RepairOptions.target_edge_length: got {self.target_edge_length}, expected > 0")
+        if self.voxel_resolution < 16:
+            raise ValueError(f"RepairOptions.voxel_resolution: got {self.voxel_resolution}, expected >= 16")
+
+
+@dataclass(kw_only=True)
+class CheckResult:
+    """Validity of a template (see :func:`check_template`).
+
+    Attributes
+    ----------
+    report : TopologyReport
+    n_self_intersecting_faces : int
+    problems : list of str
+        Empty when the mesh is a valid template.
+    """
+
+    report: TopologyReport
+    n_self_intersecting_faces: int
+    problems: list[str]
+
+    @property
+    def valid(self) -> bool:
+        return not self.problems
+
+    def to_dict(self) -> dict:
+        return {"valid": self.valid, "problems": list(self.problems),
+                "n_self_intersecting_faces": self.n_self_intersecting_faces, **self.report.to_dict()}
+
+
+@dataclass(kw_only=True)
+class RepairResult:
+    """Outcome of :func:`repair_mesh`.
+
+    Attributes
+    ----------
+    mesh : TriMesh
+        The repaired (and remeshed) surface.
+    input_report, output_report : TopologyReport
+    check : CheckResult
+        Final validity check of ``mesh``.
+    steps : list of dict
+        ``{"step", "seconds", ...}`` per step, in order, with what each changed.
+    volumetric : dict or None
+        When the volumetric pass ran: voxel size (m), closing radius (voxels), voxels added, and how
+        far the surface moved there (``moved_mean``, ``moved_max``, metres, input → result).
+    """
+
+    mesh: TriMesh
+    input_report: TopologyReport
+    output_report: TopologyReport
+    check: CheckResult
+    steps: list[dict] = field(default_factory=list)
+    volumetric: dict | None = None
+
+    @property
+    def valid(self) -> bool:
+        return self.check.valid
+
+
+# -- pymeshlab bridge --------------------------------------------------------------------------------
+def _ml():
+    try:
+        import pymeshlab
+    except ImportError as exc:  # pragma: no cover - pymeshlab is a core dependency here
+        raise ImportError("template repair needs pymeshlab (pip install 'hmdo-geom[template]')") from exc
+    return pymeshlab
+
+
+def _to_ms(v: np.ndarray, f: np.ndarray):
+    ml = _ml()
+    ms = ml.MeshSet()
+    ms.add_mesh(ml.Mesh(vertex_matrix=np.ascontiguousarray(v, dtype=np.float64),
+                        face_matrix=np.ascontiguousarray(f, dtype=np.int32)))
+    return ms
+
+
+def _from_ms(ms) -> tuple[np.ndarray, np.ndarray]:
+    m = ms.current_mesh()
+    return np.asarray(m.vertex_matrix(), dtype=np.float64).copy(), np.asarray(m.face_matrix(), dtype=np.int64).copy()
+
+
+def _compact(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drop unreferenced vertices (renumbering faces)."""
+    used = np.zeros(len(v), dtype=bool)
+    used[f.reshape(-1)] = True
+    new = np.cumsum(used) - 1
+    return v[used], new[f].astype(np.int64)
+
+
+def _face_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    return 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+
+
+def _largest_face_mask(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(F,) bool: the faces of the edge-connected component of largest area."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if len(f) == 0:
+        return np.zeros(0, dtype=bool)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e.sort(axis=1)
+    fid = np.tile(np.arange(len(f)), 3)
+    key = e[:, 0] * np.int64(len(v)) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    same = ks[1:] == ks[:-1]
+    a, b = fid[order[:-1][same]], fid[order[1:][same]]
+    g = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(len(f), len(f)))
+    n, lab = connected_components(g, directed=False)
+    if n == 1:
+        return np.ones(len(f), dtype=bool)
+    area = np.bincount(lab, weights=_face_areas(v, f), minlength=n)
+    return lab == int(np.argmax(area))
+
+
+def _largest_piece(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Keep the edge-connected face component of largest area; returns (v, f, number of faces dropped)."""
+    keep = _largest_face_mask(v, f)
+    if keep.all():
+        return v, f, 0
+    v2, f2 = _compact(v, f[keep])
+    return v2, f2, int((~keep).sum())
+
+
+def _clean(v: np.ndarray, f: np.ndarray, diag: float) -> tuple[np.ndarray, np.ndarray]:
+    ml = _ml()
+    ms = _to_ms(v, f)
+    ms.meshing_remove_duplicate_vertices()
+    ms.meshing_merge_close_vertices(threshold=ml.PureValue(max(diag, 1e-12) * 1e-7))
+    ms.meshing_remove_duplicate_faces()
+    ms.meshing_remove_null_faces()
+    ms.meshing_remove_unreferenced_vertices()
+    return _from_ms(ms)
+
+
+def _fix_nonmanifold(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    ms = _to_ms(v, f)
+    for _ in range(3):
+        ms.meshing_repair_non_manifold_edges(method="Remove Faces")
+        ms.meshing_repair_non_manifold_vertices()
+        ms.meshing_remove_unreferenced_vertices()
+        t = ms.get_topological_measures()
+        if t.get("non_two_manifold_edges", 0) == 0 and t.get("non_two_manifold_vertices", 0) == 0:
+            break
+    return _from_ms(ms)
+
+
+def _close_holes(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    ml = _ml()
+    ms = _to_ms(v, f)
+    big = max(10 * len(f), 1000)
+    for allow_self_intersection in (False, True):
+        try:
+            ms.meshing_close_holes(maxholesize=big, selfintersection=not allow_self_intersection,
+                                   newfaceselected=False)
+        except ml.PyMeshLabException as exc:  # pragma: no cover - depends on the mesh
+            log.debug("close holes failed: %s", exc)
+        if ms.get_topological_measures().get("boundary_edges", 0) == 0:
+            break
+    return _from_ms(ms)
+
+
+def _orient_outward(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    ms = _to_ms(v, f)
+    try:
+        ms.meshing_re_orient_faces_coherently()
+    except _ml().PyMeshLabException:  # pragma: no cover - non-orientable input
+        return f
+    v2, f2 = _from_ms(ms)
+    if len(v2) != len(v):  # re-orientation must not touch vertices; keep the original if it did
+        return f
+    rep = topology_report(TriMesh(vertices=v, faces=f2))
+    return f2[:, ::-1].copy() if rep.volume < 0 else f2
+
+
+def count_self_intersections(mesh: TriMesh) -> int:
+    """Number of faces intersecting another face (pymeshlab's self-intersection selection)."""
+    if len(mesh.faces) == 0:
+        return 0
+    ms = _to_ms(mesh.vertices, mesh.faces)
+    ms.compute_selection_by_self_intersections_per_face()
+    return int(ms.current_mesh().selected_face_number())
+
+
+def check_template(mesh: TriMesh, *, max_faces: int | None = None) -> CheckResult:
+    """Check that ``mesh`` is a valid template.
+
+    Valid means: one component, 2-manifold (edges and vertices), no boundary, genus 0, consistently
+    oriented with positive volume (outward), no unreferenced vertex, duplicate or degenerate face,
+    no self-intersecting face, and (when ``max_faces`` is given) at most that many faces.
+    """
+    rep = topology_report(mesh)
+    problems = rep.problems()
+    n_si = count_self_intersections(mesh) if rep.n_faces else 0
+    if n_si:
+        problems.append(f"{n_si} self-intersecting faces (expected none)")
+    if max_faces is not None and rep.n_faces > max_faces:
+        problems.append(f"{rep.n_faces} faces (expected at most {max_faces})")
+    return CheckResult(report=rep, n_self_intersecting_faces=n_si, problems=problems)
+
+
+# -- volumetric genus-0 pass -------------------------------------------------------------------------
+def _euler_solid(s: np.ndarray) -> int:
+    """Euler characteristic of the union of closed unit cubes at the True voxels of ``s`` (padded)."""
+    p = np.pad(s, 1)
+    c = int(p.sum())
+    # faces normal to each axis: present where either neighbour along that axis is solid
+    fx = p[1:, :, :] | p[:-1, :, :]
+    fy = p[:, 1:, :] | p[:, :-1, :]
+    fz = p[:, :, 1:] | p[:, :, :-1]
+    nf = int(fx.sum() + fy.sum() + fz.sum())
+    # edges along x: present where any of the 4 voxels around it is solid (in y, z)
+    ex = p[:, 1:, 1:] | p[:, :-1, 1:] | p[:, 1:, :-1] | p[:, :-1, :-1]
+    ey = p[1:, :, 1:] | p[:-1, :, 1:] | p[1:, :, :-1] | p[:-1, :, :-1]
+    ez = p[1:, 1:, :] | p[:-1, 1:, :] | p[1:, :-1, :] | p[:-1, :-1, :]
+    ne = int(ex.sum() + ey.sum() + ez.sum())
+    vt = (p[1:, 1:, 1:] | p[:-1, 1:, 1:] | p[1:, :-1, 1:] | p[1:, 1:, :-1]
+          | p[:-1, :-1, 1:] | p[:-1, 1:, :-1] | p[1:, :-1, :-1] | p[:-1, :-1, :-1])
+    return int(vt.sum()) - ne + nf - c
+
+
+def _solid_genus(s: np.ndarray) -> int:
+    """Genus of the boundary of a connected, cavity-free solid: ``g = 1 - chi``."""
+    return 1 - _euler_solid(s)
+
+
+
+def _solidify(s: np.ndarray) -> np.ndarray:
+    """Largest 26-connected component with cavities filled."""
+    from scipy import ndimage
+
+    lab, n = ndimage.label(s, structure=np.ones((3, 3, 3), dtype=bool))
+    if n > 1:
+        sizes = np.bincount(lab.reshape(-1))
+        sizes[0] = 0
+        s = lab == int(np.argmax(sizes))
+    return ndimage.binary_fill_holes(s)
+
+
+def _close_to_genus0(s: np.ndarray, max_radius: int) -> tuple[np.ndarray, int]:
+    """Morphological closing of increasing radius until the solid's genus is 0; prunes fill-ins."""
+    from scipy import ndimage
+
+    if _solid_genus(s) == 0:
+        return s, 0
+    pad = max_radius + 2
+    sp = np.pad(s, pad)
+    # Work on the bounding box of the solid grown by the radius (cheaper distance transforms).
+    nz = np.nonzero(sp)
+    lo = np.maximum(np.array([a.min() for a in nz]) - max_radius - 2, 0)
+    hi = np.minimum(np.array([a.max() for a in nz]) + max_radius + 3, sp.shape)
+    box = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
+    spb = sp[box]
+    out_dist = ndimage.distance_transform_edt(~spb)
+    tried: dict[int, np.ndarray | None] = {}
+
+    def attempt(r: int) -> np.ndarray | None:
+        if r not in tried:
+            c = _solidify((ndimage.distance_transform_edt(out_dist <= r) > r) | spb)
+            tried[r] = c if _solid_genus(c) == 0 else None
+        return tried[r]
+
+    # Doubling, then bisection for the smallest radius that removes every tunnel.
+    r_hi = 1
+    while r_hi < max_radius and attempt(r_hi) is None:
+        r_hi = min(2 * r_hi, max_radius)
+    if attempt(r_hi) is None:
+        raise ValueError(f"volumetric pass: genus still > 0 after closing with radius {max_radius} voxels "
+                         "(raise RepairOptions.max_closing_radius)")
+    r_lo = r_hi // 2  # known (or assumed) to fail
+    while r_hi - r_lo > 1:
+        mid = (r_lo + r_hi) // 2
+        if attempt(mid) is None:
+            r_lo = mid
+        else:
+            r_hi = mid
+    radius = r_hi
+    closed = sp.copy()
+    closed[box] = tried[radius]
+    # Prune: drop fill-in components (largest first) whose removal keeps genus 0; the Euler
+    # characteristic changes only in cells next to the removed voxels, so it is evaluated in a window.
+    added = closed & ~sp
+    lab, n = ndimage.label(added, structure=np.ones((3, 3, 3), dtype=bool))
+    boxes = ndimage.find_objects(lab)
+    sizes = np.bincount(lab.reshape(-1))[1:]
+    current = closed.copy()
+    for i in np.argsort(-sizes)[:500]:
+        sl = tuple(slice(max(b.start - 2, 0), b.stop + 2) for b in boxes[i])
+        win = current[sl]
+        trial = win & ~(lab[sl] == i + 1)
+        if _euler_solid(win) == _euler_solid(trial):
+            current[sl] = trial
+    return current[pad:-pad, pad:-pad, pad:-pad], radius
+
+
+def volumetric_genus0(v: np.ndarray, f: np.ndarray, options: RepairOptions) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Winding-number voxelisation → closing to genus 0 → marching cubes (see the module docstring).
+
+    Returns
+    -------
+    vertices : (N, 3) float64, metres
+    faces : (F, 3) int64
+    info : dict
+        ``voxel_size`` (m), ``closing_radius_voxels``, ``voxels_added``, ``solid_genus_before``.
+    """
+    import igl
+    from scipy import ndimage
+
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    h = float((hi - lo).max()) / options.voxel_resolution
+    pad = 3  # _close_to_genus0 pads for the closing itself
+    lo = lo - pad * h
+    n = np.ceil((hi + pad * h - lo) / h).astype(int) + 1
+    axes = [lo[i] + h * np.arange(n[i]) for i in range(3)]
+    gx, gy, gz = np.meshgrid(*axes, indexing="ij")
+    q = np.stack([gx.ravel(order="F"), gy.ravel(order="F"), gz.ravel(order="F")], axis=1)
+    w = igl.fast_winding_number(np.ascontiguousarray(v), np.ascontiguousarray(f), q)
+    s = np.abs(w.reshape(tuple(n), order="F")) > 0.5
+    if not s.any():
+        raise ValueError("volumetric pass: the winding number encloses no voxel (mesh too thin or open)")
+    s = _solidify(s)
+    g0 = _solid_genus(s)
+    closed, radius = _close_to_genus0(s, options.max_closing_radius)
+    added = closed & ~s
+    inside = ndimage.distance_transform_edt(closed)
+    outside = ndimage.distance_transform_edt(~closed)
+    sdf = np.where(closed, -(inside - 0.5), outside - 0.5) * h
+    mv, mf, _ = igl.marching_cubes(sdf.ravel(order="F"), q, int(n[0]), int(n[1]), int(n[2]), 0.0)
+    mv, mf = _clean(np.asarray(mv), np.asarray(mf, dtype=np.int64), float(np.linalg.norm(hi - lo)))
+    mv, mf, _ = _largest_piece(mv, mf)
+    info = {"voxel_size": h, "closing_radius_voxels": int(radius), "voxels_added": int(added.sum()),
+            "solid_genus_before": int(g0)}
+    if added.any():
+        near = ndimage.distance_transform_edt(~added) * h  # distance to the nearest fill-in voxel
+        info["_near_fill"] = (near, lo, h)
+    return mv, mf, info
+
+
+def _project_away_from_fill(v: np.ndarray, src_v: np.ndarray, src_f: np.ndarray, near_fill, h: float
+                            ) -> np.ndarray:
+    """Move vertices farther than 3 voxels from any fill-in to their closest point on the input."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(src_v.astype(np.float32), src_f.astype(np.uint32))
+    cp = scene.compute_closest_points(o3d.core.Tensor(v.astype(np.float32)))["points"].numpy().astype(np.float64)
+    if near_fill is None:
+        far = np.ones(len(v), dtype=bool)
+    else:
+        near, lo, hv = near_fill
+        idx = np.clip(np.round((v - lo) / hv).astype(int), 0, np.array(near.shape) - 1)
+        far = near[idx[:, 0], idx[:, 1], idx[:, 2]] > 3 * hv
+    d = np.linalg.norm(cp - v, axis=1)
+    far &= d < 2.0 * h  # only small moves: the voxel surface is within a voxel of the input there
+    out = v.copy()
+    out[far] = cp[far]
+    return out
+
+
+def _drop_degenerate(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    tri = v[f]
+    cross = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    longest2 = np.max([((tri[:, (k + 1) % 3] - tri[:, k]) ** 2).sum(axis=1) for k in range(3)], axis=0)
+    bad = (cross <= 1e-10 * longest2) | (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
+    return _compact(v, f[~bad]) if bad.any() else (v, f)
+
+
+def _remove_self_intersections(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Delete self-intersecting faces and their one-ring (the holes are refilled by the caller)."""
+    ms = _to_ms(v, f)
+    ms.compute_selection_by_self_intersections_per_face()
+    n = int(ms.current_mesh().selected_face_number())
+    if n:
+        ms.apply_selection_dilatation()
+        ms.meshing_remove_selected_faces()
+        ms.meshing_remove_unreferenced_vertices()
+    v2, f2 = _from_ms(ms)
+    return v2, f2, n
+
+
+def _fill_and_untangle(v: np.ndarray, f: np.ndarray, diag: float, rounds: int = 6
+                       ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Fill holes; then repeatedly cut out self-intersecting or degenerate faces and refill (MeshFix-like)."""
+    for i in range(1, rounds + 1):
+        v, f = _close_holes(v, f)
+        v, f = _drop_degenerate(*_clean(v, f, diag))
+        v, f = _fix_nonmanifold(v, f)
+        v, f, _ = _largest_piece(v, f)
+        rep = topology_report(TriMesh(vertices=v, faces=f))
+        v2, f2, n_si = _remove_self_intersections(v, f)
+        if n_si == 0 and not [p for p in rep.problems() if "negative volume" not in p]:
+            return v, f, i
+        if n_si:
+            v, f, _ = _largest_piece(v2, f2)
+    v, f = _close_holes(v, f)
+    v, f = _fix_nonmanifold(*_drop_degenerate(*_clean(v, f, diag)))
+    v, f, _ = _largest_piece(v, f)
+    return v, f, rounds
+
+
+def _project_with_revert(v: np.ndarray, f: np.ndarray, src_v: np.ndarray, src_f: np.ndarray, near_fill,
+                         h: float, rounds: int = 4) -> tuple[np.ndarray | None, int]:
+    """Project onto the input, then undo the projection around faces that came out self-intersecting."""
+    v3 = _project_away_from_fill(v, src_v, src_f, near_fill, h)
+    moved = np.any(v3 != v, axis=1)
+    for _ in range(rounds):
+        ms = _to_ms(v3, f)
+        ms.compute_selection_by_self_intersections_per_face()
+        if ms.current_mesh().selected_face_number() == 0:
+            if _valid_surface(v3, f):
+                return v3, int((~moved).sum())
+            break
+        ms.apply_selection_dilatation()
+        ms.apply_selection_dilatation()
+        sel = np.asarray(ms.current_mesh().face_selection_array(), dtype=bool)
+        back = np.unique(f[sel].reshape(-1))
+        v3[back] = v[back]
+        moved[back] = False
+    return None, 0
+
+
+# -- remeshing ---------------------------------------------------------------------------------------
+def _remesh(v: np.ndarray, f: np.ndarray, options: RepairOptions) -> tuple[np.ndarray, np.ndarray, float]:
+    ml = _ml()
+    area = float(_face_areas(v, f).sum())
+    target_v = min(options.target_vertices, options.max_faces // 2 + 1)
+    length = options.target_edge_length or float(np.sqrt(2.0 * area / (np.sqrt(3.0) * target_v)))
+    if len(f) > 4 * target_v:  # cheap pre-decimation: remeshing cost grows with the input size
+        ms = _to_ms(v, f)
+        ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(4 * target_v), preservetopology=True,
+                                                    preservenormal=True, qualitythr=0.3)
+        v1, f1 = _compact(*_from_ms(ms))
+        if _valid_surface(v1, f1):
+            v, f = v1, f1
+    for _ in range(3):
+        ms = _to_ms(v, f)
+        ms.meshing_isotropic_explicit_remeshing(iterations=options.remesh_iterations,
+                                                targetlen=ml.PureValue(length), featuredeg=180.0,
+                                                maxsurfdist=ml.PureValue(length))
+        v2, f2 = _from_ms(ms)
+        v2, f2 = _compact(v2, f2)
+        if options.target_edge_length is not None or abs(len(v2) / target_v - 1.0) < 0.12:
+            if len(f2) <= options.max_faces:
+                break
+        length *= float(np.sqrt(len(v2) / target_v))
+    return v2, f2, length
+
+
+def _valid_surface(v: np.ndarray, f: np.ndarray) -> bool:
+    return not topology_report(TriMesh(vertices=v, faces=f)).problems()
+
+
+def _transfer_colors(v: np.ndarray, src: TriMesh) -> np.ndarray | None:
+    if src.vertex_colors is None or len(src.faces) == 0:
+        return None
+    import open3d as o3d
+
+    v0, f0 = _compact(src.vertices, src.faces)
+    used = np.zeros(len(src.vertices), dtype=bool)
+    used[src.faces.reshape(-1)] = True
+    col = src.vertex_colors[used].astype(np.float64)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(v0.astype(np.float32), f0.astype(np.uint32))
+    r = scene.compute_closest_points(o3d.core.Tensor(v.astype(np.float32)))
+    tid = r["primitive_ids"].numpy().astype(np.int64)
+    uv = r["primitive_uvs"].numpy().astype(np.float64)
+    w = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
+    c = np.einsum("nk,nkc->nc", w, col[f0[tid]])
+    return np.clip(np.round(c), 0, 255).astype(np.uint8)
+
+
+# -- the pipeline ------------------------------------------------------------------------------------
+def repair_mesh(mesh: TriMesh, options: RepairOptions | None = None) -> RepairResult:
+    """Repair ``mesh`` into a valid template (see the module docstring for the steps).
+
+    Parameters
+    ----------
+    mesh : TriMesh
+        Any triangle mesh, metres; not modified.
+    options : RepairOptions, optional
+
+    Returns
+    -------
+    RepairResult
+        Always returned; ``result.valid`` / ``result.check.problems`` say whether it succeeded.
+    """
+    opts = options or RepairOptions()
+    if len(mesh.faces) == 0:
+        raise ValueError("repair_mesh: mesh.faces: got 0 faces, expected a triangle mesh")
+    steps: list[dict] = []
+    rep_in = topology_report(mesh)
+    diag = rep_in.bbox_diagonal
+
+    def step(name: str, t0: float, **kw) -> None:
+        steps.append({"step": name, "seconds": round(time.perf_counter() - t0, 4), **kw})
+        log.debug("repair %s: %s", name, steps[-1])
+
+    t = time.perf_counter()
+    v, f = _clean(mesh.vertices, mesh.faces, diag)
+    step("clean", t, vertices=len(v), faces=len(f))
+    t = time.perf_counter()
+    v, f, dropped = _largest_piece(v, f)
+    v, f = _fix_nonmanifold(v, f)
+    v, f, dropped2 = _largest_piece(v, f)
+    step("largest_piece", t, faces_dropped=dropped + dropped2, vertices=len(v), faces=len(f))
+    t = time.perf_counter()
+    v, f, rounds = _fill_and_untangle(v, f, diag)
+    rep = topology_report(TriMesh(vertices=v, faces=f))
+    n_si = count_self_intersections(TriMesh(vertices=v, faces=f))
+    step("fill_holes", t, rounds=rounds, boundary_loops_left=rep.n_boundary_loops, genus=rep.genus,
+         self_intersecting_faces=n_si)
+
+    volumetric = None
+    left = [p for p in rep.problems() if "negative volume" not in p]
+    need_volume = opts.force_volumetric or bool(left) or n_si > 0
+    if need_volume:
+        t = time.perf_counter()
+        src_v, src_f = _compact(*_clean(mesh.vertices, mesh.faces, diag))
+        try:
+            mv, mf, info = volumetric_genus0(src_v, src_f, opts)
+        except ValueError as exc:  # a failed pass is reported in the result, not raised
+            log.warning("repair: %s", exc)
+            step("volumetric_genus0", t, failed=str(exc))
+            need_volume = False
+        else:
+            near_fill = info.pop("_near_fill", None)
+            volumetric = info
+            v, f = mv, mf
+            step("volumetric_genus0", t, **info, vertices=len(v), faces=len(f))
+    t = time.perf_counter()
+    f = _orient_outward(v, f)
+    step("orient", t)
+
+    if opts.remesh:
+        t = time.perf_counter()
+        v2, f2, length = _remesh(v, f, opts)
+        if need_volume and opts.project_back:
+            v3, n_rev = _project_with_revert(v2, f2, src_v, src_f, near_fill, volumetric["voxel_size"])
+            volumetric["projected_back"] = v3 is not None
+            volumetric["reverted_vertices"] = n_rev
+            if v3 is not None:
+                v2 = v3
+        if count_self_intersections(TriMesh(vertices=v2, faces=f2)):
+            v2, f2, _ = _fill_and_untangle(v2, f2, diag)
+        f2 = _orient_outward(v2, f2)
+        ok = _valid_surface(v2, f2) and count_self_intersections(TriMesh(vertices=v2, faces=f2)) == 0
+        if ok:
+            v, f = v2, f2
+        step("remesh", t, edge_length=length, vertices=len(v2), faces=len(f2), accepted=ok)
+
+    colors = _transfer_colors(v, mesh)
+    out = TriMesh(vertices=v, faces=f, vertex_colors=colors,
+                  metadata={**dict(mesh.metadata or {}), "generator": "template_builder.repair"})
+    t = time.perf_counter()
+    chk = check_template(out, max_faces=opts.max_faces)
+    step("check", t, valid=chk.valid)
+    if not chk.valid and not opts.force_volumetric and volumetric is None:
+        log.info("repair: surface path left %s; retrying through the volumetric pass", chk.problems)
+        from dataclasses import replace
+
+        again = repair_mesh(mesh, replace(opts, force_volumetric=True))
+        again.steps[:0] = steps
+        return again
+    if volumetric is not None:
+        from template_builder.report import surface_distances
+
+        d = surface_distances(out, mesh, n_samples=20000, seed=0)
+        volumetric["moved_mean"], volumetric["moved_max"] = d["mean"], d["max"]
+    return RepairResult(mesh=out, input_report=rep_in, output_report=chk.report, check=chk, steps=steps,
+                        volumetric=volumetric)
