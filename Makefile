@@ -28,7 +28,7 @@ bench: setup
 	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 lint: setup
-	$(BIN)/ruff check hmdo_geom tests benchmarks
+	$(BIN)/ruff check hmdo_geom template_builder calibration tests benchmarks
 
 # Optional: the mediapipe hand detector (its own deps would replace our OpenCV, hence --no-deps).
 detect: setup
