@@ -20,7 +20,7 @@ from enum import StrEnum
 import numpy as np
 
 from hmdo_geom.conventions import HAND_KEYPOINTS
-from hmdo_geom.transforms import rotvec_to_matrix
+from hmdo_geom.transforms import rotvec_to_matrix, skew
 
 logger = logging.getLogger(__name__)
 
@@ -255,24 +255,8 @@ class PoseMode(StrEnum):
     FREE = "free"
 
 
-def rodrigues(rv: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` from rotation vectors ``(..., 3)`` (radians), vectorised."""
-    rv = np.asarray(rv, dtype=np.float64)
-    th = np.linalg.norm(rv, axis=-1)[..., None, None]
-    K = skew(rv)
-    small = th < 1e-8
-    ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th ** 2 / 6.0, np.sin(ths) / ths)
-    b = np.where(small, 0.5 - th ** 2 / 24.0, (1.0 - np.cos(ths)) / ths ** 2)
-    return np.eye(3) + a * K + b * (K @ K)
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices ``(..., 3, 3)`` of ``v (..., 3)``."""
-    v = np.asarray(v, dtype=np.float64)
-    z = np.zeros(v.shape[:-1])
-    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1), np.stack([v[..., 2], z, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+#: Rotation matrices (..., 3, 3) from rotation vectors (..., 3), radians (the project's Rodrigues).
+rodrigues = rotvec_to_matrix
 
 
 def right_jacobian(rv: np.ndarray) -> np.ndarray:
