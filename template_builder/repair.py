@@ -330,13 +330,35 @@ def _close_to_genus0(s: np.ndarray, max_radius: int) -> tuple[np.ndarray, int]:
     hi = np.minimum(np.array([a.max() for a in nz]) + max_radius + 3, sp.shape)
     box = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
     spb = sp[box]
-    out_dist = ndimage.distance_transform_edt(~spb)
     tried: dict[int, np.ndarray | None] = {}
+    cache: dict[str, object] = {}
+    # The solid's bounding box inside ``spb``; a closing of radius r only changes voxels within r of it,
+    # so each attempt works on that box grown by r + 2 (its border stays outside the dilation: exact).
+    nzb = np.nonzero(spb)
+    blo = np.array([a.min() for a in nzb])
+    bhi = np.array([a.max() for a in nzb]) + 1
+
+    def sub_for(r: int) -> tuple[slice, ...]:
+        return tuple(slice(max(a - r - 2, 0), min(b + r + 2, m)) for a, b, m in zip(blo, bhi, spb.shape, strict=True))
+
+    def out_dist(r: int) -> np.ndarray:
+        """Distance to the solid on ``sub_for(r)`` (exact there: every solid voxel lies inside)."""
+        if cache.get("r", -1) < r:
+            rr = max(r, 2 * int(cache.get("r", 0)))
+            cache["r"], cache["od"] = rr, ndimage.distance_transform_edt(~spb[sub_for(rr)])
+        big, small = sub_for(int(cache["r"])), sub_for(r)
+        return cache["od"][tuple(slice(b.start - a.start, b.stop - a.start) for a, b in zip(big, small, strict=True))]
 
     def attempt(r: int) -> np.ndarray | None:
         if r not in tried:
-            c = _solidify((ndimage.distance_transform_edt(out_dist <= r) > r) | spb)
-            tried[r] = c if _solid_genus(c) == 0 else None
+            sub = sub_for(r)
+            c = _solidify((ndimage.distance_transform_edt(out_dist(r) <= r) > r) | spb[sub])
+            if _solid_genus(c) == 0:
+                full = np.zeros_like(spb)
+                full[sub] = c
+                tried[r] = full
+            else:
+                tried[r] = None
         return tried[r]
 
     # Doubling, then bisection for the smallest radius that removes every tunnel.
@@ -372,6 +394,70 @@ def _close_to_genus0(s: np.ndarray, max_radius: int) -> tuple[np.ndarray, int]:
     return current[pad:-pad, pad:-pad, pad:-pad], radius
 
 
+def _surface_cells(v: np.ndarray, f: np.ndarray, lo: np.ndarray, cell: float, shape: np.ndarray) -> np.ndarray:
+    """(shape) bool: grid cells ``lo + cell * [i, i + 1)`` that the surface may cross.
+
+    Each triangle is sampled on a barycentric lattice with spacing at most half a cell; the cells holding
+    a sample are marked and grown by one cell (a crossing is within half a cell of a sample).
+    """
+    from scipy import ndimage
+
+    tri = v[f]
+    e = np.stack([tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], tri[:, 2] - tri[:, 1]], axis=1)
+    m = np.maximum(np.ceil(np.linalg.norm(e, axis=2).max(axis=1) / (0.5 * cell)), 1).astype(np.int64)
+    mark = np.zeros(tuple(shape), dtype=bool)
+    hi = np.asarray(shape) - 1
+    for mi in np.unique(m):
+        ij = np.array([(i, j) for i in range(mi + 1) for j in range(mi + 1 - i)], dtype=np.float64) / mi
+        t = tri[m == mi]
+        for c0 in range(0, len(ij), max(1, 200000 // max(len(t), 1))):
+            c = ij[c0:c0 + max(1, 200000 // max(len(t), 1))]
+            p = (t[:, None, 0] + c[None, :, :1] * (t[:, None, 1] - t[:, None, 0])
+                 + c[None, :, 1:] * (t[:, None, 2] - t[:, None, 0])).reshape(-1, 3)
+            k = np.clip(np.floor((p - lo) / cell).astype(np.int64), 0, hi)
+            mark[k[:, 0], k[:, 1], k[:, 2]] = True
+    return ndimage.binary_dilation(mark, structure=np.ones((3, 3, 3), dtype=bool))
+
+
+def _inside_by_winding_number(v: np.ndarray, f: np.ndarray, lo: np.ndarray, h: float, n: np.ndarray
+                              ) -> np.ndarray:
+    """(n0, n1, n2) bool: voxel centres ``lo + h * (i, j, k)`` with generalised winding number > 0.5.
+
+    Narrow band: the winding number is classified on the stride-2 coarse grid (recursively, down to a
+    small grid evaluated in full), and evaluated exactly only at the
+    voxels of coarse cells that the surface may cross (:func:`_surface_cells`) or whose corners
+    disagree; elsewhere the field is smooth (harmonic, no
+    surface in the cell) and the voxels take the corners' common value. ``n`` must be odd.
+    """
+    import igl
+
+    vv, ff = np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(f, dtype=np.int64)
+    if int(np.prod(n)) <= 60000 or n.min() < 5:  # small grid: every voxel exactly
+        idx = np.stack(np.meshgrid(*[np.arange(m) for m in n], indexing="ij"), axis=-1).reshape(-1, 3)
+        return (np.abs(igl.fast_winding_number(vv, ff, lo + h * idx)) > 0.5).reshape(tuple(n))
+    nc = (n - 1) // 2 + 1
+    inc = _inside_by_winding_number(vv, ff, lo, 2.0 * h, nc + (nc % 2 == 0))[:nc[0], :nc[1], :nc[2]]
+    corners = [(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+
+    def corner(arr: np.ndarray, a: int, b: int, c: int) -> np.ndarray:
+        return arr[a:arr.shape[0] - 1 + a, b:arr.shape[1] - 1 + b, c:arr.shape[2] - 1 + c]
+
+    n_in = sum(corner(inc, *k).astype(np.int8) for k in corners)
+    uniform = ((n_in == 0) | (n_in == 8)) & ~_surface_cells(vv, ff, lo, 2.0 * h, nc - 1)
+    cell = [np.minimum(np.arange(m) // 2, mc - 2) for m, mc in zip(n, nc, strict=True)]
+    ix = np.ix_(*cell)
+    s = (n_in == 8)[ix]
+    todo = ~uniform[ix]
+    todo[::2, ::2, ::2] = False
+    s[::2, ::2, ::2] = inc
+    idx = np.argwhere(todo)
+    if len(idx):
+        w = igl.fast_winding_number(vv, ff, lo + h * idx)
+        s[idx[:, 0], idx[:, 1], idx[:, 2]] = np.abs(w) > 0.5
+    log.debug("winding number: %d band queries for %d voxels", len(idx), int(np.prod(n)))
+    return s
+
+
 def volumetric_genus0(v: np.ndarray, f: np.ndarray, options: RepairOptions) -> tuple[np.ndarray, np.ndarray, dict]:
     """Winding-number voxelisation → closing to genus 0 → marching cubes (see the module docstring).
 
@@ -390,27 +476,32 @@ def volumetric_genus0(v: np.ndarray, f: np.ndarray, options: RepairOptions) -> t
     pad = 3  # _close_to_genus0 pads for the closing itself
     lo = lo - pad * h
     n = np.ceil((hi + pad * h - lo) / h).astype(int) + 1
-    axes = [lo[i] + h * np.arange(n[i]) for i in range(3)]
-    gx, gy, gz = np.meshgrid(*axes, indexing="ij")
-    q = np.stack([gx.ravel(order="F"), gy.ravel(order="F"), gz.ravel(order="F")], axis=1)
-    w = igl.fast_winding_number(np.ascontiguousarray(v), np.ascontiguousarray(f), q)
-    s = np.abs(w.reshape(tuple(n), order="F")) > 0.5
+    n += n % 2 == 0  # odd sizes: the stride-2 coarse grid of the winding number ends on the last voxel
+    s = _inside_by_winding_number(v, f, lo, h, n)
     if not s.any():
         raise ValueError("volumetric pass: the winding number encloses no voxel (mesh too thin or open)")
     s = _solidify(s)
     g0 = _solid_genus(s)
     closed, radius = _close_to_genus0(s, options.max_closing_radius)
     added = closed & ~s
-    inside = ndimage.distance_transform_edt(closed)
-    outside = ndimage.distance_transform_edt(~closed)
-    sdf = np.where(closed, -(inside - 0.5), outside - 0.5) * h
+    # Signed distance to the voxel boundary: marching cubes only reads it on edges joining an inside
+    # and an outside voxel, where it is exactly -h/2 and +h/2 (the nearest voxel of the other kind
+    # is the neighbour), so the constant field gives the same surface without distance transforms.
+    sdf = np.where(closed, -0.5 * h, 0.5 * h)
+    axes = [lo[i] + h * np.arange(n[i]) for i in range(3)]
+    gx, gy, gz = np.meshgrid(*axes, indexing="ij")
+    q = np.stack([gx.ravel(order="F"), gy.ravel(order="F"), gz.ravel(order="F")], axis=1)
     mv, mf, _ = igl.marching_cubes(sdf.ravel(order="F"), q, int(n[0]), int(n[1]), int(n[2]), 0.0)
     mv, mf = _clean(np.asarray(mv), np.asarray(mf, dtype=np.int64), float(np.linalg.norm(hi - lo)))
     mv, mf, _ = _largest_piece(mv, mf)
     info = {"voxel_size": h, "closing_radius_voxels": int(radius), "voxels_added": int(added.sum()),
             "solid_genus_before": int(g0)}
-    if added.any():
-        near = ndimage.distance_transform_edt(~added) * h  # distance to the nearest fill-in voxel
+    if added.any():  # distance to the nearest fill-in voxel, exact within 4 voxels (only "> 3 voxels" is used)
+        nz = np.nonzero(added)
+        sub = tuple(slice(max(int(a.min()) - 5, 0), min(int(a.max()) + 6, m)) for a, m in zip(nz, added.shape,
+                                                                                               strict=True))
+        near = np.full(added.shape, np.inf)
+        near[sub] = ndimage.distance_transform_edt(~added[sub]) * h
         info["_near_fill"] = (near, lo, h)
     return mv, mf, info
 
@@ -461,6 +552,7 @@ def _fill_and_untangle(v: np.ndarray, f: np.ndarray, diag: float, rounds: int = 
                        ) -> tuple[np.ndarray, np.ndarray, int]:
     """Fill holes; then repeatedly cut out self-intersecting or degenerate faces and refill (MeshFix-like)."""
     for i in range(1, rounds + 1):
+        v_in, f_in = v, f
         v, f = _close_holes(v, f)
         v, f = _drop_degenerate(*_clean(v, f, diag))
         v, f = _fix_nonmanifold(v, f)
@@ -469,6 +561,9 @@ def _fill_and_untangle(v: np.ndarray, f: np.ndarray, diag: float, rounds: int = 
         v2, f2, n_si = _remove_self_intersections(v, f)
         if n_si == 0 and not [p for p in rep.problems() if "negative volume" not in p]:
             return v, f, i
+        if n_si == 0 and len(v) == len(v_in) and len(f) == len(f_in) and np.array_equal(v, v_in) \
+                and np.array_equal(f, f_in):
+            return v, f, i  # a fixed point: further rounds (and the final pass) would repeat this one
         if n_si:
             v, f, _ = _largest_piece(v2, f2)
     v, f = _close_holes(v, f)
@@ -532,18 +627,19 @@ def _valid_surface(v: np.ndarray, f: np.ndarray) -> bool:
 def _transfer_colors(v: np.ndarray, src: TriMesh) -> np.ndarray | None:
     if src.vertex_colors is None or len(src.faces) == 0:
         return None
-    import open3d as o3d
+    import igl
 
     v0, f0 = _compact(src.vertices, src.faces)
     used = np.zeros(len(src.vertices), dtype=bool)
     used[src.faces.reshape(-1)] = True
     col = src.vertex_colors[used].astype(np.float64)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(v0.astype(np.float32), f0.astype(np.uint32))
-    r = scene.compute_closest_points(o3d.core.Tensor(v.astype(np.float32)))
-    tid = r["primitive_ids"].numpy().astype(np.int64)
-    uv = r["primitive_uvs"].numpy().astype(np.float64)
-    w = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
+    _, tid, cp = igl.point_mesh_squared_distance(np.ascontiguousarray(v, dtype=np.float64), v0, f0)
+    tid = np.asarray(tid, dtype=np.int64)
+    tri = v0[f0[tid]]
+    w = np.asarray(igl.barycentric_coordinates(np.ascontiguousarray(cp), np.ascontiguousarray(tri[:, 0]),
+                                               np.ascontiguousarray(tri[:, 1]), np.ascontiguousarray(tri[:, 2])))
+    w = np.clip(np.nan_to_num(w, nan=1.0 / 3.0), 0.0, 1.0)
+    w /= np.maximum(w.sum(axis=1, keepdims=True), 1e-12)
     c = np.einsum("nk,nkc->nc", w, col[f0[tid]])
     return np.clip(np.round(c), 0, 255).astype(np.uint8)
 

@@ -36,11 +36,12 @@ def sample_surface(mesh: TriMesh, n: int, *, seed: int = 0) -> np.ndarray:
 
 
 def _distance_to(mesh: TriMesh, pts: np.ndarray) -> np.ndarray:
-    import open3d as o3d
+    import igl  # exact float64 point-to-triangle distances (AABB tree); no Open3D import needed
 
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(mesh.vertices.astype(np.float32), mesh.faces.astype(np.uint32))
-    return scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy().astype(np.float64)
+    d2, _, _ = igl.point_mesh_squared_distance(np.ascontiguousarray(pts, dtype=np.float64),
+                                               np.ascontiguousarray(mesh.vertices, dtype=np.float64),
+                                               np.ascontiguousarray(mesh.faces, dtype=np.int64))
+    return np.sqrt(np.maximum(np.asarray(d2, dtype=np.float64), 0.0))
 
 
 def surface_distances(a: TriMesh, b: TriMesh, *, n_samples: int = 50000, seed: int = 0) -> dict:
