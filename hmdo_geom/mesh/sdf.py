@@ -8,6 +8,7 @@ only on the surface; round cones (tapered capsules) and capsules are exact. Shap
 
 from __future__ import annotations
 
+import abc
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -55,19 +56,20 @@ def rotation(axis: str, angle: float) -> np.ndarray:
     return R
 
 
-class Shape:
+class Shape(abc.ABC):
     """Base class: a signed distance field with an axis-aligned bounding box."""
 
-    def sdf(self, p: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def sdf(self, p: np.ndarray) -> np.ndarray:
+        """(N,) float64 signed distance (metres, negative inside) at points p (N, 3)."""
 
-    def bounds(self) -> np.ndarray:  # pragma: no cover - abstract
+    @abc.abstractmethod
+    def bounds(self) -> np.ndarray:
         """(2, 3) float64 min and max corners of the solid, metres."""
-        raise NotImplementedError
 
-    def mirrored(self) -> Shape:  # pragma: no cover - abstract
+    @abc.abstractmethod
+    def mirrored(self) -> Shape:
         """The shape reflected through ``y = 0``."""
-        raise NotImplementedError
 
 
 @dataclass(frozen=True, kw_only=True)

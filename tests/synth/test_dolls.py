@@ -159,11 +159,10 @@ def test_doll_info_documents_parts(kind):
 
 
 def test_cross_check_with_topology_report(dolls):
-    topo = pytest.importorskip("hmdo_geom.mesh.topology")
-    if not hasattr(topo, "topology_report"):
-        pytest.skip("hmdo_geom.mesh.topology.topology_report not there yet")
+    from hmdo_geom.mesh.topology import topology_report
+
     for kind, m in dolls.items():
-        r = topo.topology_report(m)
+        r = topology_report(m)
         assert r.n_components == 1 and r.is_watertight, kind
         assert r.genus == 0 and r.n_boundary_edges == 0 and r.n_nonmanifold_edges == 0, kind
         assert r.volume == pytest.approx(topology(m).volume, rel=1e-6), kind
