@@ -12,16 +12,15 @@ log = logging.getLogger("hmdo.calib")
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import HelpFormatter, add_command
+    from hmdo_geom.cli import add_command, add_group
 
-    g = groups.add_parser("calib", help="calibrate a camera rig (ChArUco/chessboard or features)",
-                          description="Calibrate a multi-camera rig: board detection, intrinsics, extrinsics, one "
+    sub = add_group(groups, "calib", help="calibrate a camera rig (ChArUco/chessboard or features)",
+                    description="Calibrate a multi-camera rig: board detection, intrinsics, extrinsics, one "
                                       "global rig bundle adjustment; diagnostics and format conversion.",
-                          formatter_class=HelpFormatter,
-                          epilog="example:\n  hmdo calib board --out board.png --json board.json\n"
-                                 "  hmdo calib charuco session --board board.json --out rig.json")
-    sub = g.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
+                    examples=[
+                        "hmdo calib board --out board.png --json board.json",
+                        "hmdo calib charuco session --board board.json --out rig.json",
+                    ])
 
     p = add_command(sub, "board", cmd_board, help="write a printable board PNG (size printed on it) and its board.json",
                     example="hmdo calib board --squares 7 5 --square 0.05 --marker 0.035 --dpi 300 --out board.png "

@@ -51,6 +51,16 @@ def add_command(group: argparse._SubParsersAction, name: str, func, *, help: str
     return p
 
 
+def add_group(groups: argparse._SubParsersAction, name: str, *, help: str, description: str,
+              examples: list[str]) -> argparse._SubParsersAction:
+    """Add a subcommand group (``hmdo NAME COMMAND``) whose ``--help`` ends with examples; returns its subparsers."""
+    g = groups.add_parser(name, help=help, description=description, formatter_class=HelpFormatter,
+                          epilog="example:\n" + "\n".join(f"  {e}" for e in examples))
+    sub = g.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    return sub
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hmdo", formatter_class=HelpFormatter,

@@ -15,17 +15,16 @@ log = logging.getLogger("hmdo.template")
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import HelpFormatter, add_command
+    from hmdo_geom.cli import add_command, add_group
 
-    g = groups.add_parser("template", help="build a doll template: fuse, repair, graph, check",
-                          description="RGB-D scan → coarse mesh → watertight genus-0 template + deformation graph.",
-                          formatter_class=HelpFormatter,
-                          epilog="example:\n  hmdo synth scan --doll tiger --out scan\n"
-                                 "  hmdo template fuse --scan scan --out fused.ply\n"
-                                 "  hmdo template repair --mesh fused.ply --out template\n"
-                                 "  hmdo template check --template template")
-    sub = g.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
+    sub = add_group(groups, "template", help="build a doll template: fuse, repair, graph, check",
+                    description="RGB-D scan → coarse mesh → watertight genus-0 template + deformation graph.",
+                    examples=[
+                        "hmdo synth scan --doll tiger --out scan",
+                        "hmdo template fuse --scan scan --out fused.ply",
+                        "hmdo template repair --mesh fused.ply --out template",
+                        "hmdo template check --template template",
+                    ])
 
     p = add_command(sub, "fuse", cmd_fuse, help="TSDF-fuse an RGB-D scan folder into a coarse coloured mesh",
                     example="hmdo template fuse --scan scan --out fused.ply --voxel 0.003")

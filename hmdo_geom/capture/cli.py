@@ -15,16 +15,16 @@ EMULATE = "emulate"
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import HelpFormatter, add_command
+    from hmdo_geom.cli import add_command, add_group
 
-    cap = groups.add_parser("capture", help="trigger generator, cameras, recording and audit",
-                            description="Serial-triggered multi-camera capture (paper §3.1).",
-                            formatter_class=HelpFormatter,
-                            epilog="example:\n  hmdo synth rig --out rig.json\n"
-                                   "  hmdo capture record --rig rig.json --trigger emulate --cameras sim "
-                                   "--frames 10 --rate 30 --out session\n  hmdo capture audit session")
-    sub = cap.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
+    sub = add_group(groups, "capture", help="trigger generator, cameras, recording and audit",
+                    description="Serial-triggered multi-camera capture (paper §3.1).",
+                    examples=[
+                        "hmdo synth rig --out rig.json",
+                        "hmdo capture record --rig rig.json --trigger emulate --cameras sim --frames 10 --rate 30 "
+                        "--out session",
+                        "hmdo capture audit session",
+                    ])
 
     p = add_command(sub, "emulate-trigger", cmd_emulate,
                     help="run the trigger-generator emulator on a pty (or TCP) and print its port",

@@ -17,16 +17,16 @@ SYNTH_EXTENSIONS = ("hmdo_geom.synth.hand_cli", "hmdo_geom.synth.scan_cli", "hmd
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import HelpFormatter, add_command
+    from hmdo_geom.cli import add_command, add_group
 
-    synth = groups.add_parser("synth", help="the synthetic capture world (rig, dolls, renders)",
-                              description="The synthetic capture world: ground truth for tests, benchmarks "
-                                          "and the demo.", formatter_class=HelpFormatter,
-                              epilog="example:\n  hmdo synth rig --out rig.json\n"
-                                     "  hmdo synth doll --kind tiger --out tiger.ply\n"
-                                     "  hmdo synth render --rig rig.json --doll tiger.ply --out session")
-    sub = synth.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
+    sub = add_group(groups, "synth", help="the synthetic capture world (rig, dolls, renders)",
+                    description="The synthetic capture world: ground truth for tests, benchmarks "
+                                          "and the demo.",
+                    examples=[
+                        "hmdo synth rig --out rig.json",
+                        "hmdo synth doll --kind tiger --out tiger.ply",
+                        "hmdo synth render --rig rig.json --doll tiger.ply --out session",
+                    ])
 
     p = add_command(sub, "rig", cmd_rig, help="write the paper's 10-camera rig (2048×1536, 8 mm lenses) as rig.json",
                     example="hmdo synth rig --out rig.json --cameras 10 --seed 0")
