@@ -25,6 +25,7 @@ COMMAND_GROUPS = (
     "calibration.cli",
     "hmdo_geom.capture.cli",
     "hmdo_geom.hand.cli",
+    "hmdo_geom.segment.cli",
     "hmdo_geom.objpose.cli",
     "hmdo_geom.deform.cli",
     "hmdo_geom.pipeline_cli",
@@ -53,11 +54,22 @@ def add_command(group: argparse._SubParsersAction, name: str, func, *, help: str
 
 def add_group(groups: argparse._SubParsersAction, name: str, *, help: str, description: str,
               examples: list[str]) -> argparse._SubParsersAction:
-    """Add a subcommand group (``hmdo NAME COMMAND``) whose ``--help`` ends with examples; returns its subparsers."""
+    """Add a subcommand group (``hmdo NAME COMMAND``) whose ``--help`` ends with examples; returns its subparsers.
+
+    Several packages may contribute to one group (``hmdo object`` gets ``segment`` from ``segment/``,
+    ``pose`` from ``objpose/`` and ``deform`` from ``deform/``): a second call with the same name returns
+    the first call's subparsers and appends its examples to the group's help.
+    """
+    known = groups.__dict__.setdefault("_hmdo_groups", {})
+    if name in known:
+        g, sub = known[name]
+        g.epilog += "".join(f"\n  {e}" for e in examples)
+        return sub
     g = groups.add_parser(name, help=help, description=description, formatter_class=HelpFormatter,
                           epilog="example:\n" + "\n".join(f"  {e}" for e in examples))
     sub = g.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
+    known[name] = (g, sub)
     return sub
 
 

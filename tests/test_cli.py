@@ -61,3 +61,20 @@ def test_console_entry_point_help_has_examples(tmp_path):
         assert "example" in out
     bad = subprocess.run([str(exe), "synth", "rig"], capture_output=True, text=True)
     assert bad.returncode == 2 and "--out" in bad.stderr
+
+
+def test_add_group_shares_one_group_between_packages():
+    import argparse
+
+    from hmdo_geom.cli import add_command, add_group
+
+    parser = argparse.ArgumentParser(prog="hmdo")
+    groups = parser.add_subparsers(dest="group")
+    a = add_group(groups, "object", help="object stages", description="d", examples=["hmdo object segment S"])
+    add_command(a, "segment", lambda args: 3, help="segment", example="hmdo object segment S")
+    b = add_group(groups, "object", help="object stages", description="d", examples=["hmdo object pose S"])
+    add_command(b, "pose", lambda args: 4, help="pose", example="hmdo object pose S")
+    assert a is b
+    assert parser.parse_args(["object", "segment"]).func(None) == 3
+    assert parser.parse_args(["object", "pose"]).func(None) == 4
+    assert "hmdo object pose S" in groups.choices["object"].epilog
