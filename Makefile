@@ -3,9 +3,10 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.hmdo-installed
+EXTRAS := $(VENV)/.hmdo-extras
 DEMO_OUT ?= demo_out
 
-.PHONY: setup sysdeps demo test bench lint detect clean
+.PHONY: setup sysdeps demo test bench lint detect extras clean
 
 setup: sysdeps $(STAMP)
 
@@ -21,10 +22,12 @@ $(STAMP): pyproject.toml Makefile
 demo: setup
 	PATH="$(CURDIR)/$(BIN):$$PATH" tools/demo.sh $(DEMO_OUT)
 
-test: setup
+# The tests exercise the optional extras too (mediapipe detector, torch training + ONNX export),
+# so `make test` installs them; `make demo` does not need them.
+test: setup extras
 	$(BIN)/python -m pytest tests
 
-bench: setup
+bench: setup extras
 	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 lint: setup
@@ -32,8 +35,16 @@ lint: setup
 
 # Optional: the mediapipe hand detector (its own deps would replace our OpenCV, hence --no-deps).
 detect: setup
-	$(BIN)/python -m pip install --quiet -e '.[detect]'
+	$(BIN)/python -m pip install --quiet -e '.[detect]' --config-settings editable_mode=compat
 	$(BIN)/python -m pip install --quiet --no-deps mediapipe==0.10.14
+
+# detect + learn + scale extras, and the benchmark peers (aniposelib without its opencv-contrib dependency).
+extras: $(EXTRAS)
+
+$(EXTRAS): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[dev,detect,learn,scale,bench]' --config-settings editable_mode=compat
+	$(BIN)/python -m pip install --quiet --no-deps mediapipe==0.10.14 aniposelib==0.8.0
+	@touch $@
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache

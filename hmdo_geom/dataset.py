@@ -20,7 +20,8 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
+from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -146,7 +147,7 @@ def write_session_manifest(root: str | os.PathLike, manifest: SessionManifest) -
     return write_json(SessionLayout(Path(root)).manifest, manifest.to_dict())
 
 
-def write_timestamps(root: str | os.PathLike, rows: Sequence[tuple[int, str, float]]) -> Path:
+def write_timestamps(root: str | os.PathLike, rows: SequenceABC[tuple[int, str, float]]) -> Path:
     """``timestamps.csv`` with one row per (frame, camera, timestamp_s)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -357,3 +358,107 @@ class SequenceLayout:
     @property
     def manifest(self) -> Path:
         return self.root / "manifest.json"
+
+
+@dataclass(frozen=True, kw_only=True)
+class SequenceFrame:
+    """Everything a reconstructed sequence holds for one frame (absent parts are ``None`` / empty).
+
+    Attributes
+    ----------
+    frame : int
+    hands : dict side -> TriMesh, world frame (side ``""`` for a single unnamed hand)
+    hand_state : dict or None, the frame's entry of ``hand/track.json`` (theta, joints, keypoints, flags)
+    object : TriMesh or None, the deformed object in template topology, world frame
+    world_from_object : ((3, 3), (3,)) or None, the object's rigid pose (metres)
+    pose_state : dict or None, the frame's entry of ``poses.json``
+    displacement_mm : (N, 3) float64 or None, per-vertex displacement from the rigidly posed template
+    """
+
+    frame: int
+    hands: dict
+    hand_state: dict | None
+    object: object | None
+    world_from_object: tuple | None
+    pose_state: dict | None
+    displacement_mm: np.ndarray | None
+
+
+class Sequence:
+    """Reader of a reconstructed sequence folder (CONVENTIONS.md), for people training on the result.
+
+    ``Sequence(root).frames`` lists the frame numbers with any output; ``seq[k]`` (or iteration) gives
+    :class:`SequenceFrame` objects, read lazily from disk.
+
+    Examples
+    --------
+    >>> seq = Sequence("out/seq")                                  # doctest: +SKIP
+    >>> for fr in seq:                                             # doctest: +SKIP
+    ...     print(fr.frame, fr.object.vertices.shape, fr.displacement_mm.max())
+    """
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.layout = SequenceLayout(Path(root))
+        if not self.layout.root.is_dir():
+            raise FileNotFoundError(f"{self.layout.root}: no such sequence folder")
+        self._poses = self._frames_of(self.layout.poses, "frames")
+        self._track = self._frames_of(self.layout.root / "hand" / "track.json", "frames")
+        found: set[int] = set(self._poses) | set(self._track)
+        for sub in ("hand", "object", "contact"):
+            folder = self.layout.root / sub
+            if folder.is_dir():
+                for p in folder.iterdir():
+                    stem = p.stem.split("_")[0]
+                    if p.suffix in (".ply", ".npz") and stem.isdigit():
+                        found.add(int(stem))
+        self.frames: list[int] = sorted(found)
+
+    @staticmethod
+    def _frames_of(path: Path, key: str) -> dict[int, dict]:
+        if not path.is_file():
+            return {}
+        doc = read_json(path)
+        rows = doc.get(key) if isinstance(doc, dict) else None
+        if not isinstance(rows, list):
+            raise ValueError(f"{path}: {key}: expected a list of per-frame entries")
+        out = {}
+        for i, row in enumerate(rows):
+            if not isinstance(row, dict) or not isinstance(row.get("frame"), int):
+                raise ValueError(f"{path}: {key}[{i}].frame: expected an integer frame number")
+            out[row["frame"]] = row
+        return out
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __iter__(self):
+        return (self[k] for k in self.frames)
+
+    def __getitem__(self, frame: int) -> SequenceFrame:
+        from hmdo_geom.mesh.io import load_mesh
+
+        if frame not in self.frames:
+            raise KeyError(f"{self.layout.root}: no frame {frame} (frames {self.frames[:3]}…{self.frames[-3:]})")
+        hands = {}
+        hand_dir = self.layout.root / "hand"
+        if hand_dir.is_dir():
+            for p in sorted(hand_dir.glob(f"{frame:06d}*.ply")):
+                side = p.stem[7:] if p.stem[6:7] == "_" else ""
+                hands[side] = load_mesh(p)
+        obj_path = self.layout.object(frame)
+        pose = self._poses.get(frame)
+        world_from_object = None
+        if pose is not None and "R" in pose and "t" in pose:
+            world_from_object = (np.asarray(pose["R"], dtype=np.float64), np.asarray(pose["t"], dtype=np.float64))
+        disp = None
+        if self.layout.contact(frame).is_file():
+            with np.load(self.layout.contact(frame)) as z:
+                disp = np.asarray(z["displacement_mm"], dtype=np.float64)
+        return SequenceFrame(frame=frame, hands=hands, hand_state=self._track.get(frame),
+                             object=load_mesh(obj_path) if obj_path.is_file() else None,
+                             world_from_object=world_from_object, pose_state=pose, displacement_mm=disp)
+
+
+def read_sequence(root: str | os.PathLike) -> Sequence:
+    """Open a reconstructed sequence folder (see :class:`Sequence`)."""
+    return Sequence(root)
