@@ -150,3 +150,93 @@ def detect_frame(cameras: Sequence[Camera], hands: Sequence[dict], rng: np.rando
                                     "confidence": det.confidence.tolist()})
             raw[cam.name].append(det)
     return views, raw
+
+
+def simulate_session_keypoints(session_root: str | Path, options: SimulatedDetectorOptions | None = None,
+                               seed: int = 0, *, progress=None):
+    """The simulated detector run on a synthetic session's ground truth (``SESSION/truth``).
+
+    Reads ``truth/rig.json`` (the cameras at image scale), ``truth/hand_poses.json`` (the true 3D
+    keypoints of every hand and frame), and, for occlusion, the deformed doll ``truth/object/<frame>.ply``
+    (object frame) placed by ``truth/object_poses.json``, plus the other hands' meshes
+    ``truth/hand/<frame>_<side>.ply`` when there are several. The noise/outlier/occlusion model of
+    :func:`detect`, one generator ``default_rng([seed, 11])`` drawn frame by frame, camera by camera,
+    hand by hand, exactly as :func:`hmdo_geom.synth.sequence.write_interaction_sequence` draws it, so
+    the same seed and options reproduce the session's own ``kp2d.json``.
+
+    Parameters
+    ----------
+    session_root : a session folder with ``truth/``
+    options : SimulatedDetectorOptions (default: the defaults)
+    seed : int
+    progress : callable(done, total) per frame, optional
+
+    Returns
+    -------
+    :class:`hmdo_geom.hand.kp2d.Keypoints2D` with ``backend = "simulated"``, views in the rig's order
+
+    Raises
+    ------
+    FileNotFoundError naming a missing ground-truth file; ValueError for malformed ones.
+    """
+    from hmdo_geom.fileio import read_json
+    from hmdo_geom.hand.kp2d import keypoints_from_frames
+    from hmdo_geom.mesh.io import load_mesh
+    from hmdo_geom.rig import load_rig
+
+    o = options or SimulatedDetectorOptions()
+    truth = Path(session_root) / "truth"
+    if not truth.is_dir():
+        raise FileNotFoundError(f"{truth}: no ground truth folder (the simulated detector needs a synthetic session)")
+    rig = load_rig(truth / "rig.json")
+    poses_path = truth / "hand_poses.json"
+    doc = read_json(poses_path)
+    hands = doc.get("hands") if isinstance(doc, dict) else None
+    if not isinstance(hands, list) or not hands:
+        raise ValueError(f"{poses_path}: hands: expected a list of hands with per-frame keypoints")
+    per_hand: list[tuple[str, dict[int, np.ndarray]]] = []
+    for i, h in enumerate(hands):
+        side = h.get("hand")
+        if side not in ("right", "left"):
+            raise ValueError(f"{poses_path}: hands[{i}].hand: expected 'right' or 'left', got {side!r}")
+        kps = {}
+        for j, fr in enumerate(h.get("frames", [])):
+            kp = np.asarray(fr.get("keypoints"), dtype=np.float64)
+            if kp.shape != (21, 3):
+                raise ValueError(f"{poses_path}: hands[{i}].frames[{j}].keypoints: expected shape (21, 3), "
+                                 f"got {kp.shape}")
+            kps[int(fr["frame"])] = kp
+        per_hand.append((side, kps))
+    frame_ids = sorted(set().union(*(set(k) for _, k in per_hand)))
+    object_R_t = {}
+    if (truth / "object_poses.json").is_file():
+        for fr in read_json(truth / "object_poses.json").get("frames", []):
+            object_R_t[int(fr["frame"])] = (np.asarray(fr["R"], dtype=np.float64),
+                                            np.asarray(fr["t"], dtype=np.float64))
+    else:
+        logger.info("%s: no object_poses.json; only the hands occlude", truth)
+    rng = np.random.default_rng([seed, 11])
+    frames = []
+    for n, k in enumerate(frame_ids):
+        occluders: list[TriMesh] = []
+        if k in object_R_t:
+            R, t = object_R_t[k]
+            path = truth / "object" / f"{k:06d}.ply"
+            if not path.is_file():
+                raise FileNotFoundError(f"{path}: deformed object of frame {k} missing (object_poses.json lists it)")
+            occluders.append(load_mesh(path).transformed(R, t))
+        sides = [s for s, kps in per_hand if k in kps]
+        hand_meshes = {}
+        if len(sides) > 1:
+            for s in sides:
+                path = truth / "hand" / f"{k:06d}_{s}.ply"
+                if path.is_file():
+                    hand_meshes[s] = load_mesh(path)
+        entries = [{"hand": s, "keypoints": kps[k],
+                    "occluders": occluders + [m for s2, m in hand_meshes.items() if s2 != s]}
+                   for s, kps in per_hand if k in kps]
+        views, _ = detect_frame(list(rig.cameras), entries, rng, o)
+        frames.append({"frame": k, "views": views})
+        if progress is not None:
+            progress(n + 1, len(frame_ids))
+    return keypoints_from_frames(frames, backend=BACKEND, camera_names=rig.names, source=str(poses_path))
