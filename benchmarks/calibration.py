@@ -1,21 +1,24 @@
 """Calibration benchmark: prints a table (never run as a test).
 
-1. Synthetic rig (default: the paper's 10 cameras × 100 frames, rendered ChArUco board at --scale):
-   errors of the calibrated rig against the true one, and the time of detection + calibration
-   (rendering excluded), beside aniposelib's ``CameraGroup.calibrate_rows`` on the same detections
-   (when aniposelib is installed; it is a benchmark-only peer).
+1. Synthetic rig (default: the paper's 10 cameras × 100 frames, rendered ChArUco board at --scale 0.5,
+   i.e. 1024×768, the board shown to a random camera each frame and kept above the table): errors of the
+   calibrated rig against the true one, and the time of detection + calibration (rendering excluded, the
+   session is cached in --work), for the global bundle adjustment in pycolmap (the default) and in our
+   scipy Levenberg–Marquardt on the same detections, beside aniposelib's ``CameraGroup.calibrate_rows``
+   (when aniposelib is installed; it is a benchmark-only peer) and the feature-based (SfM) path.
 2. Real: OpenCV's stereo chessboard set (../shared/data/calib/opencv_stereo): left fx, RMS, baseline
    against the published figures and the reference files.
 
 Usage::
 
-    .venv/bin/python benchmarks/calibration.py [--cameras 10] [--frames 100] [--scale 0.25] [--work DIR]
+    .venv/bin/python benchmarks/calibration.py [--cameras 10] [--frames 100] [--scale 0.5] [--sfm-frames 6] [--work DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -26,7 +29,7 @@ sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).re
 import numpy as np  # noqa: E402
 
 from calibration.boards import Board  # noqa: E402
-from calibration.bundle import calibrate_rig  # noqa: E402
+from calibration.bundle import BundleBackend, BundleOptions, calibrate_rig  # noqa: E402
 from calibration.detect import DetectOptions, SessionDetections, detect_board, detect_session  # noqa: E402
 from calibration.diagnostics import compare_rigs, metric_check  # noqa: E402
 from hmdo_geom.dataset import read_session  # noqa: E402
@@ -40,33 +43,39 @@ def synthetic(args) -> list[dict]:
     from hmdo_geom.synth.board import BoardSessionOptions, write_board_session
     from hmdo_geom.synth.rig import SynthRigOptions, make_rig
 
-    root = Path(args.work) / f"board_{args.cameras}x{args.frames}_s{args.scale}"
+    root = Path(args.work) / (f"board_{args.cameras}x{args.frames}_s{args.scale}_r{args.spread}_t{args.tilt}"
+                              f"{'_face' if args.face else ''}_above")
     rig = make_rig(SynthRigOptions(n_cameras=args.cameras), seed=0)
     t0 = time.perf_counter()
-    write_board_session(root, rig, BOARD, options=BoardSessionOptions(n_frames=args.frames, scale=args.scale), seed=0)
+    opts = BoardSessionOptions(n_frames=args.frames, scale=args.scale, center_spread=args.spread,
+                               max_tilt_deg=args.tilt, face_cameras=args.face, min_height=0.0)
+    write_board_session(root, rig, BOARD, options=opts, seed=0, workers=2)
     t_render = time.perf_counter() - t0
     true = load_rig(root / "truth" / "rig.json")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     dets = detect_session(read_session(root), BOARD, options=DetectOptions(workers=2))
-    t_det = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    cal = calibrate_rig(dets, BOARD)
-    t_cal = time.perf_counter() - t0
+    t_det, c_det = time.perf_counter() - t0, time.process_time() - c0
     rows = []
-    if not cal.ok:
-        rows.append({"tool": "hmdo calib", "note": cal.reason})
-    else:
+    for backend, label in ((BundleBackend.PYCOLMAP, "hmdo calib, pycolmap rig BA (default; OPENCV, k3 = 0)"),
+                           (BundleBackend.SCIPY, "hmdo calib, scipy LM rig BA (k3 refined)")):
+        t0, c0 = time.perf_counter(), time.process_time()
+        cal = calibrate_rig(dets, BOARD, bundle_options=BundleOptions(backend=backend))
+        t_cal, c_cal = time.perf_counter() - t0, time.process_time() - c0
+        if not cal.ok:
+            rows.append({"tool": label, "note": cal.reason})
+            continue
         s = compare_rigs(cal.rig, true).summary()
         m = metric_check(cal.bundle, BOARD)
-        rows.append({"tool": "hmdo calib (LM rig BA)", **s, "rms_px": cal.bundle.rms_px, "detect_s": t_det,
-                     "calib_s": t_cal, "metric_rms_mm": m.get("rms_error_mm", float("nan"))})
-    rows.append(aniposelib_peer(dets, true, t_det))
+        rows.append({"tool": label, **s, "rms_px": cal.bundle.rms_px, "detect_s": t_det, "calib_s": t_cal,
+                     "cpu_s": c_det + c_cal, "metric_rms_mm": m.get("rms_error_mm", float("nan"))})
+    rows.append(aniposelib_peer(dets, true, t_det, c_det))
     if args.sfm_frames:
         rows.append(sfm_row(args, rig))
     n_img = sum(len(v) for v in dets.views.values())
     n_ok = sum(len(dets.usable(c)) for c in dets.cameras)
     print(f"\nsynthetic: {args.cameras} cameras × {args.frames} frames at {true[0].size_wh[0]}×{true[0].size_wh[1]} "
-          f"(scale {args.scale}); board found in {n_ok}/{n_img} images; rendering took {t_render:.0f} s (untimed)")
+          f"(scale {args.scale}); board found in {n_ok}/{n_img} images; rendering took {t_render:.0f} s (untimed); "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall times inflate with it)")
     return rows
 
 
@@ -75,24 +84,25 @@ def sfm_row(args, rig) -> dict:
     from calibration.sfm import SfmOptions, calibrate_sfm
     from hmdo_geom.synth.board import BoardSessionOptions, write_texture_session
 
-    root = Path(args.work) / f"texture_{args.cameras}x{args.sfm_frames}_s{args.scale}"
-    write_texture_session(root, rig, seed=0, options=BoardSessionOptions(n_frames=args.sfm_frames, scale=args.scale,
+    root = Path(args.work) / f"texture_{args.cameras}x{args.sfm_frames}_s{args.sfm_scale}_above"
+    write_texture_session(root, rig, seed=0, options=BoardSessionOptions(n_frames=args.sfm_frames, scale=args.sfm_scale,
                                                                          max_tilt_deg=35, center_spread=0.10))
     true = load_rig(root / "truth" / "rig.json")
     a, b = true.names[0], true.names[len(true) // 2]
     d = float(np.linalg.norm(true[a].center - true[b].center))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = calibrate_sfm(read_session(root), root / "work",
                         options=SfmOptions(intrinsics=true, known_distance=(a, b, d)))
-    t = time.perf_counter() - t0
+    t, c = time.perf_counter() - t0, time.process_time() - c0
     if not res.ok:
         return {"tool": "hmdo calib sfm", "note": res.reason}
     s = compare_rigs(res.rig, true).summary()
-    return {"tool": f"hmdo calib sfm ({args.sfm_frames} frames, K known, scale {a}-{b})", **s, "rms_px": res.rms_px,
-            "detect_s": 0.0, "calib_s": t, "metric_rms_mm": float("nan")}
+    return {"tool": f"hmdo calib sfm ({args.sfm_frames} frames at scale {args.sfm_scale}, K known, scale {a}-{b})",
+            **s, "rms_px": res.rms_px,
+            "detect_s": 0.0, "calib_s": t, "cpu_s": c, "metric_rms_mm": float("nan")}
 
 
-def aniposelib_peer(dets: SessionDetections, true: Rig, t_det: float) -> dict:
+def aniposelib_peer(dets: SessionDetections, true: Rig, t_det: float, c_det: float) -> dict:
     try:
         from aniposelib.boards import CharucoBoard
         from aniposelib.cameras import Camera as ACamera
@@ -108,10 +118,10 @@ def aniposelib_peer(dets: SessionDetections, true: Rig, t_det: float) -> dict:
     group = CameraGroup(cams)
     rows = [[{"framenum": d.frame, "corners": d.corners.astype(np.float32).reshape(-1, 1, 2),
               "ids": d.ids.astype(np.int32).reshape(-1, 1)} for d in dets.usable(c)] for c in dets.cameras]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with contextlib.redirect_stdout(io.StringIO()):
         err = group.calibrate_rows(rows, board, init_intrinsics=True, init_extrinsics=True, verbose=False)
-    t = time.perf_counter() - t0
+    t, c_cal = time.perf_counter() - t0, time.process_time() - c0
     from hmdo_geom.camera import Camera
     from hmdo_geom.transforms import rotvec_to_matrix
 
@@ -127,7 +137,7 @@ def aniposelib_peer(dets: SessionDetections, true: Rig, t_det: float) -> dict:
                           t=np.asarray(c.get_translation(), np.float64).reshape(3)))
     s = compare_rigs(Rig(cameras=tuple(est)), true).summary()
     return {"tool": "aniposelib calibrate_rows", **s, "rms_px": float(err), "detect_s": t_det, "calib_s": t,
-            "metric_rms_mm": float("nan")}
+            "cpu_s": c_det + c_cal, "metric_rms_mm": float("nan")}
 
 
 def real_stereo(shared: Path) -> dict:
@@ -160,29 +170,40 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cameras", type=int, default=10)
     ap.add_argument("--frames", type=int, default=100)
-    ap.add_argument("--scale", type=float, default=0.25)
+    ap.add_argument("--scale", type=float, default=0.5, help="image scale of the rendered boards (0.5: 1024×768)")
+    ap.add_argument("--spread", type=float, default=0.3, help="board centres within this radius, metres")
+    ap.add_argument("--tilt", type=float, default=40.0, help="board normal within this angle of a camera, degrees")
+    ap.add_argument("--face", action=argparse.BooleanOptionalAction, default=True,
+                    help="each frame the board faces a random camera (else it lies face up)")
     ap.add_argument("--sfm-frames", type=int, default=6, help="frames of the textured-panel SfM run (0: skip)")
-    ap.add_argument("--work", default="/tmp/hmdo_calib_bench", help="where the rendered session is cached")
+    ap.add_argument("--sfm-scale", type=float, default=0.25, help="image scale of the SfM run")
+    ap.add_argument("--work", default="/tmp/hmdo_calib_bench", help="where the rendered session is cached "
+                    "(rendering 10 × 100 images at scale 0.5 takes ~10 min on 2 idle cores, once)")
     ap.add_argument("--shared", default=str(Path(__file__).resolve().parents[2] / "shared" / "data"))
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     rows = synthetic(args)
-    print("\n| tool | max rot err (°) | max centre err (mm) | max focal err (%) | max pp err (px) | RMS (px) "
-          "| board lengths RMS (mm) | detect (s) | calibrate (s) | total (s) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("\n| tool | max rot err (°) | same, rotation gauge from orientations (°) | max centre err (mm) "
+          "| max focal err (%) | max pp err (px) | RMS (px) | board lengths RMS (mm) | detect (s) | calibrate (s) "
+          "| total (s) | CPU, this process (s) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         if "note" in r:
-            print(f"| {r['tool']} | {r['note']} |||||||||")
+            print(f"| {r['tool']} | {r['note']} |||||||||||")
             continue
-        print(f"| {r['tool']} | {r['max_rotation_deg']:.4f} | {r['max_center_mm']:.3f} | {r['max_abs_focal_pct']:.4f} "
+        print(f"| {r['tool']} | {r['max_rotation_deg']:.4f} | {r['max_rotation_gauge_free_deg']:.4f} "
+              f"| {r['max_center_mm']:.3f} | {r['max_abs_focal_pct']:.4f} "
               f"| {r['max_principal_px']:.2f} | {r['rms_px']:.3f} | {r['metric_rms_mm']:.3f} | {r['detect_s']:.1f} "
-              f"| {r['calib_s']:.1f} | {r['detect_s'] + r['calib_s']:.1f} |")
-    ours = [r for r in rows if r["tool"].startswith("hmdo") and "note" not in r]
+              f"| {r['calib_s']:.1f} | {r['detect_s'] + r['calib_s']:.1f} | {r['cpu_s']:.1f} |")
+    ours = [r for r in rows if r["tool"].startswith("hmdo calib,") and "note" not in r]
     peer = [r for r in rows if r["tool"].startswith("aniposelib") and "note" not in r]
+    if len(ours) == 2:
+        print(f"\ncalibration time ratio scipy LM / pycolmap: {ours[1]['calib_s'] / ours[0]['calib_s']:.2f}")
     if ours and peer:
-        print(f"\ncalibration time ratio aniposelib / hmdo: {peer[0]['calib_s'] / ours[0]['calib_s']:.2f}")
+        print(f"calibration time ratio aniposelib / hmdo (pycolmap): {peer[0]['calib_s'] / ours[0]['calib_s']:.2f}")
     print("goals (10 cameras): rotation ≤ 0.02°, centre ≤ 0.5 mm, focal ≤ 0.1 %, RMS ≤ 0.3 px, "
-          "detection + BA ≤ 60 s on 2 cores")
+          "detection + BA ≤ 60 s on 2 cores; rotation errors after the rigid alignment of centres and axes "
+          "(the stricter column), the next column fits the world rotation to the orientations alone")
     s = real_stereo(Path(args.shared))
     print("\nreal: OpenCV stereo chessboard set (13 pairs, 9×6 corners, square units)")
     if "note" in s:

@@ -4,20 +4,24 @@ Unknowns: ``cam_from_rig`` of every camera but the root (cameras rigid in the ri
 frames), ``rig_from_board`` per frame, and per-camera intrinsics (fx, fy, cx, cy, k1, k2, p1, p2, k3)
 refined or fixed by option. Residuals: detected minus projected board corners, pixels (OpenCV origin).
 
-Solver: Levenberg–Marquardt on the normal equations (dense Cholesky: a 10-camera × 100-frame rig
+Solver: Levenberg–Marquardt on the sparse normal equations (SuperLU: a 10-camera × 100-frame rig
 has ~750 unknowns), Huber-weighted by IRLS, with a sparse Jacobian from grouped central differences —
 each residual depends on one camera block and one frame block, so a Jacobian costs 2 × (6 + 6 + 9)
 residual evaluations whatever the rig size. Outliers above max(outlier_px, 4 × RMS) are dropped and
-the problem re-solved. This is the rig-model adjustment pycolmap's ``bundle_adjustment`` with
-``refine_sensor_from_rig`` performs; it is written in numpy/scipy (a deviation from the issue's
-"in pycolmap") because the board is a moving rigid body with known geometry — a pose per frame — which
-pycolmap's point-based problem would need a frozen 3D point per corner *per frame* to express.
+the problem re-solved. By default the Huber threshold follows the data: after a first solve at 1 px it is
+set to ``huber_sigmas`` robust standard deviations of the residuals (median-based), re-estimated each
+round — sub-pixel corner detectors have heavy tails (grazing or blurred views), and a threshold near the
+noise level keeps them from pulling the principal points, which the rig's rotations follow.
+
+The same model in pycolmap's bundle adjustment (the board as the world, its corners as constant 3D
+points, a rig pose per frame, ``refine_sensor_from_rig``) is :mod:`calibration.colmap_ba`.
 """
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
@@ -31,25 +35,35 @@ Pose = tuple[np.ndarray, np.ndarray]
 _NI = 9  # fx fy cx cy k1 k2 p1 p2 k3
 
 
+class BundleBackend(StrEnum):
+    PYCOLMAP = "pycolmap"  # pycolmap's bundle adjuster (Ceres), OPENCV cameras (k3 = 0): calibration.colmap_ba
+    SCIPY = "scipy"        # this module's Levenberg–Marquardt (k3 refined unless fix_k3)
+
+
 @dataclass(frozen=True, kw_only=True)
 class BundleOptions:
     """Attributes
     ----------
+    backend : BundleBackend, which solver runs the global adjustment (same model, same robust loss)
     refine_intrinsics : bool, refine fx, fy, cx, cy and distortion per camera (else fixed)
     fix_extrinsics : bool, keep every cam_from_rig fixed (only board poses, and intrinsics if asked, move):
         checking a known rig against new board views
     fix_k3 : bool, keep k3 at its initial value
-    loss : str, scipy robust loss ('linear', 'huber', 'soft_l1')
-    loss_scale_px : float, where the robust loss starts to bend, pixels
+    loss : str, robust loss ('linear' or 'huber')
+    loss_scale_px : float or None, where the Huber loss starts to bend, pixels; None: automatic,
+        ``huber_sigmas`` × the robust residual std (see the module docstring)
+    huber_sigmas : float, the automatic threshold in robust standard deviations
     outlier_px : float, after a first solve, observations above max(outlier_px, 4 × RMS) are dropped
     max_iterations : int, Levenberg–Marquardt iterations per round
     """
 
+    backend: BundleBackend = BundleBackend.PYCOLMAP
     refine_intrinsics: bool = True
     fix_extrinsics: bool = False
     fix_k3: bool = False
     loss: str = "huber"
-    loss_scale_px: float = 2.0
+    loss_scale_px: float | None = None
+    huber_sigmas: float = 2.0
     outlier_px: float = 1.0
     max_iterations: int = 100
 
@@ -197,10 +211,17 @@ class _Problem:
         return r0, J
 
 
-def _levenberg_marquardt(prob: _Problem, x0: np.ndarray, inlier: np.ndarray, o: BundleOptions
+def robust_sigma_px(residuals: np.ndarray) -> float:
+    """Per-axis noise std from 2-D residuals, robust to outliers: median |r| / 1.1774 (the Rayleigh median)."""
+    e = np.linalg.norm(np.asarray(residuals, np.float64).reshape(-1, 2), axis=1)
+    return float(np.median(e) / np.sqrt(2 * np.log(2))) if len(e) else 0.0
+
+
+def _levenberg_marquardt(prob: _Problem, x0: np.ndarray, inlier: np.ndarray, o: BundleOptions, scale_px: float
                          ) -> tuple[np.ndarray, bool, str, int]:
     """Minimise the (Huber-weighted) squared residuals of the inlier observations; dense normal equations."""
-    from scipy.linalg import cho_factor, cho_solve
+    from scipy.sparse import diags
+    from scipy.sparse.linalg import splu
 
     fixed = np.zeros(len(x0), bool)
     fixed[6 * prob.root: 6 * prob.root + 6] = True
@@ -213,12 +234,12 @@ def _levenberg_marquardt(prob: _Problem, x0: np.ndarray, inlier: np.ndarray, o: 
         if o.loss == "linear":
             w = np.ones_like(e)
         else:
-            w = np.where(e <= o.loss_scale_px, 1.0, o.loss_scale_px / np.maximum(e, 1e-12))
+            w = np.where(e <= scale_px, 1.0, scale_px / np.maximum(e, 1e-12))
         return np.repeat(w, 2) * rowmask
 
     def cost(r: np.ndarray) -> float:
         e = np.linalg.norm(r.reshape(-1, 2), axis=1)[inlier]
-        k = o.loss_scale_px
+        k = scale_px
         if o.loss == "linear":
             return float(np.sum(e ** 2))
         return float(np.sum(np.where(e <= k, e ** 2, 2 * k * e - k * k)))
@@ -231,19 +252,17 @@ def _levenberg_marquardt(prob: _Problem, x0: np.ndarray, inlier: np.ndarray, o: 
     for it in range(o.max_iterations):
         w = weights(r)
         Jw = J.multiply(w[:, None]).tocsr()
-        H = (J.T @ Jw).toarray()
-        g = J.T @ (w * r)
-        H[fixed] = 0
-        H[:, fixed] = 0
-        H[fixed, fixed] = 1.0
-        g[fixed] = 0
-        diag = np.maximum(np.diag(H), 1e-12)
+        free = np.nonzero(~fixed)[0]
+        H = (J.T @ Jw).tocsr()[free][:, free].tocsc()  # sparse: frame blocks only couple to cameras
+        g = (J.T @ (w * r))[free]
+        diag = np.maximum(H.diagonal(), 1e-12)
         improved = False
         for _ in range(12):
-            A = H + lam * np.diag(diag)
+            A = (H + diags(lam * diag)).tocsc()
             try:
-                dx = -cho_solve(cho_factor(A), g)
-            except np.linalg.LinAlgError:
+                dx = np.zeros(len(x))
+                dx[free] = -splu(A).solve(g)
+            except RuntimeError:  # singular
                 lam *= 10
                 continue
             xn = x + dx
@@ -299,17 +318,22 @@ def bundle_adjust(cameras: list[Camera], cam_from_rig: dict[str, Pose], rig_from
         x0[6 * (prob.nc + prob.nf):] = prob.intr0[:, prob.free_intr].ravel()
     inlier = np.ones(len(obs.cam), bool)
     x, success, message, nfev = x0, False, "", 0
-    for rnd in range(3):
-        x, success, message, n = _levenberg_marquardt(prob, x, inlier, o)
+    scale = 1.0 if o.loss_scale_px is None else float(o.loss_scale_px)
+    for rnd in range(4):
+        x, success, message, n = _levenberg_marquardt(prob, x, inlier, o, scale)
         nfev += n
-        err = np.linalg.norm(prob.residuals(x).reshape(-1, 2), axis=1)
+        r = prob.residuals(x).reshape(-1, 2)
+        err = np.linalg.norm(r, axis=1)
         rms = float(np.sqrt(np.mean(err[inlier] ** 2)))
         new = err <= max(o.outlier_px, 4 * rms)
-        log.info("BA round %d: RMS %.4f px over %d observations, %d outliers; %s", rnd, rms, int(inlier.sum()),
-                 int((~new).sum()), message)
-        if np.array_equal(new, inlier):
+        new_scale = scale
+        if o.loss_scale_px is None:
+            new_scale = max(o.huber_sigmas * robust_sigma_px(r[new]), 1e-3)
+        log.info("BA round %d: RMS %.4f px over %d observations, %d outliers, Huber at %.3f px; %s", rnd, rms,
+                 int(inlier.sum()), int((~new).sum()), scale, message)
+        if np.array_equal(new, inlier) and abs(new_scale - scale) <= 0.1 * scale:
             break
-        inlier = new
+        inlier, scale = new, new_scale
     res = prob.residuals(x).reshape(-1, 2)
     rms = float(np.sqrt(np.mean(np.sum(res[inlier] ** 2, axis=1))))
     cam, fr, intr = prob.split(x)
@@ -324,9 +348,22 @@ def bundle_adjust(cameras: list[Camera], cam_from_rig: dict[str, Pose], rig_from
     return BundleResult(rig=rig, rig_from_board={f: (Rf[k], fr[k, 3:].copy()) for k, f in enumerate(frames)},
                         observations=obs, residuals_px=res, inlier=inlier, rms_px=rms, success=success,
                         message=message, nfev=nfev,
-                        metadata={"root": root, "n_observations": int(len(obs.cam)),
+                        metadata={"root": root, "n_observations": int(len(obs.cam)), "huber_px": scale,
                                   "n_outliers": int((~inlier).sum()),
                                   "solver": "Levenberg-Marquardt, grouped finite differences"})
+
+
+def adjust_rig(cameras: list[Camera], cam_from_rig: dict[str, Pose], rig_from_board: dict[int, Pose],
+               obs: Observations, board: Board, *, root: str, options: BundleOptions | None = None,
+               rig_name: str = "rig") -> BundleResult:
+    """The global rig bundle adjustment by ``options.backend`` (arguments and result of :func:`bundle_adjust`)."""
+    o = options or BundleOptions()
+    if BundleBackend(o.backend) is BundleBackend.PYCOLMAP:
+        from calibration.colmap_ba import bundle_adjust_colmap
+
+        return bundle_adjust_colmap(cameras, cam_from_rig, rig_from_board, obs, board, root=root, options=o,
+                                    rig_name=rig_name)
+    return bundle_adjust(cameras, cam_from_rig, rig_from_board, obs, board, root=root, options=o, rig_name=rig_name)
 
 
 @dataclass(kw_only=True)
@@ -378,7 +415,7 @@ def view_angle_deg(board: Board, cam_from_board: Pose) -> float:
 
 
 def calibrate_rig(detections, board: Board, *, intrinsics_options=None, bundle_options: BundleOptions | None = None,
-                  initial: Rig | None = None, min_shared: int = 1, max_view_angle_deg: float = 72.0,
+                  initial: Rig | None = None, min_shared: int = 1, max_view_angle_deg: float = 60.0,
                   root: str | None = None, rig_name: str = "rig") -> RigCalibration:
     """Intrinsics per camera → extrinsics by chaining shared views → one global bundle adjustment.
 
@@ -389,7 +426,8 @@ def calibrate_rig(detections, board: Board, *, intrinsics_options=None, bundle_o
         instead of calibrating each camera alone
     min_shared : frames two cameras must share to be linked
     max_view_angle_deg : views seeing the board more obliquely than this are left out of extrinsics and
-        bundle adjustment (grazing views give biased corners)
+        bundle adjustment (grazing views give heavy-tailed, biased corners: on rendered ChArUco views the
+        corner error RMS is 0.08 px below 50°, 0.13 px at 50–60°, 0.33 px at 60–70°, 0.56 px beyond)
     root : camera whose frame is the rig frame (default: the best-connected one)
 
     Returns
@@ -397,8 +435,11 @@ def calibrate_rig(detections, board: Board, *, intrinsics_options=None, bundle_o
     RigCalibration; failed with a reason naming cameras when one has no intrinsics or is cut off
     """
     from calibration.extrinsics import board_in_rig, init_extrinsics
-    from calibration.intrinsics import IntrinsicsResult, board_pose_pnp, calibrate_intrinsics
+    from calibration.intrinsics import IntrinsicsOptions, IntrinsicsResult, board_pose_pnp, calibrate_intrinsics
 
+    bo = bundle_options or BundleOptions()
+    if intrinsics_options is None:  # COLMAP's OPENCV model has no k3: start from intrinsics without it
+        intrinsics_options = IntrinsicsOptions(fix_k3=bo.fix_k3 or BundleBackend(bo.backend) is BundleBackend.PYCOLMAP)
     names = list(detections.cameras)
     intr: dict[str, IntrinsicsResult] = {}
     for n in names:
@@ -426,8 +467,8 @@ def calibrate_rig(detections, board: Board, *, intrinsics_options=None, bundle_o
     obs = observations_from_detections(detections, names)
     keep = np.array([int(f) in poses[names[c]] for c, f in zip(obs.cam, obs.frame, strict=True)], bool)
     obs = Observations(cam=obs.cam[keep], frame=obs.frame[keep], point=obs.point[keep], uv=obs.uv[keep])
-    ba = bundle_adjust([intr[n].camera for n in names], ext.cam_from_rig, rfb, obs, board, root=ext.root,
-                       options=bundle_options, rig_name=rig_name)
+    ba = adjust_rig([intr[n].camera for n in names], ext.cam_from_rig, rfb, obs, board, root=ext.root,
+                    options=bo, rig_name=rig_name)
     reason = "" if ba.success else f"bundle adjustment did not converge: {ba.message}"
     return RigCalibration(rig=ba.rig if ba.success else None, intrinsics=intr, extrinsics=ext, bundle=ba,
                           reason=reason)

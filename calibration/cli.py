@@ -48,6 +48,9 @@ def register(groups: argparse._SubParsersAction) -> None:
         p.add_argument("--workers", type=int, default=2, help="detection threads")
         p.add_argument("--fix-k3", action="store_true", help="keep k3 = 0")
         if name == "charuco":
+            p.add_argument("--ba", default="pycolmap", choices=("pycolmap", "scipy"),
+                           help="global bundle adjustment: pycolmap's (Ceres; OPENCV cameras, k3 = 0) or ours "
+                                "(scipy Levenberg–Marquardt; k3 refined unless --fix-k3)")
             p.add_argument("--initial", type=Path, help="rig.json whose intrinsics to start from")
             p.add_argument("--fix-intrinsics", action="store_true", help="keep the --initial intrinsics fixed")
             p.add_argument("--easymocap", type=Path, help="also write intri.yml/extri.yml into this folder")
@@ -146,7 +149,7 @@ def cmd_board(args: argparse.Namespace) -> int:
 
 
 def cmd_charuco(args: argparse.Namespace) -> int:
-    from calibration.bundle import BundleOptions, calibrate_rig
+    from calibration.bundle import BundleBackend, BundleOptions, calibrate_rig
     from calibration.convert import write_colmap_text, write_easymocap
     from calibration.diagnostics import covisibility_report, metric_check, reprojection_report
     from calibration.intrinsics import IntrinsicsOptions
@@ -160,9 +163,9 @@ def cmd_charuco(args: argparse.Namespace) -> int:
     initial = load_rig(args.initial) if args.initial else None
     if args.fix_intrinsics and initial is None:
         raise ValueError("--fix-intrinsics: needs --initial rig.json")
-    cal = calibrate_rig(dets, board, intrinsics_options=IntrinsicsOptions(fix_k3=args.fix_k3),
-                        bundle_options=BundleOptions(refine_intrinsics=not args.fix_intrinsics, fix_k3=args.fix_k3),
-                        initial=initial, rig_name=session.manifest.rig_name)
+    bo = BundleOptions(backend=BundleBackend(args.ba), refine_intrinsics=not args.fix_intrinsics, fix_k3=args.fix_k3)
+    cal = calibrate_rig(dets, board, intrinsics_options=IntrinsicsOptions(fix_k3=args.fix_k3 or args.ba == "pycolmap"),
+                        bundle_options=bo, initial=initial, rig_name=session.manifest.rig_name)
     if not cal.ok:
         raise ValueError(cal.reason)
     names = dets.cameras
@@ -175,7 +178,7 @@ def cmd_charuco(args: argparse.Namespace) -> int:
         from calibration.diagnostics import repeatability
 
         report["repeatability"] = repeatability(dets, board, n_resamples=args.repeatability, initial=initial,
-                                                bundle_options=BundleOptions(refine_intrinsics=not args.fix_intrinsics))
+                                                bundle_options=bo)
     _write_outputs(args.out, cal.rig, report, dets, board, args, args.session)
     if args.easymocap:
         write_easymocap(args.easymocap, cal.rig)

@@ -128,7 +128,11 @@ class RigComparison:
 
     Attributes (per camera, rig order, and their maxima)
     ----------
-    rotation_deg : (C,) float64; center_mm : (C,) float64; focal_pct : (C,) float64 (signed, fx and fy mean)
+    rotation_deg : (C,) float64, after the rigid alignment of centres and axes (below)
+    rotation_gauge_free_deg : (C,) float64, after the rotation that best aligns the orientations alone
+        (chordal mean of R_true_i^T R_est_i): the rig's world rotation is a free gauge, and fitting it to
+        the centres lets their errors leak into every camera's rotation
+    center_mm : (C,) float64; focal_pct : (C,) float64 (signed, fx and fy mean)
     principal_px : (C,) float64 |Δ(cx, cy)| in pixels
     """
 
@@ -137,11 +141,20 @@ class RigComparison:
     center_mm: np.ndarray
     focal_pct: np.ndarray
     principal_px: np.ndarray
+    rotation_gauge_free_deg: np.ndarray | None = None
 
     def summary(self) -> dict:
+        g = self.rotation_gauge_free_deg
         return {"max_rotation_deg": float(self.rotation_deg.max()), "max_center_mm": float(self.center_mm.max()),
+                "max_rotation_gauge_free_deg": float(g.max()) if g is not None else float("nan"),
                 "max_abs_focal_pct": float(np.abs(self.focal_pct).max()),
                 "max_principal_px": float(self.principal_px.max())}
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """Angle of a rotation matrix, degrees (atan2 form: exact near 0, unlike arccos of the trace)."""
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return float(np.degrees(np.arctan2(np.linalg.norm(v), 0.5 * (np.trace(R) - 1))))
 
 
 def compare_rigs(est: Rig, true: Rig) -> RigComparison:
@@ -168,12 +181,16 @@ def compare_rigs(est: Rig, true: Rig) -> RigComparison:
         e, t = est[n], true[n]
         R_al = e.R @ Ra.T
         c_al = Ra @ (e.center - ca) + cb
-        rot.append(np.degrees(np.arccos(np.clip((np.trace(R_al @ t.R.T) - 1) / 2, -1, 1))))
+        rot.append(rotation_angle_deg(R_al @ t.R.T))
         cen.append(1000 * np.linalg.norm(c_al - t.center))
         foc.append(100 * ((e.K[0, 0] + e.K[1, 1]) / (t.K[0, 0] + t.K[1, 1]) - 1))
         pp.append(float(np.linalg.norm(e.K[:2, 2] - t.K[:2, 2])))
+    from hmdo_geom.transforms import project_to_rotation
+
+    G = project_to_rotation(np.sum([true[n].R.T @ est[n].R for n in names], axis=0))  # est_R ≈ true_R @ G
+    gf = [rotation_angle_deg(est[n].R @ G.T @ true[n].R.T) for n in names]
     return RigComparison(names=names, rotation_deg=np.array(rot), center_mm=np.array(cen), focal_pct=np.array(foc),
-                         principal_px=np.array(pp))
+                         principal_px=np.array(pp), rotation_gauge_free_deg=np.array(gf))
 
 
 def repeatability(detections, board: Board, *, n_resamples: int = 5, fraction: float = 0.7, seed: int = 0,
@@ -214,7 +231,7 @@ def repeatability(detections, board: Board, *, n_resamples: int = 5, fraction: f
     return out
 
 
-def check_rig(rig: Rig, detections, board: Board, *, max_view_angle_deg: float = 72.0):
+def check_rig(rig: Rig, detections, board: Board, *, max_view_angle_deg: float = 60.0):
     """Hold a calibrated rig fixed and fit only a board pose per frame to new board views.
 
     Returns

@@ -33,7 +33,8 @@ class BoardSessionOptions:
     n_frames : int
     scale : float, image scale relative to the rig (0.25: 2048×1536 → 512×384)
     supersample : int, rays per pixel along each axis
-    px_per_square : int, board texture resolution
+    px_per_square : int, board texture resolution (0: automatic, max(64, 256 × scale), so that a square
+        keeps more texture pixels than image pixels at any scale)
     center_spread : float, board centres uniform in a ball of this radius around the workspace centre, metres
     max_tilt_deg : float, board normal within this angle of world +z
     blur_sigma_px : (min, max) Gaussian blur per view, pixels
@@ -42,12 +43,14 @@ class BoardSessionOptions:
     fps : float
     blind_cameras : names of cameras whose images never show the board (to exercise a cut-off rig)
     face_cameras : each frame the board faces a randomly chosen camera (± max_tilt_deg), else it lies face up
+    min_height : float or None, every point of the board (print margin included) stays above this world
+        height, metres (0: the table top; None: no limit). Poses that dip below are drawn again
     """
 
     n_frames: int = 20
     scale: float = 0.25
     supersample: int = 2
-    px_per_square: int = 64
+    px_per_square: int = 0
     center_spread: float = 0.20
     max_tilt_deg: float = 50.0
     blur_sigma_px: tuple[float, float] = (0.3, 0.8)
@@ -56,6 +59,11 @@ class BoardSessionOptions:
     fps: float = 2.0
     blind_cameras: tuple[str, ...] = ()
     face_cameras: bool = False
+    min_height: float | None = 0.0
+
+    @property
+    def texture_px_per_square(self) -> int:
+        return self.px_per_square or max(64, int(round(256 * self.scale)))
 
     def __post_init__(self) -> None:
         if self.n_frames < 1:
@@ -67,7 +75,8 @@ class BoardSessionOptions:
 
 
 def board_trajectory(board, n_frames: int, *, center, spread: float, max_tilt_deg: float, seed: int,
-                     face_towards: np.ndarray | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+                     face_towards: np.ndarray | None = None, min_height: float | None = None,
+                     max_draws: int = 100) -> list[tuple[np.ndarray, np.ndarray]]:
     """world_from_board (R, t) per frame: face up (or, with ``face_towards``, facing one of those points
     chosen at random per frame — the way a board is shown to the cameras of a rig), tilted up to
     ``max_tilt_deg`` from that direction, any roll, centred in a ball.
@@ -75,6 +84,8 @@ def board_trajectory(board, n_frames: int, *, center, spread: float, max_tilt_de
     Parameters
     ----------
     face_towards : (P, 3) float64 points (camera centres), metres, optional
+    min_height : float, optional: a pose with any point of the board's outline (margin included) below
+        this world z is drawn again (up to ``max_draws`` times, then the last draw is lifted to it)
 
     Returns
     -------
@@ -82,27 +93,42 @@ def board_trajectory(board, n_frames: int, *, center, spread: float, max_tilt_de
     """
     rng = np.random.default_rng(seed)
     w, h = board.size_m
-    face_up = np.diag([1.0, -1.0, -1.0])  # board z → world −z
+    m = 0.5 * getattr(board, "square_size", 0.0)  # the printed margin around the squares
+    outline = np.array([[-m, -m, 0], [w + m, -m, 0], [w + m, h + m, 0], [-m, h + m, 0]], np.float64)
     out = []
     for _ in range(n_frames):
-        yaw = rotvec_to_matrix(np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)]))
-        axis = rng.normal(size=3)
-        axis[2] = 0
-        axis /= np.linalg.norm(axis)
-        tilt = rotvec_to_matrix(axis * np.deg2rad(max_tilt_deg) * np.sqrt(rng.uniform()))
-        R = tilt @ yaw @ face_up
-        d = rng.normal(size=3)
-        c = np.asarray(center, np.float64) + d / np.linalg.norm(d) * spread * rng.uniform() ** (1 / 3)
-        if face_towards is not None:  # turn world +z onto the direction of a chosen camera
-            v = np.asarray(face_towards, np.float64)[rng.integers(len(face_towards))] - c
-            v /= np.linalg.norm(v)
-            axis = np.cross([0.0, 0.0, 1.0], v)
-            s = np.linalg.norm(axis)
-            turn = rotvec_to_matrix(axis / s * np.arctan2(s, v[2])) if s > 1e-12 else np.eye(3)
-            R = turn @ R
-        t = c - R @ np.array([w / 2, h / 2, 0.0])
+        for _ in range(max_draws):
+            R, t = _draw_pose(rng, w, h, center, spread, max_tilt_deg, face_towards)
+            low = float((outline @ R.T + t)[:, 2].min())
+            if min_height is None or low >= min_height:
+                break
+        else:
+            t = t + np.array([0.0, 0.0, min_height - low])
         out.append((R, t))
     return out
+
+
+def _draw_pose(rng: np.random.Generator, w: float, h: float, center, spread: float, max_tilt_deg: float,
+               face_towards: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """One world_from_board draw of :func:`board_trajectory`."""
+    face_up = np.diag([1.0, -1.0, -1.0])  # board z → world −z
+    yaw = rotvec_to_matrix(np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)]))
+    axis = rng.normal(size=3)
+    axis[2] = 0
+    axis /= np.linalg.norm(axis)
+    tilt = rotvec_to_matrix(axis * np.deg2rad(max_tilt_deg) * np.sqrt(rng.uniform()))
+    R = tilt @ yaw @ face_up
+    d = rng.normal(size=3)
+    c = np.asarray(center, np.float64) + d / np.linalg.norm(d) * spread * rng.uniform() ** (1 / 3)
+    if face_towards is not None:  # turn world +z onto the direction of a chosen camera
+        v = np.asarray(face_towards, np.float64)[rng.integers(len(face_towards))] - c
+        v /= np.linalg.norm(v)
+        axis = np.cross([0.0, 0.0, 1.0], v)
+        s = np.linalg.norm(axis)
+        turn = rotvec_to_matrix(axis / s * np.arctan2(s, v[2])) if s > 1e-12 else np.eye(3)
+        R = turn @ R
+    t = c - R @ np.array([w / 2, h / 2, 0.0])
+    return R, t
 
 
 class BoardRenderer:
@@ -119,9 +145,9 @@ class BoardRenderer:
         self.origin, dirs = camera.pixel_rays(uv, normalize=False)
         self.origin = self.origin[0]
         self.dirs = dirs.reshape(h, w, ss * ss, 3)
-        tex, self.mpx = board.texture(px_per_square=options.px_per_square)
+        tex, self.mpx = board.texture(px_per_square=options.texture_px_per_square)
         self.tex = tex.astype(np.float32)
-        self.margin_px = int(round(0.5 * options.px_per_square))
+        self.margin_px = int(round(0.5 * options.texture_px_per_square))
         rng = np.random.default_rng(seed)
         import cv2
 
@@ -186,13 +212,39 @@ class BoardRenderer:
         return np.clip(np.round(img), 0, 255).astype(np.uint8)
 
 
+def _render_camera(job: tuple, progress: Callable[[int], None] | None = None) -> tuple[int, int]:
+    """Render one camera's images of a board session (missing ones only); (rendered, kept) counts."""
+    from hmdo_geom.dataset import SessionLayout
+    from hmdo_geom.fileio import write_png
+
+    root, cam, ci, board, o, poses, seed = job
+    layout = SessionLayout(Path(root))
+    renderer, n_done, n_skip = None, 0, 0
+    for k, (R, t) in enumerate(poses):
+        path = layout.image(cam.name, k)
+        if path.is_file():
+            n_skip += 1
+        else:
+            if renderer is None:
+                renderer = BoardRenderer(cam, board, o, seed=seed * 1000 + ci)
+            rng = np.random.default_rng([seed, ci, k])
+            pose = (R, t) if cam.name not in o.blind_cameras else (R, t + np.array([0.0, 0.0, -100.0]))
+            g = renderer.render(pose, rng)
+            write_png(path, np.repeat(g[:, :, None], 3, axis=2))
+            n_done += 1
+        if progress is not None:
+            progress(k + 1)
+    return n_done, n_skip
+
+
 def write_board_session(out: str | Path, rig: Rig, board, *, options: BoardSessionOptions | None = None,
                         seed: int = 0, center=(0.0, 0.0, 0.15),
-                        progress: Callable[[int, int], None] | None = None) -> dict:
+                        progress: Callable[[int, int], None] | None = None, workers: int = 1) -> dict:
     """Render a board session into ``out`` (images that exist are kept: rerun resumes).
 
     Parameters
     ----------
+    workers : int, processes rendering cameras in parallel (progress is then reported per camera)
     rig : Rig at full resolution (images are written at ``options.scale``)
     board : calibration.boards.Board
     center : (3,) workspace centre the board moves around, metres
@@ -204,14 +256,14 @@ def write_board_session(out: str | Path, rig: Rig, board, *, options: BoardSessi
     """
     from calibration.boards import save_board
     from hmdo_geom.dataset import SessionLayout, SessionManifest, provenance, write_session_manifest, write_timestamps
-    from hmdo_geom.fileio import write_json, write_png
+    from hmdo_geom.fileio import write_json
 
     o = options or BoardSessionOptions()
     layout = SessionLayout(Path(out))
     layout.root.mkdir(parents=True, exist_ok=True)
     small = rig.scaled(o.scale) if o.scale != 1 else rig
     poses = board_trajectory(board, o.n_frames, center=center, spread=o.center_spread,
-                             max_tilt_deg=o.max_tilt_deg, seed=seed,
+                             max_tilt_deg=o.max_tilt_deg, seed=seed, min_height=o.min_height,
                              face_towards=rig.centers if o.face_cameras else None)
     save_rig(layout.truth / "rig.json", small)
     save_board(layout.root / "board.json", board)
@@ -219,26 +271,28 @@ def write_board_session(out: str | Path, rig: Rig, board, *, options: BoardSessi
         {"frame": k, "R": R.tolist(), "t": t.tolist()} for k, (R, t) in enumerate(poses)]})
     corners = board.corner_points()
     visible: dict[str, list[int]] = {}
-    n_done, n_skip, total = 0, 0, len(small) * o.n_frames
-    for ci, cam in enumerate(small):
-        renderer = None
+    for cam in small:
         for k, (R, t) in enumerate(poses):
             uv, z = cam.project(corners @ R.T + t)
             if cam.name not in o.blind_cameras and np.all(z > 0) and np.all(cam.in_image(uv, margin=2)):
                 visible.setdefault(cam.name, []).append(k)
-            path = layout.image(cam.name, k)
-            if path.is_file():
-                n_skip += 1
-            else:
-                if renderer is None:
-                    renderer = BoardRenderer(cam, board, o, seed=seed * 1000 + ci)
-                rng = np.random.default_rng([seed, ci, k])
-                pose = (R, t) if cam.name not in o.blind_cameras else (R, t + np.array([0.0, 0.0, -100.0]))
-                g = renderer.render(pose, rng)
-                write_png(path, np.repeat(g[:, :, None], 3, axis=2))
-                n_done += 1
-            if progress is not None:
-                progress(n_done + n_skip, total)
+    jobs = [(layout.root, cam, ci, board, o, poses, seed) for ci, cam in enumerate(small)]
+    n_done, n_skip, total = 0, 0, len(small) * o.n_frames
+    if workers > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            results = pool.map(_render_camera, jobs)
+            for d, sk in results:
+                n_done, n_skip = n_done + d, n_skip + sk
+                if progress is not None:
+                    progress(n_done + n_skip, total)
+    else:
+        for job in jobs:
+            base = n_done + n_skip
+            report = None if progress is None else (lambda i, base=base: progress(base + i, total))
+            d, sk = _render_camera(job, report)
+            n_done, n_skip = n_done + d, n_skip + sk
     write_timestamps(layout.root, [(k, c.name, k / o.fps) for k in range(o.n_frames) for c in small])
     cfg = {**asdict(o), "center": list(center)}
     write_session_manifest(layout.root, SessionManifest(
@@ -304,7 +358,7 @@ def write_texture_session(out: str | Path, rig: Rig, *, options: BoardSessionOpt
     layout = SessionLayout(Path(out))
     small = rig.scaled(o.scale) if o.scale != 1 else rig
     poses = board_trajectory(p, o.n_frames, center=center, spread=o.center_spread, max_tilt_deg=o.max_tilt_deg,
-                             seed=seed)
+                             seed=seed, min_height=o.min_height)
     save_rig(layout.truth / "rig.json", small)
     write_json(layout.truth / "board_poses.json", {"frame_convention": "world_from_panel, metres", "frames": [
         {"frame": k, "R": R.tolist(), "t": t.tolist()} for k, (R, t) in enumerate(poses)]})

@@ -27,6 +27,9 @@ def register_synth(sub: argparse._SubParsersAction) -> None:
                                                                "direction to a random camera, --face-cameras), degrees")
     p.add_argument("--face-cameras", action="store_true", help="each frame the board faces a random camera")
     p.add_argument("--spread", type=float, default=0.20, help="board centres within this radius, metres")
+    p.add_argument("--min-height", type=float, default=0.0,
+                   help="the whole board stays above this world height (0: the table top), metres")
+    p.add_argument("--workers", type=int, default=2, help="processes rendering cameras in parallel")
     p.add_argument("--blind", action="append", default=[], metavar="CAMERA",
                    help="a camera that never sees the board (repeatable; exercises a cut-off rig)")
     p.add_argument("--seed", type=int, default=0)
@@ -53,10 +56,11 @@ def cmd_board(args: argparse.Namespace) -> int:
     center = rig.metadata.get("options", {}).get("workspace_center", (0.0, 0.0, 0.15))
     opts = BoardSessionOptions(n_frames=args.frames, scale=args.scale, supersample=args.supersample,
                                noise_dn=args.noise, max_tilt_deg=args.max_tilt, center_spread=args.spread,
-                               blind_cameras=tuple(args.blind), face_cameras=args.face_cameras)
+                               blind_cameras=tuple(args.blind), face_cameras=args.face_cameras,
+                               min_height=args.min_height)
     with tqdm(total=len(rig) * args.frames, desc="render board", unit="image", disable=None) as bar:
         res = write_board_session(args.out, rig, board, options=opts, seed=args.seed, center=tuple(center),
-                                  progress=lambda done, total: bar.update(done - bar.n))
+                                  progress=lambda done, total: bar.update(done - bar.n), workers=args.workers)
     vis = res["visible"]
     log.info("wrote %s: %d frames × %d cameras (%d rendered, %d kept); whole board inside the image per camera: %s",
              args.out, res["n_frames"], len(rig), res["n_rendered"], res["n_skipped"],

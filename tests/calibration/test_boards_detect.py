@@ -138,3 +138,24 @@ def test_cli_board(tmp_path):
                  "--dpi", "100", "--out", str(tmp_path / "b.png"), "--json", str(tmp_path / "b.json")]) == 0
     assert read_image(tmp_path / "b.png").shape[1] == 600
     assert load_board(tmp_path / "b.json").legacy_pattern
+
+
+def test_board_session_parallel_identical_and_above_table(tmp_path):
+    """Rendering in 2 processes gives the same images as in one; every board pose stays above the table."""
+    from hmdo_geom.synth.board import BoardSessionOptions, read_board_truth, write_board_session
+    from hmdo_geom.synth.rig import SynthRigOptions, make_rig
+
+    board = Board(squares_xy=(7, 5), square_size=0.05, marker_size=0.035)
+    rig = make_rig(SynthRigOptions(n_cameras=2), seed=0)
+    opts = BoardSessionOptions(n_frames=3, scale=0.125, face_cameras=True, center_spread=0.3, max_tilt_deg=40)
+    for name, workers in (("a", 1), ("b", 2)):
+        res = write_board_session(tmp_path / name, rig, board, options=opts, seed=3, workers=workers)
+        assert res["n_rendered"] == 6
+    for cam in rig.names:
+        for k in range(3):
+            a, b = (read_image(tmp_path / n / "cams" / cam / f"{k:06d}.png") for n in "ab")
+            assert np.array_equal(a, b)
+    m = 0.5 * board.square_size
+    w, h = board.size_m
+    outline = np.array([[-m, -m, 0], [w + m, -m, 0], [w + m, h + m, 0], [-m, h + m, 0]])
+    assert all((outline @ R.T + t)[:, 2].min() >= 0 for R, t in read_board_truth(tmp_path / "a"))

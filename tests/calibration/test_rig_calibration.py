@@ -22,7 +22,7 @@ from calibration.diagnostics import (
 from calibration.extrinsics import init_extrinsics
 from hmdo_geom.cli import main
 from hmdo_geom.dataset import read_session
-from hmdo_geom.rig import load_rig
+from hmdo_geom.rig import Rig, load_rig
 from hmdo_geom.synth.board import BoardSessionOptions, write_board_session
 from hmdo_geom.synth.rig import SynthRigOptions, make_rig
 from hmdo_geom.transforms import rotvec_to_matrix
@@ -33,8 +33,10 @@ BOARD = Board(squares_xy=(7, 5), square_size=0.05, marker_size=0.035)
 @pytest.fixture(scope="module")
 def synth(tmp_path_factory):
     root = tmp_path_factory.mktemp("calib") / "session"
-    rig = make_rig(SynthRigOptions(n_cameras=3), seed=0)
-    write_board_session(root, rig, BOARD, options=BoardSessionOptions(n_frames=14, scale=0.25), seed=0)
+    # three cameras 120° apart share views within calibrate_rig's 60° obliquity limit when they look down steeply
+    rig = make_rig(SynthRigOptions(n_cameras=3, elevation_range_deg=(40.0, 60.0)), seed=0)
+    opts = BoardSessionOptions(n_frames=14, scale=0.25, max_tilt_deg=30)
+    write_board_session(root, rig, BOARD, options=opts, seed=0)
     dets = detect_session(read_session(root), BOARD)
     return root, load_rig(root / "truth" / "rig.json"), dets
 
@@ -74,7 +76,6 @@ def test_fixed_true_intrinsics_and_check(synth):
     # a wrong rig does not: turn one camera by 0.5°
     cams = list(true.cameras)
     cams[1] = cams[1].with_pose(rotvec_to_matrix(np.array([0, 0.5 * np.pi / 180, 0])) @ cams[1].R, cams[1].t)
-    from hmdo_geom.rig import Rig
 
     worse = check_rig(Rig(cameras=tuple(cams)), dets, BOARD)
     assert worse.rms_px > 2 * res.rms_px
@@ -164,7 +165,6 @@ def test_cli_calibrate_and_errors(synth, tmp_path, capsys):
 
 def test_scale_from_board_recovers_metric_scale(synth):
     from calibration.sfm import scale_from_board
-    from hmdo_geom.rig import Rig
 
     _, true, dets = synth
     half = Rig(cameras=tuple(c.with_pose(c.R, 0.5 * c.t) for c in true))  # the rig at half scale
@@ -181,3 +181,19 @@ def test_repeatability_reports_spread(synth):
         assert 0 < rep[c]["fx_std_px"] < 5 and 0 <= rep[c]["center_std_mm"] < 5
     # centres are in the root camera's frame (the root itself sits at 0); the others move
     assert max(rep[c]["center_std_mm"] for c in dets.cameras) > 0
+
+
+def test_compare_rigs_is_gauge_free():
+    """A rig moved by any rigid world transform compares as exact; one camera turned by 0.05° shows that
+    turn (the gauge-free rotation spreads only 1/C of it onto the others)."""
+    true = make_rig(SynthRigOptions(n_cameras=6), seed=1)
+    G, g = rotvec_to_matrix(np.array([0.3, -0.2, 1.0])), np.array([0.5, -1.0, 0.2])  # new_world_from_world
+    moved = [c.with_pose(c.R @ G.T, c.t - c.R @ G.T @ g) for c in true]
+    s = compare_rigs(Rig(cameras=tuple(moved)), true)
+    assert s.rotation_deg.max() < 1e-9 and s.rotation_gauge_free_deg.max() < 1e-9 and s.center_mm.max() < 1e-9
+    turn = rotvec_to_matrix(np.deg2rad(0.05) * np.array([0.0, 1.0, 0.0]))
+    moved[2] = moved[2].with_pose(turn @ moved[2].R, turn @ moved[2].t)  # about its own centre
+    s = compare_rigs(Rig(cameras=tuple(moved)), true)
+    assert abs(s.rotation_gauge_free_deg[2] - 0.05 * 5 / 6) < 2e-3
+    assert s.center_mm.max() < 0.05  # the rigid fit uses the axes too: a turn leaks a little into centres
+    assert np.all(np.delete(s.rotation_gauge_free_deg, 2) < 0.05 / 6 + 2e-3)
