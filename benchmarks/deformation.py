@@ -1,0 +1,277 @@
+"""Object-deformation benchmark: the paper's Table 3 ablation on synthetic squeeze and poke sequences.
+
+Run: ``.venv/bin/python benchmarks/deformation.py [--work DIR] [--pairs tiger:squeeze,rabbit:poke] [--frames 10]``
+
+The sequences are generated here with ``write_interaction_sequence`` (10 cameras, 512×384) into
+``--work`` (kept: a rerun reuses them), so the benchmark runs from a clean clone. Stand-ins, named as
+such: the object poses are the **true** poses (in place of §4.2's pose search), the hands the **true**
+hand meshes (in place of §4.1's tracking) and the silhouette term reads the **true** visible object
+masks (in place of segmentation). The table therefore isolates the deformation stage.
+
+Rows (cumulative, as Table 3): Initialization (the rigidly posed template), +E_cont, +E_reg, +E_rigid,
++E_temp, +E_silh, every frame solved in sequence order (E_temp reads the previous frame of the same
+row). Scored on the frames where the rigidly posed template intersects the hand:
+
+* mIoU (%) of the rendered deformed object (hand-occluded) against the true masks, all 10 views (masks
+  and renders at half resolution, 256×192, to keep the run short);
+* intersection volume (cm³) of object and hand, 1 mm voxels (Hasson et al. 2019);
+* vertex error (mm) against the true deformed mesh: **contact region** = true vertices within 2 mm of
+  the hand, and overall;
+* solve seconds per frame.
+
+Then the speed row: one frame of a 10,000-vertex template (same doll, finer tessellation), full model,
+seconds split into contact detection (ContactDiffuser) and the rest of the solve; and one
+contact-deformation map PNG per interaction form under ``--work/maps``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hmdo_geom.deform.contact import ContactDiffuser  # noqa: E402
+from hmdo_geom.deform.contact_map import write_contact_map  # noqa: E402
+from hmdo_geom.deform.energy import Term  # noqa: E402
+from hmdo_geom.deform.solver import DeformOptions, FrameDeformer  # noqa: E402
+from hmdo_geom.fileio import read_image, read_json  # noqa: E402
+from hmdo_geom.mesh.io import load_mesh  # noqa: E402
+from hmdo_geom.mesh.trimesh import TriMesh  # noqa: E402
+from hmdo_geom.metrics import intersection_volume_cm3, mask_iou  # noqa: E402
+from hmdo_geom.rig import load_rig  # noqa: E402
+from template_builder.graph import GraphOptions, build_deformation_graph  # noqa: E402
+
+ROWS = [
+    ("Initialization", None),
+    ("E_cont", (Term.CONTACT,)),
+    ("+E_reg", (Term.CONTACT, Term.REG)),
+    ("+E_rigid", (Term.CONTACT, Term.REG, Term.RIGID)),
+    ("+E_temp", (Term.CONTACT, Term.REG, Term.RIGID, Term.TEMPORAL)),
+    ("+E_silh", (Term.CONTACT, Term.REG, Term.RIGID, Term.TEMPORAL, Term.SILHOUETTE)),
+]
+PAPER = {"Initialization": (78.54, 15.10), "E_cont": (83.26, 6.13), "+E_reg": (84.92, 4.05),
+         "+E_rigid": (85.44, 3.52), "+E_temp": (85.61, 3.64), "+E_silh": (87.53, 3.27)}
+
+
+def make_sequence(work: Path, doll_kind: str, form: str, n_frames: int, seed: int) -> Path:
+    from hmdo_geom.synth.dolls import make_doll
+    from hmdo_geom.synth.render import RenderOptions
+    from hmdo_geom.synth.rig import SynthRigOptions, make_rig
+    from hmdo_geom.synth.sequence import SequenceOptions, write_interaction_sequence
+
+    out = work / f"{form}_{doll_kind}"
+    if (out / "truth" / "contact.json").is_file() and (out / "kp2d.json").is_file():
+        return out
+    t0 = time.perf_counter()
+    rig = make_rig(SynthRigOptions(), seed=0)
+    doll = make_doll(doll_kind, seed=seed, target_vertices=7000)
+    write_interaction_sequence(out, rig, doll, seed=seed, doll_name=doll_kind, options=SequenceOptions(
+        form=form, n_frames=n_frames, render=RenderOptions(scale=0.25, seed=seed)))
+    print(f"  generated {out.name}: {n_frames} frames in {time.perf_counter() - t0:.0f} s", flush=True)
+    return out
+
+
+def _near_hand(points: np.ndarray, hand: TriMesh, mm: float) -> np.ndarray:
+    import open3d as o3d
+
+    from hmdo_geom.mesh.rays import build_scene
+
+    d = build_scene([hand]).compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+    return d <= mm / 1000.0
+
+
+class Sequence:
+    """One synthetic session's truth, loaded once."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.rig = load_rig(root / "truth" / "rig.json")
+        self.template = load_mesh(root / "truth" / "object.ply")
+        poses = read_json(root / "truth" / "object_poses.json")["frames"]
+        self.poses = {int(f["frame"]): (np.asarray(f["R"]), np.asarray(f["t"])) for f in poses}
+        self.frames = sorted(self.poses)
+        self.hands = {k: load_mesh(root / "truth" / "hand" / f"{k:06d}.ply") for k in self.frames}
+        self.truth = {k: load_mesh(root / "truth" / "object" / f"{k:06d}.ply").vertices for k in self.frames}
+        self.masks = {k: [read_image(root / "truth" / "masks" / c.name / f"{k:06d}.png", unchanged=True) > 127
+                          for c in self.rig] for k in self.frames}
+        self.form = read_json(root / "manifest.json").get("interaction", "?")
+
+    def world(self, k: int, V: np.ndarray) -> np.ndarray:
+        R, t = self.poses[k]
+        return V @ R.T + t
+
+
+def evaluate(seq: Sequence, k: int, V_world: np.ndarray) -> dict:
+    mesh = seq.template.copy_with(vertices=V_world, vertex_normals=None)
+    hand = seq.hands[k]
+    half = np.stack([m[::2, ::2] for m in seq.masks[k]])
+    iou = float(np.nanmean(mask_iou(mesh, list(seq.rig), half, occluder=hand)))
+    inter = intersection_volume_cm3(mesh, hand, voxel_mm=1.0)
+    truth_w = seq.world(k, seq.truth[k])
+    err = np.linalg.norm(V_world - truth_w, axis=1) * 1000.0
+    region = _near_hand(truth_w, hand, 2.0)
+    return {"iou": iou, "inter": inter, "err_contact": float(err[region].mean()) if region.any() else np.nan,
+            "err_all": float(err.mean())}
+
+
+def run_rows(seq: Sequence, graph_nodes: int, iterations: int, update: str) -> dict[str, list[dict]]:
+    graph = build_deformation_graph(seq.template, GraphOptions(n_nodes=graph_nodes))
+    deformer = FrameDeformer(seq.template, graph)
+    diffuser = ContactDiffuser(seq.template)
+    scored = [k for k in seq.frames
+              if intersection_volume_cm3(seq.template.copy_with(vertices=seq.world(k, seq.template.vertices)),
+                                         seq.hands[k], voxel_mm=1.0) > 0]
+    out: dict[str, list[dict]] = {}
+    for name, terms in ROWS:
+        rows = []
+        previous = None
+        for k in seq.frames:
+            if terms is None:
+                V, secs = seq.world(k, seq.template.vertices), 0.0
+                res = None
+            else:
+                opts = DeformOptions(terms=terms, max_iterations=iterations, target_update=update)
+                res = deformer.deform(seq.poses[k], seq.hands[k], cameras=list(seq.rig), masks=seq.masks[k],
+                                      previous=previous, diffuser=diffuser, options=opts)
+                V, secs = res.vertices, res.seconds
+                previous = res
+            if k in scored:
+                rows.append({"frame": k, "seconds": secs, "form": seq.form, **evaluate(seq, k, V),
+                             "V": V if name == "+E_silh" else None})
+        out[name] = rows
+    return out
+
+
+def speed_row(kind: str, seq: Sequence, iterations: int, seed: int) -> dict:
+    """Seconds per frame for a 10,000-vertex template of the same doll on the sequence's deepest frame."""
+    from hmdo_geom.synth.dolls import make_doll
+
+    tpl = make_doll(kind, seed=seed, target_vertices=10000)
+    graph = build_deformation_graph(tpl, GraphOptions(n_nodes=300))
+    deformer = FrameDeformer(tpl, graph)
+    diffuser = ContactDiffuser(tpl)
+    k = max(seq.frames, key=lambda f: np.abs(seq.truth[f] - seq.template.vertices).max())
+
+    class Timed:
+        seconds = 0.0
+        calls = 0
+
+        def targets(self, v, hand):
+            t0 = time.perf_counter()
+            r = diffuser.targets(v, hand)
+            Timed.seconds += time.perf_counter() - t0
+            Timed.calls += 1
+            return r
+
+    times = []
+    for _ in range(2):
+        Timed.seconds = 0.0
+        Timed.calls = 0
+        res = deformer.deform(seq.poses[k], seq.hands[k], cameras=list(seq.rig), masks=seq.masks[k],
+                              diffuser=Timed(), options=DeformOptions(max_iterations=iterations))
+        times.append((res.seconds, Timed.seconds, Timed.calls, res.n_iterations))
+    best = min(times)
+    return {"n_vertices": tpl.n_vertices, "frame": k, "seconds": best[0], "contact_s": best[1],
+            "contact_calls": best[2], "iterations": best[3]}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", type=Path, default=Path("/tmp/hmdo_deform_bench"))
+    ap.add_argument("--pairs", default="tiger:squeeze,rabbit:poke,dog:squeeze,pig:poke",
+                    help="doll:form pairs (forms: squeeze, poke, pinch, rotate)")
+    ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--nodes", type=int, default=300, help="deformation-graph nodes")
+    ap.add_argument("--iterations", type=int, default=6)
+    ap.add_argument("--target-update", default="escalate", choices=("escalate", "integrate", "replace"),
+                    help="DeformOptions.target_update for the ablation rows")
+    ap.add_argument("--sessions", nargs="*", type=Path, help="use these existing sessions instead")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    args.work.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    if args.sessions:
+        roots = [(p, p.name.split("_")[-1]) for p in args.sessions]
+    else:
+        roots = []
+        for i, pair in enumerate(args.pairs.split(",")):
+            kind, form = pair.split(":")
+            roots.append((make_sequence(args.work, kind, form, args.frames, args.seed + i), kind))
+    per_row: dict[str, list[dict]] = {name: [] for name, _ in ROWS}
+    maps: dict[str, str] = {}
+    seqs = []
+    for root, kind in roots:
+        seq = Sequence(root)
+        seqs.append((seq, kind))
+        t0 = time.perf_counter()
+        res = run_rows(seq, args.nodes, args.iterations, args.target_update)
+        print(f"  {root.name}: {len(res['E_cont'])} scored frames, all rows in {time.perf_counter() - t0:.0f} s",
+              flush=True)
+        for name, rows in res.items():
+            per_row[name] += rows
+        if seq.form not in maps and res["+E_silh"]:
+            rigid = {r["frame"]: seq.world(r["frame"], seq.template.vertices) for r in res["+E_silh"]}
+            best = max(res["+E_silh"], key=lambda r: np.abs(r["V"] - rigid[r["frame"]]).max())
+            k = best["frame"]
+            cm = write_contact_map(args.work / "maps" / f"{seq.form}_{root.name}", k, seq.template,
+                                   seq.world(k, seq.template.vertices), best["V"], cameras=list(seq.rig))
+            maps[seq.form] = cm["png"]
+
+    def mean(rows, key):
+        v = [r[key] for r in rows if np.isfinite(r[key])]
+        return float(np.mean(v)) if v else float("nan")
+
+    print(f"\n## Table 3 — deformation terms ({len(per_row['E_cont'])} scored frames over {len(roots)} sequences: "
+          f"{', '.join(r.name for r, _ in roots)}; true poses, true hands, true masks as stand-ins; "
+          f"target update {args.target_update!r}, {args.iterations} iterations, {args.nodes} nodes)\n")
+    print("| terms | mIoU % | Inter. cm³ | Inter. vs init | vertex err contact mm | vertex err all mm | s/frame "
+          "| paper mIoU % | paper Inter. cm³ |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    init_inter = mean(per_row["Initialization"], "inter")
+    for name, _ in ROWS:
+        rows = per_row[name]
+        inter = mean(rows, "inter")
+        pm, pi = PAPER[name]
+        print(f"| {name} | {100 * mean(rows, 'iou'):.2f} | {inter:.2f} | {100 * (inter / init_inter - 1):+.0f} % "
+              f"| {mean(rows, 'err_contact'):.2f} | {mean(rows, 'err_all'):.2f} | {mean(rows, 'seconds'):.2f} "
+              f"| {pm:.2f} | {pi:.2f} |")
+    full = per_row["+E_silh"]
+    others = [n for n, _ in ROWS if n != "+E_silh"]
+    best_both = all(mean(full, "iou") >= mean(per_row[n], "iou") and mean(full, "inter") <= mean(per_row[n], "inter")
+                    for n in others)
+    cut = 1 - mean(full, "inter") / init_inter
+    print(f"\nGoals: intersection cut {100 * cut:.0f} % from initialisation (goal >= 80 %, paper 78 %): "
+          f"{'met' if cut >= 0.8 else 'NOT met'}; contact-region vertex error {mean(full, 'err_contact'):.2f} mm "
+          f"(goal <= 2 mm): {'met' if mean(full, 'err_contact') <= 2 else 'NOT met'}; full model best on mIoU and "
+          f"intersection together: {'yes' if best_both else 'no'}")
+    print("\n| form | frames | init Inter. cm³ | full Inter. cm³ | init err contact mm | full err contact mm "
+          "| init mIoU % | full mIoU % |")
+    print("|---|---|---|---|---|---|---|---|")
+    for form in sorted({r["form"] for r in full}):
+        a = [r for r in per_row["Initialization"] if r["form"] == form]
+        b = [r for r in full if r["form"] == form]
+        print(f"| {form} | {len(b)} | {mean(a, 'inter'):.2f} | {mean(b, 'inter'):.2f} | {mean(a, 'err_contact'):.2f} "
+              f"| {mean(b, 'err_contact'):.2f} | {100 * mean(a, 'iou'):.2f} | {100 * mean(b, 'iou'):.2f} |")
+    seq0, kind0 = seqs[0]
+    print(f"\n## Speed, full model, 10,000-vertex template of {kind0} (300 nodes), deepest frame of "
+          f"{seq0.root.name}, best of 2 (goal <= 0.5 s per frame; 2 cores shared with other jobs)\n")
+    print("| iterations | vertices | s/frame | contact detection + diffusion s (calls) | rest of the solve s |")
+    print("|---|---|---|---|---|")
+    for its in sorted({args.iterations, 3}, reverse=True):
+        sp = speed_row(kind0, seq0, its, args.seed)
+        print(f"| {its} (ran {sp['iterations']}) | {sp['n_vertices']} | {sp['seconds']:.2f} "
+              f"| {sp['contact_s']:.2f} ({sp['contact_calls']}) | {sp['seconds'] - sp['contact_s']:.2f} |")
+    for form, png in maps.items():
+        print(f"contact-deformation map ({form}): {png}")
+    print(f"\ntotal {time.perf_counter() - t_start:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""``hmdo object deform``: the object's non-rigid deformation under the hand (paper §4.3)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+log = logging.getLogger("hmdo.object")
+
+EXAMPLE = ("hmdo object deform session --rig session/truth/rig.json --template template --poses seq "
+           "--hands seq --masks masks --out seq")
+
+
+def register(groups: argparse._SubParsersAction) -> None:
+    from hmdo_geom.cli import add_command, add_group
+
+    sub = add_group(groups, "object", help="object segmentation, pose and deformation (§4.2–4.3)",
+                    description="Object masks, global pose by genetic search with hand occlusion, and the "
+                                "embedded-deformation solve under hand contact.",
+                    examples=[EXAMPLE])
+    p = add_command(sub, "deform", cmd_deform,
+                    help="deform the posed template where the hand presses it (contact, silhouette, temporal, "
+                         "rigidity, regularisation terms; Eq. 7–15)",
+                    example=EXAMPLE)
+    p.add_argument("session", type=Path, help="capture session folder")
+    p.add_argument("--rig", required=True, type=Path, help="rig.json (at the masks' resolution)")
+    p.add_argument("--template", required=True, type=Path, help="template folder: template.ply + graph.npz")
+    p.add_argument("--poses", required=True, type=Path, help="SEQ folder (or its poses.json) with the object poses")
+    p.add_argument("--hands", required=True, type=Path,
+                   help="SEQ folder with hand/<frame>.ply (SESSION/truth stands in with the true hands)")
+    p.add_argument("--out", required=True, type=Path, help="SEQ folder to write (complete frames are kept)")
+    p.add_argument("--masks", type=Path,
+                   help="object masks MASKS/<camera>/<frame>.png for the silhouette term (off without it)")
+    p.add_argument("--terms", default="contact,silhouette,temporal,rigid,reg",
+                   help="enabled terms, comma separated (for ablations)")
+    p.add_argument("--weights", default="5,5,1,1,2",
+                   help="λ1..λ5 of Eq. 8 in the paper's order: contact, silhouette, temporal, rigid, reg")
+    p.add_argument("--iterations", type=int, default=6, help="outer iterations (contacts re-detected in each)")
+    p.add_argument("--frames", help="only these frames, e.g. 3-8 or 4,5,9")
+    p.add_argument("--no-metrics", action="store_true", help="skip the per-frame intersection volume")
+
+
+def _parse_frames(text: str | None) -> tuple | None:
+    if not text:
+        return None
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            a, _, b = part.partition("-")
+            out += list(range(int(a), int(b) + 1)) if b else [int(a)]
+    except ValueError:
+        raise ValueError(f"--frames: got {text!r}, expected e.g. 3-8 or 4,5,9") from None
+    return tuple(out)
+
+
+def cmd_deform(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from hmdo_geom.deform.energy import EnergyWeights, Term
+    from hmdo_geom.deform.solver import DeformOptions
+    from hmdo_geom.deform.track import SequenceDeformOptions, deform_sequence
+
+    try:
+        terms = tuple(Term(s.strip()) for s in args.terms.split(",") if s.strip())
+    except ValueError:
+        raise ValueError(f"--terms: got {args.terms!r}, expected names from {[str(t) for t in Term]}") from None
+    try:
+        lam = [float(s) for s in args.weights.split(",")]
+    except ValueError:
+        lam = []
+    if len(lam) != 5:
+        raise ValueError(f"--weights: got {args.weights!r}, expected 5 numbers (contact, silhouette, temporal, "
+                         "rigid, reg)")
+    if args.masks is not None and not args.masks.is_dir():
+        raise FileNotFoundError(f"{args.masks}: no such masks folder (expected MASKS/<camera>/<frame>.png)")
+    weights = EnergyWeights(contact=lam[0], silhouette=lam[1], temporal=lam[2], rigid=lam[3], reg=lam[4])
+    opts = SequenceDeformOptions(deform=DeformOptions(weights=weights, terms=terms, max_iterations=args.iterations),
+                                 metrics=not args.no_metrics, frames=_parse_frames(args.frames))
+    bar = tqdm(total=None, unit="frame", desc="deform", disable=None)
+
+    def progress(done, total):
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        rep = deform_sequence(args.session, args.rig, args.template, args.poses, args.hands, args.out,
+                              options=opts, masks_dir=args.masks, progress=progress)
+    finally:
+        bar.close()
+    fr = rep["frames"]
+    moved = [f for f in fr if f.get("reason") not in ("no hand", "no contact")]
+    log.info("wrote %s: %d frames (%d deformed), reports/deform.json", args.out, len(fr), len(moved))
+    return 0

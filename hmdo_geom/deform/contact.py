@@ -1,0 +1,611 @@
+"""Contact targets of the object under the hand, with geodesic diffusion (paper §4.3, Eq. 9–11).
+
+After the rigid pose (§4.2), object vertices that lie **inside the hand** are the penetrating
+vertices ``p̂_o``. From each one a ray is cast and its first hit on the hand surface ``p̂_h`` becomes
+the vertex's target (Eq. 9: the penetrating vertices are pulled onto the hand). The depth
+``d(p̂_o) = |p̂_h − p̂_o|`` then spreads the deformation to the other vertices (Eq. 10, 11)::
+
+    v_target = v̂ − (1/N(v̂)) Σ_i I(v̂, p̂_i) n(v̂),      I(v̂, p̂_i) = d(p̂_i) · exp(−λ_c · G(v̂, p̂_i))
+
+Reading of the equations (the paper leaves these open; all are options):
+
+- **Ray direction.** A penetrating vertex lies inside the (closed) hand, so any ray from it leaves the
+  hand through its surface. The ray goes along the **inward** object normal ``−n(p̂_o)``: the object
+  gives way into itself, which is also the direction Eq. 10 moves the other vertices (``−n``). The
+  first hit is where the ray leaves the hand. When that ray misses (an open hand would cause it) or
+  runs longer than :attr:`ContactOptions.max_depth` (a vertex deep inside a finger, the ray running
+  along it), the closest point of the hand surface is taken instead (``RayDirection.CLOSEST`` always
+  does so).
+- **n.** The paper: "the unit normal vector of vertex v̂_o", i.e. the outward vertex normal of the
+  current (posed) mesh at ``v̂``; subtracting ``I·n`` pushes the vertex inwards. ``DiffusionDirection.
+  PENETRATION`` instead uses, per contact i, the unit penetration direction ``(p̂_h − p̂_o)/d`` (the
+  displacement then reads ``+ (1/N) Σ I_i u_i``).
+- **N** is the number of penetrating vertices that **affect** ``v̂``, i.e. with ``I(v̂, p̂_i) ≥ cutoff``
+  (the paper's 0.02). So the displacement is the *mean* influence of the contacts within reach, not a
+  sum, and contacts below the cut-off are ignored altogether. Many weak far contacts thus dilute a
+  strong near one; ``Reduction.MAX`` (beyond the paper) takes the strongest contact instead.
+- **Units.** ``d`` and ``G`` enter Eq. 11 in millimetres by default (``units_mm``), so ``λ_c = 0.2``
+  is per millimetre: a 5 mm dent reaches ``ln(5 / 0.02) / 0.2 ≈ 28 mm`` along the surface. With
+  ``units_mm=False`` both are in metres. The targets are always returned in metres.
+- Penetrating vertices keep their ray hit as target (Eq. 10 applies to "the remaining vertices").
+- ``G`` is the geodesic distance on the **template** (object frame; a rigid pose does not change it).
+
+Geodesics. The heat method (Crane et al. 2013) needs one pair of sparse solves per source. Since the
+cut-off bounds the reach of contact i to ``R_i = ln(d_i / cutoff) / λ_c`` (and a geodesic is never
+shorter than the straight line), only template vertices within ``R_i`` (+ a margin) of a source
+matter. :class:`ContactDiffuser` precomputes the template's per-face areas, corner cotangents and
+hat-function gradients once; per call it cuts out the union of those balls, assembles the cotangent
+stiffness and lumped mass of the patch's faces (Neumann boundaries), factorises the two heat-method
+systems (``M + t K`` with ``t = h²``, libigl's default, ``h`` the template's mean edge; and ``K``) with
+Eigen's sparse Cholesky (through ``igl.min_quad_with_fixed``) and solves all sources at once, in column
+batches. Paths shorter than ``R_i`` never leave the ball, so these distances match the
+whole-template heat method except within a few edges of the patch border, which lies beyond every
+``R_i`` (tests compare against :class:`~hmdo_geom.mesh.geodesics.HeatGeodesicSolver`: within 0.25 mm
+on a 10k-vertex, 0.1 m sphere). Patches that touch several components are handled per component.
+
+Cost (2-core machine shared with other jobs, load ≈ 6): a squeeze frame of the synthetic tiger (7,115
+vertices, 72 penetrating vertices up to 35 mm deep, a 1,559-vertex patch) ≈ 0.06 s per call, of which
+the two factorisations and multi-column solves are about two thirds.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from dataclasses import dataclass, field
+
+import igl
+import numpy as np
+import open3d as o3d
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from hmdo_geom.mesh.rays import RayCaster
+from hmdo_geom.mesh.trimesh import TriMesh
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "RayDirection",
+    "DiffusionDirection",
+    "Reduction",
+    "ContactOptions",
+    "ContactTargets",
+    "ContactDiffuser",
+    "contact_targets",
+    "check_watertight",
+    "reach_mm",
+]
+
+
+class RayDirection(enum.StrEnum):
+    """How the target on the hand is found for a penetrating vertex."""
+
+    INWARD_NORMAL = "inward_normal"  #: first hit of the ray along −n(p̂_o) (closest point as fallback)
+    CLOSEST = "closest"  #: closest point of the hand surface
+
+
+class DiffusionDirection(enum.StrEnum):
+    """The direction ``n`` of Eq. 10."""
+
+    VERTEX_NORMAL = "vertex_normal"  #: the paper: the outward unit normal of the vertex being moved
+    PENETRATION = "penetration"  #: per contact, the unit direction from p̂_o to its hit p̂_h
+
+
+class Reduction(enum.StrEnum):
+    """How the influences of several contacts on one vertex combine into its displacement."""
+
+    MEAN = "mean"  #: the paper, Eq. 10: (1/N) Σ_i I_i over the N contacts with I_i ≥ cutoff
+    MAX = "max"  #: the strongest contact alone, max_i I_i (beyond the paper; far contacts do not dilute it)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ContactOptions:
+    """Options of the contact targets (Eq. 9–11).
+
+    Attributes
+    ----------
+    lambda_c : float
+        Decay rate λ_c of Eq. 11, per unit of geodesic distance (per millimetre with ``units_mm``).
+    cutoff : float
+        Influence I below which a contact does not affect a vertex (same unit as ``d``).
+    units_mm : bool
+        ``d`` and ``G`` in millimetres in Eq. 11 (default) or metres.
+    ray_direction : RayDirection
+        How a penetrating vertex finds its target on the hand.
+    diffusion_direction : DiffusionDirection
+        What ``n`` is in Eq. 10.
+    reduction : Reduction
+        ``MEAN`` is Eq. 10; ``MAX`` moves a vertex by its strongest contact's influence instead (with
+        ``PENETRATION`` directions: along the influence-weighted mean direction).
+    max_depth : float, metres
+        A ray hit farther than this from its vertex is replaced by the closest hand point.
+    region_margin : float
+        Extra radius of the geodesic patch, as a fraction of the largest reach ``R_i`` (at least 3 mean
+        template edges are always added).
+    batch : int
+        Sources solved together (columns of one multi-right-hand-side solve).
+    inside_samples : int
+        Odd number of ray-parity votes of the inside test.
+    """
+
+    lambda_c: float = 0.2
+    cutoff: float = 0.02
+    units_mm: bool = True
+    ray_direction: RayDirection = RayDirection.INWARD_NORMAL
+    diffusion_direction: DiffusionDirection = DiffusionDirection.VERTEX_NORMAL
+    reduction: Reduction = Reduction.MEAN
+    max_depth: float = 0.05
+    region_margin: float = 0.15
+    batch: int = 256
+    inside_samples: int = 3
+
+    def __post_init__(self) -> None:
+        for name in ("lambda_c", "cutoff", "max_depth"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"ContactOptions.{name}: expected a positive number, got {value}")
+        if not (np.isfinite(self.region_margin) and self.region_margin >= 0):
+            raise ValueError(f"ContactOptions.region_margin: expected >= 0, got {self.region_margin}")
+        if self.batch < 1:
+            raise ValueError(f"ContactOptions.batch: expected >= 1, got {self.batch}")
+        if self.inside_samples < 1 or self.inside_samples % 2 != 1:
+            raise ValueError(f"ContactOptions.inside_samples: expected an odd integer >= 1, got {self.inside_samples}")
+        object.__setattr__(self, "ray_direction", RayDirection(self.ray_direction))
+        object.__setattr__(self, "diffusion_direction", DiffusionDirection(self.diffusion_direction))
+        object.__setattr__(self, "reduction", Reduction(self.reduction))
+
+    @property
+    def unit_scale(self) -> float:
+        """Factor from metres to the unit of ``d`` and ``G`` in Eq. 11."""
+        return 1000.0 if self.units_mm else 1.0
+
+    def reach(self, depth: np.ndarray) -> np.ndarray:
+        """(M,) float64 metres: geodesic radius within which a contact of ``depth`` (metres) has I ≥ cutoff."""
+        d_u = np.asarray(depth, dtype=np.float64) * self.unit_scale
+        with np.errstate(divide="ignore"):
+            r_u = np.log(np.maximum(d_u, 1e-300) / self.cutoff) / self.lambda_c
+        return np.maximum(r_u, 0.0) / self.unit_scale
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ContactTargets:
+    """Targets of Eq. 9–11 for one object state against one hand.
+
+    Attributes
+    ----------
+    penetrating : (M,) int64
+        Sorted ids of the object vertices inside the hand.
+    hits : (M, 3) float64, metres, world frame
+        Target on the hand of each penetrating vertex (first ray hit, or closest point; see module doc).
+    depth : (M,) float64, metres
+        Distance from each penetrating vertex to its hit.
+    targets : (N, 3) float64, metres, world frame
+        ``v_target`` of every vertex: the hit for penetrating vertices, Eq. 10 for affected ones, the
+        vertex itself elsewhere.
+    affected : (P,) int64
+        Sorted ids of the contact region: penetrating vertices and those with at least one contact of
+        influence ≥ cutoff.
+    influence : (N,) float64, unit of ``d`` (mm by default)
+        Summed influence ``Σ_i I(v̂, p̂_i)`` over the contacts with ``I ≥ cutoff`` (0 elsewhere).
+    n_affecting : (N,) int64
+        ``N(v̂)`` of Eq. 10: how many contacts affect each vertex.
+    """
+
+    penetrating: np.ndarray
+    hits: np.ndarray
+    depth: np.ndarray
+    targets: np.ndarray
+    affected: np.ndarray
+    influence: np.ndarray
+    n_affecting: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    @property
+    def in_contact(self) -> bool:
+        """Whether any object vertex penetrates the hand."""
+        return bool(len(self.penetrating))
+
+    def summary(self) -> dict:
+        """JSON-ready counts and depths (metres and millimetres) for reports."""
+        return {
+            "n_penetrating": int(len(self.penetrating)),
+            "n_affected": int(len(self.affected)),
+            "max_depth_mm": float(self.depth.max() * 1000.0) if len(self.depth) else 0.0,
+            "mean_depth_mm": float(self.depth.mean() * 1000.0) if len(self.depth) else 0.0,
+        }
+
+
+def check_watertight(mesh: TriMesh, what: str = "hand") -> None:
+    """Raise one ValueError unless every undirected edge of ``mesh`` has exactly two faces.
+
+    Ray-parity inside tests are only meaningful for closed meshes.
+    """
+    if not isinstance(mesh, TriMesh):
+        raise ValueError(f"{what}: expected a TriMesh, got {type(mesh).__name__}")
+    if mesh.n_faces == 0:
+        raise ValueError(f"{what}: expected a watertight mesh, got one with no faces")
+    e = np.sort(mesh.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    key = e[:, 0] * np.int64(mesh.n_vertices) + e[:, 1]
+    _, counts = np.unique(key, return_counts=True)
+    n_boundary = int((counts == 1).sum())
+    n_nonmanifold = int((counts > 2).sum())
+    if n_boundary or n_nonmanifold:
+        raise ValueError(
+            f"{what}: expected a watertight mesh (every edge in two faces) for the inside test, got "
+            f"{n_boundary} boundary and {n_nonmanifold} non-manifold edges"
+        )
+
+
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray, incidence: sp.csr_matrix) -> np.ndarray:
+    """(N, 3) area-weighted outward unit vertex normals (as TriMesh.compute_vertex_normals).
+
+    ``incidence`` is the (N, F) vertex–face incidence matrix (ones).
+    """
+    tri = vertices[faces]
+    vn = incidence @ np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(vn, axis=1, keepdims=True)
+    return vn / np.where(norm > 0, norm, 1.0)
+
+
+class _HandQuery:
+    """Inside tests, rays and closest points against one hand mesh (one Embree scene each, cached)."""
+
+    def __init__(self, hand: TriMesh, options: ContactOptions) -> None:
+        check_watertight(hand, "hand")
+        self.hand = hand
+        self._caster = RayCaster(hand)
+        self._bounds = hand.bounds()
+        tri = hand.vertices[hand.faces]
+        volume = float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()) / 6.0
+        self._outward = 1.0 if volume >= 0 else -1.0  # +1: counter-clockwise faces (outward normals)
+        self._scene: o3d.t.geometry.RaycastingScene | None = None
+        self._options = options
+
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """(N,) bool; only points within the hand's bounding box are ray-tested."""
+        lo, hi = self._bounds
+        cand = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
+        out = np.zeros(len(points), dtype=bool)
+        if cand.size:
+            out[cand] = self._caster.occupancy(points[cand], nsamples=self._options.inside_samples)
+        return out
+
+    def closest(self, points: np.ndarray) -> np.ndarray:
+        if self._scene is None:
+            from hmdo_geom.mesh.rays import build_scene
+
+            self._scene = build_scene([self.hand])
+        q = o3d.core.Tensor.from_numpy(np.ascontiguousarray(points, dtype=np.float32))
+        return self._scene.compute_closest_points(q)["points"].numpy().astype(np.float64)
+
+    def targets(self, points: np.ndarray, inward: np.ndarray) -> np.ndarray:
+        """(M, 3) target of each point inside the hand (ray along ``inward``, closest point as fallback)."""
+        if len(points) == 0:
+            return np.zeros((0, 3))
+        if self._options.ray_direction == RayDirection.CLOSEST:
+            return self.closest(points)
+        hits = self._caster.cast(points, inward)
+        # leaving a closed body, the first hit is on the back of a face; a front-face hit means the
+        # exit at t ≈ 0 was lost to float32 rounding (a vertex on the surface) and the ray re-entered
+        leaving = self._outward * (hits.normals * inward).sum(axis=1) > 0
+        t = np.where(hits.hit & leaving, hits.t_hit, np.inf)
+        out = points + np.where(np.isfinite(t), t, 0.0)[:, None] * inward
+        bad = ~(t <= self._options.max_depth)
+        if bad.any():
+            logger.debug("contact: %d of %d rays missed, re-entered or ran past max_depth; closest points used",
+                         int(bad.sum()), len(points))
+            out[bad] = self.closest(points[bad])
+        return out
+
+
+def _face_terms(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-face area (F,), corner cotangents (F, 3) and hat-function gradients (F, 3 corners, 3 xyz)."""
+    x = V[F]  # (F, 3, 3)
+    e = np.stack([x[:, 2] - x[:, 1], x[:, 0] - x[:, 2], x[:, 1] - x[:, 0]], axis=1)  # edge opposite corner k
+    cross = np.cross(e[:, 0], e[:, 1])
+    dbl = np.linalg.norm(cross, axis=1)
+    safe = np.where(dbl > 0, dbl, 1.0)
+    normal = cross / safe[:, None]
+    # cot of the angle at corner k: between the two edges leaving it, = −e_{k+1}·e_{k+2} / |e_{k+1} × e_{k+2}|
+    cot = np.stack([-(e[:, 1] * e[:, 2]).sum(1), -(e[:, 2] * e[:, 0]).sum(1), -(e[:, 0] * e[:, 1]).sum(1)],
+                   axis=1) / safe[:, None]
+    grad = np.cross(normal[:, None, :], e) / safe[:, None, None]  # ∇φ_k = N × e_k / (2A)
+    return 0.5 * dbl, cot, grad
+
+
+class _SPDSolver:
+    """A sparse symmetric positive-definite factorisation with multi-column solves (libigl's Eigen LLT).
+
+    SciPy's SuperLU solves many right-hand sides column by column through its own reference kernels,
+    ~15× slower here than Eigen's simplicial Cholesky behind ``igl.min_quad_with_fixed``.
+    """
+
+    def __init__(self, A: sp.spmatrix) -> None:
+        self._n = A.shape[0]
+        self._data = igl.min_quad_with_fixed_data()
+        igl.min_quad_with_fixed_precompute(sp.csc_matrix(A), np.zeros(0, dtype=np.int64),
+                                           sp.csc_matrix((0, self._n)), True, self._data)
+
+    def solve(self, B: np.ndarray) -> np.ndarray:
+        """(n, k) solution of ``A Z = B``."""
+        k = B.shape[1]
+        # min ½ Zᵀ A Z + Zᵀ C  gives  A Z = −C
+        return igl.min_quad_with_fixed_solve(self._data, np.ascontiguousarray(-B), np.zeros((0, k)),
+                                             np.zeros((0, k)))
+
+
+class ContactDiffuser:
+    """Contact targets (Eq. 9–11) for one template, with its geodesic operators precomputed.
+
+    Parameters
+    ----------
+    template : TriMesh
+        The object template (object frame, metres); its faces give the topology of ``vertices`` in
+        :meth:`targets`, its vertices the geodesic distances. Every vertex must be used by a face.
+    options : ContactOptions, optional
+
+    Notes
+    -----
+    Setup computes the template's per-face areas, cotangents and gradients (milliseconds). The hand's
+    BVH is rebuilt only when a different hand object is passed, so repeated calls within one frame
+    (the solver re-detecting contacts every iteration) reuse it.
+    """
+
+    def __init__(self, template: TriMesh, options: ContactOptions | None = None) -> None:
+        if not isinstance(template, TriMesh):
+            raise ValueError(f"template: expected a TriMesh, got {type(template).__name__}")
+        if template.n_faces == 0:
+            raise ValueError(f"template: expected faces of shape (F, 3) with F > 0, got {template.faces.shape}")
+        used = np.bincount(template.faces.ravel(), minlength=template.n_vertices)
+        if (used == 0).any():
+            raise ValueError(
+                f"template: {int((used == 0).sum())} of {template.n_vertices} vertices are referenced by no "
+                "face; geodesics need every vertex in a face"
+            )
+        self.template = template
+        self.options = options or ContactOptions()
+        V, F = template.vertices, template.faces
+        self._V, self._F = V, F
+        # mean edge length over face sides (each edge of a closed mesh counted twice: the same mean)
+        self._h = float(np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2).mean())
+        self._t = self._h**2  # libigl's default heat time
+        self._area, self._cot, self._grad = _face_terms(V, F)
+        # vertex -> incident faces (CSR), for cutting patches out
+        self._incidence = sp.csr_matrix((np.ones(F.size), (F.ravel(), np.repeat(np.arange(len(F)), 3))),
+                                        shape=(template.n_vertices, len(F)))
+        self._hand: _HandQuery | None = None
+
+    @property
+    def n_vertices(self) -> int:
+        return self.template.n_vertices
+
+    @property
+    def mean_edge_length(self) -> float:
+        """Mean template edge length ``h``, metres (the heat time is ``h²``)."""
+        return self._h
+
+    # -- hand --------------------------------------------------------------------------------
+
+    def _hand_query(self, hand: TriMesh) -> _HandQuery:
+        if self._hand is None or self._hand.hand is not hand:
+            self._hand = _HandQuery(hand, self.options)
+        return self._hand
+
+    # -- geodesics ---------------------------------------------------------------------------
+
+    def _patch(self, sources: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """Sorted template vertex ids within ``radius`` (metres, per source) of any source."""
+        r = np.broadcast_to(np.asarray(radius, dtype=np.float64), sources.shape)
+        ps = self._V[sources]
+        lo, hi = (ps - r[:, None]).min(axis=0), (ps + r[:, None]).max(axis=0)
+        cand = np.flatnonzero(np.all((self._V >= lo) & (self._V <= hi), axis=1))
+        keep = np.zeros(len(cand), dtype=bool)
+        p2 = (ps * ps).sum(axis=1)
+        for i in range(0, len(cand), 8192):
+            q = self._V[cand[i:i + 8192]]
+            d2 = (q * q).sum(axis=1)[:, None] + p2[None, :] - 2.0 * (q @ ps.T)
+            keep[i:i + 8192] = (d2 <= (r**2)[None, :]).any(axis=1)
+        return np.union1d(cand[keep], sources)
+
+    def geodesic_columns(self, sources: np.ndarray, reach: np.ndarray | None = None):
+        """Heat-method geodesic distances from each source over the patch within its reach.
+
+        Parameters
+        ----------
+        sources : (S,) int
+            Template vertex ids.
+        reach : (S,) float64, metres, optional
+            Distances beyond which a source's values are not needed (default: the whole template).
+
+        Returns
+        -------
+        patch : (P,) int64
+            Template vertex ids of the rows.
+        distance : (P, S) float64, metres
+            ``inf`` for rows in another connected component of the patch than the source.
+        """
+        src = np.asarray(sources, dtype=np.int64).ravel()
+        if src.size == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
+        if src.min() < 0 or src.max() >= self.n_vertices:
+            raise ValueError(f"sources: expected vertex ids in [0, {self.n_vertices}), got [{src.min()}, {src.max()}]")
+        if reach is None:
+            patch = np.arange(self.n_vertices)
+        else:
+            patch = self._patch_for(src, np.asarray(reach, dtype=np.float64).ravel())
+        out = np.full((len(patch), len(src)), np.inf)
+        for cols, dist in self._solve_patch(patch, src):
+            out[:, cols] = dist
+        return patch, out
+
+    def _patch_for(self, src: np.ndarray, reach: np.ndarray) -> np.ndarray:
+        pad = reach.max() * self.options.region_margin + 3.0 * self._h
+        return self._patch(src, reach + pad)
+
+    def _solve_patch(self, patch: np.ndarray, src: np.ndarray):
+        """Heat-method distances over the faces of ``patch`` (Neumann boundary), one column batch at a time.
+
+        Yields ``(cols, distance)``: source positions (s,) and their (P, s) distances, metres, ``inf`` in
+        other connected components of the patch.
+        """
+        n = self.n_vertices
+        in_patch = np.zeros(n, dtype=bool)
+        in_patch[patch] = True
+        fsel = np.flatnonzero(in_patch[self._F].all(axis=1))
+        local = np.full(n, -1, dtype=np.int64)
+        local[patch] = np.arange(len(patch))
+        Fl = local[self._F[fsel]]
+        P, S, Fn = len(patch), len(src), len(fsel)
+        src_l = local[src]
+        if Fn == 0:
+            out = np.full((P, S), np.inf)
+            out[src_l, np.arange(S)] = 0.0
+            yield np.arange(S), out
+            return
+        # cotangent stiffness K = −L (positive semi-definite) and lumped (barycentric) mass, from the
+        # per-face terms precomputed on the template; only the patch's faces, i.e. Neumann boundaries
+        w = 0.5 * self._cot[fsel]  # weight of the edge opposite each corner
+        rows = np.concatenate([Fl[:, 1], Fl[:, 2], Fl[:, 2], Fl[:, 0], Fl[:, 0], Fl[:, 1]])
+        cols = np.concatenate([Fl[:, 2], Fl[:, 1], Fl[:, 0], Fl[:, 2], Fl[:, 1], Fl[:, 0]])
+        vals = -np.concatenate([w[:, 0], w[:, 0], w[:, 1], w[:, 1], w[:, 2], w[:, 2]])
+        K = sp.csr_matrix((vals, (rows, cols)), shape=(P, P))
+        K = K - sp.diags(np.asarray(K.sum(axis=1)).ravel())
+        area = self._area[fsel]
+        mass = np.bincount(Fl.ravel(), weights=np.repeat(area / 3.0, 3), minlength=P)
+        lonely = mass <= 0  # a patch vertex without patch faces: a unit row keeps the systems regular
+        mass_reg = np.where(lonely, 1.0, mass)
+        extent = float(np.linalg.norm(self._V[patch].max(axis=0) - self._V[patch].min(axis=0))) or self._h
+        eps = 1e-4 / extent**2  # far below the patch's first Neumann eigenvalue (~10 / extent²)
+        heat = _SPDSolver(sp.diags(mass_reg) + self._t * K)
+        poisson = _SPDSolver(K + sp.diags(eps * mass + lonely))
+        _, comp = connected_components(K, directed=False)
+        grad = self._grad[fsel]  # (Fn, 3 corners, 3 xyz) gradients of the hat functions
+        agrad = grad * area[:, None, None]
+        scatter = sp.csr_matrix((np.ones(3 * Fn), (Fl.ravel(), np.arange(3 * Fn))), shape=(P, 3 * Fn))
+        for lo in range(0, S, self.options.batch):
+            c = np.arange(lo, min(lo + self.options.batch, S))
+            B = np.zeros((P, len(c)))
+            B[src_l[c], np.arange(len(c))] = 1.0
+            u = heat.solve(B)
+            g = np.einsum("fkd,fks->fds", grad, u[Fl])  # (Fn, 3, s) face gradients of u
+            norm = np.sqrt(np.einsum("fds,fds->fs", g, g))
+            X = g / -np.where(norm > 0, norm, 1.0)[:, None, :]
+            # least squares ∇φ ≈ X: K φ = Gᵀ A X (weak divergence), scattered from face corners
+            corner = np.einsum("fkd,fds->fks", agrad, X).reshape(3 * Fn, len(c))
+            phi = poisson.solve(scatter @ corner)
+            phi -= phi[src_l[c], np.arange(len(c))][None, :]
+            np.maximum(phi, 0.0, out=phi)
+            same = comp[:, None] == comp[src_l[c]][None, :]
+            yield c, np.where(same, phi, np.inf)
+
+    # -- targets -----------------------------------------------------------------------------
+
+    def targets(self, vertices: np.ndarray, hand: TriMesh) -> ContactTargets:
+        """Contact targets of the object at ``vertices`` against ``hand`` (Eq. 9–11).
+
+        Parameters
+        ----------
+        vertices : (N, 3) float64, metres, world frame
+            Current object vertices (the rigidly posed template, or its current deformation), in
+            template order.
+        hand : TriMesh, metres, world frame
+            Watertight hand mesh (several closed hands in one mesh are fine).
+
+        Returns
+        -------
+        ContactTargets
+            With no penetration: ``targets`` equal to ``vertices`` and empty id arrays.
+
+        Raises
+        ------
+        ValueError
+            ``vertices`` not (N, 3) with the template's N, or a hand that is not watertight.
+        """
+        v = np.asarray(vertices, dtype=np.float64)
+        if v.shape != (self.n_vertices, 3):
+            raise ValueError(f"vertices: expected shape ({self.n_vertices}, 3) (the template's), got {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError("vertices: contains NaN or inf")
+        opts = self.options
+        hq = self._hand_query(hand)
+        n = self.n_vertices
+        empty_i = np.zeros(0, dtype=np.int64)
+        inside = hq.inside(v)
+        pen = np.flatnonzero(inside).astype(np.int64)
+        if pen.size == 0:
+            return ContactTargets(penetrating=empty_i, hits=np.zeros((0, 3)), depth=np.zeros(0), targets=v.copy(),
+                                  affected=empty_i, influence=np.zeros(n), n_affecting=np.zeros(n, dtype=np.int64))
+        normals = _vertex_normals(v, self._F, self._incidence)
+        hits = hq.targets(v[pen], -normals[pen])
+        delta = hits - v[pen]
+        depth = np.linalg.norm(delta, axis=1)
+        u_pen = delta / np.where(depth > 0, depth, 1.0)[:, None]
+
+        scale = opts.unit_scale
+        reach = opts.reach(depth)
+        active = reach > 0  # d > cutoff: reaches at least its own vertex
+        influence = np.zeros(n)
+        strongest = np.zeros(n)
+        count = np.zeros(n, dtype=np.int64)
+        push = np.zeros((n, 3))  # Σ I_i u_i (penetration mode)
+        if active.any():
+            src = pen[active]
+            d_u = depth[active] * scale
+            u_act = u_pen[active]
+            patch = self._patch_for(src, reach[active])
+            for cols, G in self._solve_patch(patch, src):  # column batches bound the memory
+                with np.errstate(over="ignore", invalid="ignore"):
+                    I = d_u[None, cols] * np.exp(-opts.lambda_c * G * scale)
+                ok = I >= opts.cutoff
+                I = np.where(ok, I, 0.0)
+                influence[patch] += I.sum(axis=1)
+                strongest[patch] = np.maximum(strongest[patch], I.max(axis=1))
+                count[patch] += ok.sum(axis=1)
+                if opts.diffusion_direction == DiffusionDirection.PENETRATION:
+                    push[patch] += I @ u_act[cols]
+        targets = v.copy()
+        moved = count > 0
+        amount = np.zeros(n)  # metres
+        if opts.reduction == Reduction.MEAN:
+            amount[moved] = influence[moved] / count[moved] / scale
+        else:
+            amount[moved] = strongest[moved] / scale
+        if opts.diffusion_direction == DiffusionDirection.VERTEX_NORMAL:
+            targets[moved] -= amount[moved, None] * normals[moved]
+        elif opts.reduction == Reduction.MEAN:
+            targets[moved] += push[moved] / count[moved, None] / scale
+        else:
+            w = push[moved]
+            targets[moved] += amount[moved, None] * w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-300)
+        targets[pen] = hits
+        moved[pen] = True
+        logger.debug("contact: %d penetrating, %d affected, max depth %.2f mm",
+                     pen.size, int(moved.sum()), 1000 * float(depth.max()))
+        return ContactTargets(penetrating=pen, hits=hits, depth=depth, targets=targets,
+                              affected=np.flatnonzero(moved).astype(np.int64), influence=influence,
+                              n_affecting=count)
+
+
+def contact_targets(template: TriMesh, vertices: np.ndarray, hand: TriMesh,
+                    options: ContactOptions | None = None) -> ContactTargets:
+    """One-shot :meth:`ContactDiffuser.targets` (builds and discards the template's precompute).
+
+    Parameters
+    ----------
+    template : TriMesh, object frame, metres
+    vertices : (N, 3) float64, metres, world frame, template order
+    hand : TriMesh, watertight, metres, world frame
+    options : ContactOptions, optional
+
+    Returns
+    -------
+    ContactTargets
+    """
+    return ContactDiffuser(template, options).targets(vertices, hand)
+
+
+def reach_mm(depth_mm: float, options: ContactOptions | None = None) -> float:
+    """Geodesic reach (mm) of a contact of ``depth_mm``: where its influence falls to the cut-off."""
+    o = options or ContactOptions()
+    return float(o.reach(np.array([depth_mm / 1000.0]))[0] * 1000.0) if math.isfinite(depth_mm) else math.inf

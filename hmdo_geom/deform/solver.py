@@ -1,0 +1,571 @@
+"""Levenberg–Marquardt solve of Eq. 8 for one frame, with the analytic sparse Jacobian (paper §4.3).
+
+Per iteration, as the paper does: the contact targets are re-detected on the current deformed mesh
+(a :class:`~hmdo_geom.deform.contact.ContactDiffuser`), the silhouette correspondences re-found, one
+damped Gauss–Newton step ``(Σ λ JᵀJ + μ D) δ = −Σ λ Jᵀr`` solved and the mesh updated (the paper used
+Ceres). The linear terms (contact over all vertices, temporal, regularisation) have a constant ``JᵀJ``
+per template, built once per :class:`FrameDeformer`; it acts on each output coordinate through the same
+4M unknowns, so one sparse LU (``scipy.sparse.linalg.splu``) of that 4M × 4M block preconditions
+conjugate gradients on the whole 12M system, in which the changing terms (rigidity, silhouette) stay
+matrix-free. Dense BLAS is avoided on purpose: with Open3D's worker threads alive, OpenBLAS calls on
+vectors of this size were measured ~1000× slower on the project's shared 2-core machine.
+
+Contact targets are re-detected every iteration. A penetrating vertex takes the first hit on the hand,
+its surroundings the geodesic diffusion of Eq. 10, both measured on the current mesh. The regulariser
+holds a penetrating vertex short of its target, so a vertex still inside the hand at a re-detection has
+its contact weight doubled (up to ×16: a penalty continuation, ``DeformOptions.target_update``), which
+drives it onto the hand surface without moving its target past it. A vertex never reached
+keeps its rigidly posed position as its target (Eq. 9 sums over every vertex). A hand that does not
+penetrate the rigidly posed template leaves it undeformed exactly: the solve is skipped and the
+identity returned.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from hmdo_geom.deform.energy import (
+    TERM_ORDER,
+    EnergyWeights,
+    MaskContours,
+    SilhouetteOptions,
+    Term,
+    contact_residuals,
+    contour_correspondences,
+    edge_faces,
+    hand_zones,
+    position_rows,
+    reg_jacobian,
+    rigid_residuals,
+    silhouette_residuals,
+)
+from hmdo_geom.deform.graph import EmbeddedDeformation
+from hmdo_geom.mesh.trimesh import TriMesh
+
+log = logging.getLogger(__name__)
+
+__all__ = ["TargetUpdate", "DeformOptions", "DeformResult", "FrameDeformer", "deform_frame"]
+
+
+class TargetUpdate(StrEnum):
+    """How contact targets re-detected on the current mesh update the previous ones (see DeformOptions)."""
+
+    ESCALATE = "escalate"
+    INTEGRATE = "integrate"
+    REPLACE = "replace"
+
+
+@dataclass(kw_only=True, frozen=True)
+class DeformOptions:
+    """Options of the deformation solve.
+
+    Attributes
+    ----------
+    weights : EnergyWeights, λ1…λ5 of Eq. 8 (contact, silhouette, temporal, rigid, reg)
+    terms : tuple of Term, the enabled terms (the ablation switches them off)
+    max_iterations : int, outer iterations (each: re-detect contacts and contours, one LM step)
+    length_unit : float, metres per residual unit of the position terms (1e-3: millimetres)
+    rigid_scale : float or None, the length (residual units) multiplying E_rigid's residuals; None: the
+        graph's mean node spacing
+    contact_all_vertices : bool, E_cont over every vertex (untouched ones held at their rigid
+        position), as Eq. 9 writes it; False: only over vertices the diffuser ever reached
+    damping : float, initial LM damping μ (relative to diag(JᵀJ))
+    step_tolerance : float, metres, stop when no vertex moved more than this in an iteration
+    target_update : TargetUpdate, how contacts re-detected on the current mesh update the solve. The
+        regulariser holds a penetrating vertex short of its target; re-issuing the same target (``replace``)
+        stalls there. ``escalate`` (default) replaces the targets and multiplies the contact weight of each
+        vertex still inside the hand by ``escalation`` (up to ``max_escalation``), a penalty continuation
+        that drives it onto the hand surface without moving the target past it. ``integrate`` adds what is
+        still missing to the target (``target += gain · (v_target(current) − v_current)``, integral
+        action); it winds up (overshoots) where two fingers squeeze a thin part from both sides
+    escalation : float, weight factor per re-detection for vertices still inside the hand (``escalate``)
+    max_escalation : float, cap of that factor
+    integral_gain : float, the gain of the ``integrate`` update
+    warm_start : bool, start from the previous frame's parameters (when it was deformed) instead of the
+        identity; the contact targets of the first iteration are then measured on that mesh
+    silhouette : SilhouetteOptions
+    """
+
+    weights: EnergyWeights = field(default_factory=EnergyWeights)
+    terms: tuple = TERM_ORDER
+    max_iterations: int = 6
+    length_unit: float = 1e-3
+    rigid_scale: float | None = None
+    contact_all_vertices: bool = True
+    damping: float = 1e-4
+    step_tolerance: float = 5e-5
+    target_update: str = "escalate"
+    escalation: float = 2.0
+    max_escalation: float = 16.0
+    integral_gain: float = 0.5
+    warm_start: bool = True
+    silhouette: SilhouetteOptions = field(default_factory=SilhouetteOptions)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "terms", tuple(Term(t) for t in self.terms))
+        object.__setattr__(self, "target_update", TargetUpdate(self.target_update))
+        if self.max_iterations < 1:
+            raise ValueError(f"DeformOptions.max_iterations: got {self.max_iterations}, expected >= 1")
+        if not 0 < self.integral_gain <= 1:
+            raise ValueError(f"DeformOptions.integral_gain: got {self.integral_gain}, expected in (0, 1]")
+        if not (self.escalation >= 1 and self.max_escalation >= 1):
+            raise ValueError(f"DeformOptions.escalation / max_escalation: got {self.escalation} / "
+                             f"{self.max_escalation}, expected >= 1")
+        if not self.length_unit > 0:
+            raise ValueError(f"DeformOptions.length_unit: got {self.length_unit}, expected > 0 metres")
+
+    def on(self, term: Term | str) -> bool:
+        return Term(term) in self.terms and self.weights.of(term) > 0
+
+
+@dataclass(kw_only=True, eq=False)
+class DeformResult:
+    """One frame's deformation.
+
+    Attributes
+    ----------
+    vertices : (N, 3) float64, metres, deformed template, world frame (template topology)
+    vertices_object : (N, 3) float64, metres, the same in the object frame
+    params : (M, 12) float64, node parameters (A row-major, t) of the object-frame ED map
+    energies : dict term → weighted energy λ·Σ|r|² at the end (enabled terms only)
+    energies_initial : dict, the same at the first iteration
+    n_iterations : int
+    seconds : float, wall time of the solve
+    reason : str, "no hand", "no contact", "converged", "max iterations" or "no decrease"
+    n_penetrating : int, object vertices inside the hand at the rigid pose
+    n_affected : int, vertices with a contact target (penetrating or diffused) at the end
+    n_contour : int, silhouette correspondences in the last iteration
+    """
+
+    vertices: np.ndarray
+    vertices_object: np.ndarray
+    params: np.ndarray
+    energies: dict
+    energies_initial: dict
+    n_iterations: int
+    seconds: float
+    reason: str
+    n_penetrating: int = 0
+    n_affected: int = 0
+    n_contour: int = 0
+
+    def summary(self) -> dict:
+        """JSON-ready per-frame record (no arrays)."""
+        return {"energies": self.energies, "energies_initial": self.energies_initial,
+                "n_iterations": self.n_iterations, "seconds": self.seconds, "reason": self.reason,
+                "n_penetrating": self.n_penetrating, "n_affected": self.n_affected, "n_contour": self.n_contour}
+
+
+class FrameDeformer:
+    """Solves Eq. 8 frame after frame for one template (caches the ED Jacobian and the constant JᵀJ).
+
+    Parameters
+    ----------
+    template : TriMesh, the template in its own (object) frame, metres
+    graph : template_builder.graph.DeformationGraph of that template
+    options : DeformOptions, optional (default for :meth:`deform`)
+    source : str, names the graph's file in error messages
+    """
+
+    def __init__(self, template: TriMesh, graph, options: DeformOptions | None = None, *,
+                 source: str = "graph") -> None:
+        self.template = template
+        self.options = options or DeformOptions()
+        self.model = EmbeddedDeformation.from_graph(template, graph, source=source)
+        self.faces = np.asarray(template.faces, dtype=np.int64)
+        self._edges4 = edge_faces(self.faces)
+        self._cache: dict = {}
+        self.mean_node_spacing = float(np.mean(graph.node_radius)) if len(graph.node_radius) else 0.0
+
+    # -- constant parts ----------------------------------------------------------------------------
+    def _jvt(self):
+        """The ED Jacobian's transpose as CSR (cached; for the silhouette's matrix-free products)."""
+        if "jvt" not in self._cache:
+            self._cache["jvt"] = self.model.jacobian.T.tocsr()
+        return self._cache["jvt"]
+
+    def _vtv(self, unit: float):
+        key = ("vtv", unit)
+        if key not in self._cache:
+            J = self._jv(unit)
+            self._cache[key] = (J.T @ J).tocsr()
+        return self._cache[key]
+
+    def _jv(self, unit: float):
+        key = ("jv", unit)
+        if key not in self._cache:
+            self._cache[key] = (self.model.jacobian * (1.0 / unit)).tocsr()
+        return self._cache[key]
+
+    def _reg(self, unit: float):
+        key = ("reg", unit)
+        if key not in self._cache:
+            J = reg_jacobian(self.model, unit=unit)
+            self._cache[key] = (J, (J.T @ J).tocsr())
+        return self._cache[key]
+
+    # -- one frame ---------------------------------------------------------------------------------
+    def deform(self, world_from_object, hand: TriMesh | None, *, cameras=None, masks=None,
+               previous: DeformResult | np.ndarray | None = None, diffuser=None,
+               options: DeformOptions | None = None) -> DeformResult:
+        """Deform the rigidly posed template towards the hand contact (and the masks).
+
+        Parameters
+        ----------
+        world_from_object : (R (3, 3), t (3,)) the object pose, metres
+        hand : TriMesh or None, the hand mesh, world frame
+        cameras : sequence of Camera (cam_from_world) or Rig, optional (for E_silh)
+        masks : sequence of (H, W) bool/uint8 or None per camera, optional (for E_silh)
+        previous : DeformResult of the previous frame or its (N, 3) object-frame vertices, optional
+            (for E_temp)
+        diffuser : ContactDiffuser (``targets(vertices_world, hand) -> ContactTargets``); required
+            unless ``hand`` is None
+        options : DeformOptions, optional (default: the constructor's)
+        """
+        o = options or self.options
+        t0 = time.perf_counter()
+        R = np.asarray(world_from_object[0], dtype=np.float64).reshape(3, 3)
+        t = np.asarray(world_from_object[1], dtype=np.float64).reshape(3)
+        m = self.model
+        x = m.identity()
+        rest = m.rest
+
+        def finish(x, V, reason, it, e, e0, n_pen=0, n_aff=0, n_con=0):
+            return DeformResult(vertices=V @ R.T + t, vertices_object=V, params=x, energies=e, energies_initial=e0,
+                                n_iterations=it, seconds=time.perf_counter() - t0, reason=reason,
+                                n_penetrating=n_pen, n_affected=n_aff, n_contour=n_con)
+
+        if hand is None:
+            return finish(x, rest.copy(), "no hand", 0, {}, {})
+        if diffuser is None:
+            raise ValueError("deform: diffuser: got None, expected a ContactDiffuser for a frame with a hand")
+        unit = o.length_unit
+        prev = previous.vertices_object if isinstance(previous, DeformResult) else previous
+        if prev is not None:
+            prev = np.asarray(prev, dtype=np.float64)
+            if prev.shape != rest.shape:
+                raise ValueError(f"deform: previous: got shape {prev.shape}, expected {rest.shape}")
+        use_temp = o.on(Term.TEMPORAL) and prev is not None
+        cams_obj = contours = zones = occluder = None
+        rigid_scale = o.rigid_scale if o.rigid_scale is not None else self.mean_node_spacing / unit
+        Jv = self._jv(unit)
+        reg_J, _ = self._reg(unit)
+        pre = self._preconditioner(o, rigid_scale)
+        targets = rest.copy()
+        boost = np.ones(len(rest))  # contact weight factor per vertex (TargetUpdate.ESCALATE)
+        reached = np.zeros(len(rest), bool)
+        V = rest.copy()
+        mu = o.damping
+        e0: dict = {}
+        n_pen = n_con = 0
+        reason = "max iterations"
+        it = 0
+        sil = None
+        cids = None
+
+        def residuals(x, jac: bool):
+            """term -> (r, J or None) for the current targets and correspondences."""
+            out = {}
+            Vx = m.apply_linear(x)
+            if o.on(Term.CONTACT):
+                if cids is None:
+                    out[Term.CONTACT] = ((Vx - targets).ravel() / unit, Jv if jac else None)
+                elif jac:
+                    out[Term.CONTACT] = contact_residuals(m, x, targets, cids, unit=unit)
+                else:
+                    out[Term.CONTACT] = ((Vx[cids] - targets[cids]).ravel() / unit, None)
+                up = np.flatnonzero(boost > 1)
+                if len(up):  # the escalated part of the weights: sqrt(boost − 1) on top of the base term
+                    sw = np.repeat(np.sqrt(boost[up] - 1.0), 3)
+                    r_up = sw * (Vx[up] - targets[up]).ravel() / unit
+                    J_up = None
+                    if jac:
+                        from scipy.sparse import diags
+
+                        J_up = (diags(sw / unit) @ position_rows(m, up)[0]).tocsr()
+                    out[_CONTACT_BOOST] = (r_up, J_up)
+            if sil is not None and len(sil[0]):
+                if jac:
+                    out[Term.SILHOUETTE] = silhouette_residuals(m, x, sil[0], sil[1], cams_obj, sil[2],
+                                                                factored=True)
+                else:
+                    out[Term.SILHOUETTE] = (_project(cams_obj, Vx, sil) - sil[1].ravel(), None)
+            if use_temp:
+                out[Term.TEMPORAL] = ((Vx - prev).ravel() / unit, Jv if jac else None)
+            if o.on(Term.RIGID):
+                out[Term.RIGID] = rigid_residuals(x, scale=rigid_scale) if jac else (
+                    _rigid_values(x) * rigid_scale, None)
+            if o.on(Term.REG):
+                out[Term.REG] = (m.node_predictions(x).ravel() / unit, reg_J if jac else None)
+            return out
+
+        def weighted(terms):
+            e = {str(k): o.weights.of(_term_of(k)) * _dot(r, r) for k, (r, _) in terms.items()}
+            if _CONTACT_BOOST in e:
+                e[str(Term.CONTACT)] = e.get(str(Term.CONTACT), 0.0) + e.pop(_CONTACT_BOOST)
+            return e
+
+        warm = o.warm_start and isinstance(previous, DeformResult) and previous.n_iterations > 0
+        if warm:  # the rule "no contact -> identity" is decided on the rigidly posed template
+            from hmdo_geom.mesh.rays import RayCaster
+
+            n_pen = int(RayCaster(hand).occupancy(rest @ R.T + t).sum())
+            if n_pen == 0:
+                return finish(x, rest.copy(), "no contact", 0, {}, {})
+            x = np.asarray(previous.params, dtype=np.float64).copy()
+            V = m.apply_linear(x)
+        for it in range(1, o.max_iterations + 1):
+            ct = diffuser.targets(V @ R.T + t, hand)
+            pen = np.asarray(ct.penetrating, dtype=np.int64)
+            if it == 1:
+                if not warm:
+                    n_pen = len(pen)
+                    if n_pen == 0:
+                        return finish(x, rest.copy(), "no contact", 0, {}, {})
+                cams_obj, contours, zones, occluder = self._silhouette_setup(o, R, t, hand, cameras, masks)
+            aff = np.union1d(pen, np.asarray(ct.affected, dtype=np.int64))
+            if len(aff):
+                new = (np.asarray(ct.targets, dtype=np.float64)[aff] - t) @ R
+                if it > 1 and o.target_update == TargetUpdate.INTEGRATE:  # push on by what is missing
+                    targets[aff] += o.integral_gain * (new - V[aff])
+                else:
+                    targets[aff] = new
+                if it > 1 and o.target_update == TargetUpdate.ESCALATE and len(pen):
+                    boost[pen] = np.minimum(boost[pen] * o.escalation, o.max_escalation)
+                reached[aff] = True
+            if contours is not None:
+                sil = contour_correspondences(V, self.faces, self._edges4, cams_obj, contours, zones, occluder,
+                                              o.silhouette)
+                n_con = len(sil[0])
+            cids = None if o.contact_all_vertices else np.flatnonzero(reached)
+            terms = residuals(x, True)
+            energies = weighted(terms)
+            if it == 1:
+                e0 = dict(energies)
+            E = sum(energies.values())
+            system = self._normal_equations(terms, o, cids)
+            g = system[2]
+            accepted = False
+            for _ in range(6):
+                dx = _solve(system, g, mu, pre, self._jvt())
+                x_new = x + dx.reshape(x.shape)
+                E_new = sum(weighted(residuals(x_new, False)).values())
+                log.debug("deform: iteration %d, mu %.1e, E %.6g -> %.6g", it, mu, E, E_new)
+                if E_new <= E:
+                    accepted = True
+                    mu = max(mu / 3.0, 1e-9)
+                    break
+                mu *= 8.0
+            if not accepted:
+                reason = "no decrease"
+                break
+            V_new = m.apply_linear(x_new)
+            moved = float(np.abs(V_new - V).max())
+            x, V = x_new, V_new
+            if moved < o.step_tolerance:
+                reason = "converged"
+                break
+        final = weighted(residuals(x, False))
+        log.debug("deform: %d iterations, %s, E %.4g -> %.4g", it, reason, sum(e0.values()), sum(final.values()))
+        return finish(x, V, reason, it, final, e0, n_pen, int(reached.sum()), n_con)
+
+    def _normal_equations(self, terms, o: DeformOptions, cids):
+        """The Gauss–Newton system as ``(H_const, variable, g)``: ``H = H_const + Σ λ JᵀJ`` over ``variable``.
+
+        ``H_const`` (contact over all vertices, temporal, regularisation) is cached per term set; the
+        terms whose Jacobian changes (rigidity, silhouette, a contact subset) stay matrix-free,
+        ``[(λ, J)]`` with J sparse or a factored pair ``(S, J_v)``; ``g = Σ λ Jᵀ r``.
+        """
+        unit = o.length_unit
+        g = np.zeros(self.model.n_params)
+        const = []
+        variable = []
+        for k, (r, J) in terms.items():
+            lam = o.weights.of(_term_of(k))
+            g += lam * _rmatvec(J, r)
+            if k == Term.REG or k == Term.TEMPORAL or (k == Term.CONTACT and cids is None):
+                const.append(k)
+            else:
+                variable.append((lam, J))
+        key = ("H", unit, tuple(const), o.weights)
+        if key not in self._cache:
+            H = None
+            for k in const:
+                Hk = self._reg(unit)[1] if k == Term.REG else self._vtv(unit)
+                H = o.weights.of(k) * Hk if H is None else H + o.weights.of(k) * Hk
+            self._cache[key] = H.tocsr() if H is not None else None
+        return self._cache[key], variable, g
+
+    def _preconditioner(self, o: DeformOptions, rigid_scale: float):
+        """Factorised per-coordinate block of the linear terms (+ E_rigid's mean diagonal at A = I).
+
+        The contact (all vertices), temporal and regularisation terms act on each output coordinate r
+        through the same unknowns ``(A[r, :], t_r)`` of every node with the same matrix K (4M × 4M), so
+        ``H_linear = blockdiag(K, K, K)`` after a permutation; its factorisation preconditions CG.
+        """
+        unit = o.length_unit
+        key = ("pre", unit, rigid_scale, o.terms, o.weights)
+        if key in self._cache:
+            return self._cache[key]
+        from scipy.sparse import diags
+        from scipy.sparse.linalg import splu
+
+        M = self.model.n_nodes
+        H = self._reg(unit)[1] * (o.weights.reg if o.on(Term.REG) else 0.0)
+        lam_v = (o.weights.contact if o.on(Term.CONTACT) else 0.0) + (o.weights.temporal if o.on(Term.TEMPORAL)
+                                                                         else 0.0)
+        H = H + lam_v * self._vtv(unit)
+        idx = np.stack([(12 * np.arange(M)[:, None] + np.array([3 * r, 3 * r + 1, 3 * r + 2, 9 + r])).ravel()
+                        for r in range(3)])  # (3, 4M)
+        K = H[idx[0]][:, idx[0]].tocsc()
+        add = np.zeros(4 * M)
+        if o.on(Term.RIGID):
+            add[np.arange(4 * M) % 4 != 3] = 2.0 * o.weights.rigid * rigid_scale**2
+        d = K.diagonal() + add
+        K = (K + diags(add + 1e-4 * d + 1e-8 * max(float(d.max()), 1.0))).tocsc()
+        lu = splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+        self._cache[key] = (idx, lu)
+        return self._cache[key]
+
+    def _silhouette_setup(self, o: DeformOptions, R, t, hand: TriMesh, cameras, masks):
+        if not o.on(Term.SILHOUETTE) or cameras is None or masks is None:
+            return None, None, None, None
+        from hmdo_geom.mesh.rays import RayCaster
+
+        cams = list(cameras)
+        masks = list(masks)
+        if len(masks) != len(cams):
+            raise ValueError(f"deform: masks: got {len(masks)} views, expected one per camera ({len(cams)})")
+        cams_obj = [c.with_pose(c.R @ R, c.R @ t + c.t) for c in cams]
+        hand_obj = hand.vertices @ R - t @ R  # (x - t) R  == R^T (x - t) row-wise
+        contours = MaskContours(masks, o.silhouette)
+        zones = hand_zones(cams_obj, hand_obj, [c.size_wh for c in cams], o.silhouette.hand_margin_px)
+        occluder = RayCaster(hand.copy_with(vertices=hand_obj, vertex_normals=None))
+        return cams_obj, contours, zones, occluder
+
+
+_CONTACT_BOOST = "contact_escalated"
+
+
+def _term_of(key) -> Term:
+    """The Term whose weight a residual block carries (the escalated contact block is E_cont's)."""
+    return Term.CONTACT if key == _CONTACT_BOOST else Term(key)
+
+
+def _matvec(J, p: np.ndarray) -> np.ndarray:
+    return J[0] @ (J[1] @ p) if isinstance(J, tuple) else J @ p
+
+
+def _rmatvec(J, r: np.ndarray) -> np.ndarray:
+    return J[1].T @ (J[0].T @ r) if isinstance(J, tuple) else J.T @ r
+
+
+def _normal_op(J, JvT=None):
+    """``p -> JᵀJ p`` for one variable block; a factored pair ``(S, J_v)`` goes through the vertex-space
+    block-diagonal ``SᵀS`` (3N × 3N) and the cached transpose of ``J_v`` (three sparse products)."""
+    if isinstance(J, tuple):
+        S, Jv = J
+        StS = (S.T @ S).tocsr()
+        JvT = Jv.T.tocsr() if JvT is None else JvT
+        return lambda p: JvT @ (StS @ (Jv @ p))
+    Jc = J.tocsr()
+    JT = Jc.T.tocsr()
+    return lambda p: JT @ (Jc @ p)
+
+
+def _col_sq(J) -> np.ndarray:
+    """Diagonal of JᵀJ (0 for a factored pair: it does not enter the damping scale)."""
+    if isinstance(J, tuple):
+        return np.zeros(J[1].shape[1])
+    return np.asarray(J.multiply(J).sum(axis=0)).ravel()
+
+
+def _solve(system, g: np.ndarray, mu: float, pre, jvt=None) -> np.ndarray:
+    """Solve ``(H + μ (diag H + ε)) δ = −g`` by conjugate gradients (matrix-free for the variable terms),
+    preconditioned with the factorised linear-term block (:meth:`FrameDeformer._preconditioner`)."""
+    H0, variable, _ = system
+    n = len(g)
+    d = H0.diagonal() if H0 is not None else np.zeros(n)
+    for lam, J in variable:
+        d = d + lam * _col_sq(J)
+    eps = 1e-8 * max(float(d.max()), 1.0)
+    damp = mu * (d + eps) + eps
+    idx, lu = pre
+
+    ops = [(lam, _normal_op(J, jvt)) for lam, J in variable]
+
+    def A(p):
+        out = damp * p
+        if H0 is not None:
+            out += H0 @ p
+        for lam, op in ops:
+            out += lam * op(p)
+        return out
+
+    def apply(v):
+        z = np.empty_like(v)
+        z[idx.T] = lu.solve(np.ascontiguousarray(v[idx.T]))
+        return z
+
+    return _pcg(A, -g, apply, rtol=1e-7, maxiter=300)
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    # einsum, not BLAS: with Open3D's worker threads alive, OpenBLAS dots on this scale were measured
+    # ~1000x slower on the project's 2-core machine
+    return float(np.einsum("i,i->", a, b))
+
+
+def _pcg(A, b: np.ndarray, precondition, *, rtol: float, maxiter: int) -> np.ndarray:
+    """Preconditioned conjugate gradients for the SPD operator ``A`` (a function), from x = 0."""
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = precondition(r)
+    p = z.copy()
+    rz = _dot(r, z)
+    stop = rtol * np.sqrt(_dot(b, b))
+    for _ in range(maxiter):
+        if np.sqrt(_dot(r, r)) <= stop:
+            break
+        Ap = A(p)
+        alpha = rz / _dot(p, Ap)
+        x += alpha * p
+        r -= alpha * Ap
+        z = precondition(r)
+        rz_new = _dot(r, z)
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+    else:
+        log.debug("deform: CG stopped after %d iterations before reaching rtol %.1e", maxiter, rtol)
+    return x
+
+
+def _project(cameras, V: np.ndarray, sil) -> np.ndarray:
+    """(2C,) projections of the correspondence vertices (pixels), camera by camera."""
+    ids, _, cam = sil
+    uv = np.empty((len(ids), 2))
+    for ci in np.unique(cam):
+        sel = np.flatnonzero(cam == ci)
+        uv[sel] = cameras[int(ci)].project(V[ids[sel]])[0]
+    return uv.ravel()
+
+
+def _rigid_values(x: np.ndarray) -> np.ndarray:
+    """E_rigid's residuals (6M,) without the Jacobian."""
+    A = x[:, :9].reshape(-1, 3, 3)
+    G = np.einsum("mri,mrj->mij", A, A)  # column Gram matrices
+    return np.stack([G[:, 0, 1], G[:, 0, 2], G[:, 1, 2], 1 - G[:, 0, 0], 1 - G[:, 1, 1], 1 - G[:, 2, 2]],
+                    axis=1).ravel()
+
+
+def deform_frame(template: TriMesh, graph, world_from_object, hand: TriMesh | None, *, cameras=None, masks=None,
+                 previous=None, diffuser=None, options: DeformOptions | None = None) -> DeformResult:
+    """One-shot :meth:`FrameDeformer.deform` (builds the Jacobian and discards it; keep a FrameDeformer
+    to solve many frames)."""
+    return FrameDeformer(template, graph, options).deform(world_from_object, hand, cameras=cameras, masks=masks,
+                                                          previous=previous, diffuser=diffuser)

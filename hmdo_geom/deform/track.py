@@ -1,0 +1,264 @@
+"""Per-sequence driver of the object deformation (paper §4.3): frames in order, outputs, report, resume.
+
+Inputs are files only (a reconstruction stage never reads ``truth/`` on its own): the rig, a template
+folder (``template.ply``, ``graph.npz``), the object poses ``SEQ/poses.json`` (§4.2), the hand meshes
+``SEQ/hand/<frame:06d>.ply`` (§4.1; ``<frame:06d>_<side>.ply`` when several, merged into one body) and
+optionally object masks ``MASKS/<camera>/<frame:06d>.png`` for the silhouette term.
+
+Outputs under ``OUT`` (:class:`~hmdo_geom.dataset.SequenceLayout`):
+
+* ``object/<frame:06d>.ply`` — the deformed object, template topology, world frame;
+* ``contact/<frame:06d>.npz|.ply|.png`` — the contact-deformation map (displacement from the rigidly
+  posed template, mm), by :func:`hmdo_geom.deform.contact_map.write_contact_map`;
+* ``reports/deform.json`` — per frame: energies per term, iterations, seconds, reason, contact counts,
+  intersection volume and penetration depth before and after; the configuration and provenance.
+
+A frame is complete when its mesh, its three contact-map files and its report record exist; a rerun
+skips complete frames (the temporal term reads the previous frame's mesh back; the warm start of
+:class:`~hmdo_geom.deform.solver.DeformOptions` needs the previous frame's parameters, so the first frame
+solved after a resume starts from the identity and may differ slightly from an uninterrupted run).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hmdo_geom.deform.solver import DeformOptions, DeformResult, FrameDeformer
+from hmdo_geom.mesh.trimesh import TriMesh
+
+log = logging.getLogger(__name__)
+
+__all__ = ["SequenceDeformOptions", "deform_sequence", "read_poses", "load_template_and_graph", "read_hand",
+           "read_masks"]
+
+REPORT_NAME = "deform.json"
+
+
+@dataclass(kw_only=True, frozen=True)
+class SequenceDeformOptions:
+    """Options of :func:`deform_sequence`.
+
+    Attributes
+    ----------
+    deform : DeformOptions
+    contact : hmdo_geom.deform.contact.ContactOptions or None (defaults)
+    metrics : bool, per-frame intersection volume and penetration depth in the report (a voxelisation
+        per frame: about as long as the solve)
+    voxel_mm : float, voxel edge of the intersection volume
+    frames : tuple of int or None, only these frames (default every frame of poses.json)
+    """
+
+    deform: DeformOptions = field(default_factory=DeformOptions)
+    contact: object = None
+    metrics: bool = True
+    voxel_mm: float = 1.0
+    frames: tuple | None = None
+
+
+def load_template_and_graph(template_dir: str | os.PathLike):
+    """(template TriMesh, DeformationGraph) of a template folder; no graph is ever built here.
+
+    Raises
+    ------
+    FileNotFoundError
+        Without ``template.ply`` or ``graph.npz`` (build it with ``hmdo template graph``).
+    ValueError
+        A template that is not watertight genus 0, or a graph of another topology.
+    """
+    from hmdo_geom.dataset import TemplateLayout, read_template
+    from hmdo_geom.deform.graph import check_graph
+    from template_builder.graph import DeformationGraph
+
+    layout = TemplateLayout(Path(template_dir))
+    mesh, _ = read_template(layout.root)
+    if not layout.graph.is_file():
+        raise FileNotFoundError(f"{layout.graph}: no deformation graph (build it with "
+                                f"`hmdo template graph --template {layout.root}`)")
+    graph = DeformationGraph.from_npz(layout.graph)
+    check_graph(mesh, graph, source=str(layout.graph))
+    return mesh, graph
+
+
+def read_poses(path: str | os.PathLike) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """``{frame: (R, t)}`` world_from_object from a ``poses.json`` (SEQ schema); frames without R/t are skipped."""
+    from hmdo_geom.fileio import read_json
+
+    p = Path(path)
+    if p.is_dir():
+        p = p / "poses.json"
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no object poses (expected SEQ/poses.json from `hmdo object pose`)")
+    d = read_json(p)
+    if d.get("frame_of", "world_from_object") != "world_from_object":
+        raise ValueError(f"{p}: frame_of: got {d.get('frame_of')!r}, expected 'world_from_object'")
+    if not isinstance(d.get("frames"), list):
+        raise ValueError(f"{p}: frames: expected a list of {{frame, R, t}}, got {type(d.get('frames')).__name__}")
+    out = {}
+    for i, f in enumerate(d["frames"]):
+        if f.get("R") is None or f.get("t") is None:
+            continue
+        R = np.asarray(f["R"], dtype=np.float64)
+        t = np.asarray(f["t"], dtype=np.float64)
+        if R.shape != (3, 3) or t.shape != (3,):
+            raise ValueError(f"{p}: frames[{i}]: R {R.shape} / t {t.shape}, expected (3, 3) and (3,)")
+        if abs(np.linalg.det(R) - 1) > 1e-3:
+            raise ValueError(f"{p}: frames[{i}]: R has determinant {np.linalg.det(R):.4f}, expected a rotation")
+        out[int(f["frame"])] = (R, t)
+    return out
+
+
+def read_hand(hands_dir: str | os.PathLike, frame: int) -> TriMesh | None:
+    """The hand mesh of a frame (world frame), several hands merged; None when there is none.
+
+    Raises ValueError naming the file when a hand mesh is not watertight (the inside test needs it).
+    """
+    from hmdo_geom.deform.contact import check_watertight
+    from hmdo_geom.mesh.io import load_mesh
+
+    folder = Path(hands_dir) / "hand"
+    one = folder / f"{frame:06d}.ply"
+    paths = [one] if one.is_file() else sorted(folder.glob(f"{frame:06d}_*.ply"))
+    meshes = []
+    for p in paths:
+        m = load_mesh(p)
+        check_watertight(m, str(p))
+        meshes.append(m)
+    if not meshes:
+        return None
+    if len(meshes) == 1:
+        return meshes[0]
+    offs = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
+    return TriMesh(vertices=np.concatenate([m.vertices for m in meshes]),
+                   faces=np.concatenate([m.faces + o for m, o in zip(meshes, offs, strict=True)]))
+
+
+def read_masks(masks_dir: str | os.PathLike | None, camera_names, frame: int) -> list[np.ndarray | None] | None:
+    """Object masks of a frame, one per camera (None where a file is missing); None without a folder."""
+    from hmdo_geom.fileio import read_image
+
+    if masks_dir is None:
+        return None
+    out = []
+    for name in camera_names:
+        p = Path(masks_dir) / name / f"{frame:06d}.png"
+        if not p.is_file():
+            out.append(None)
+            continue
+        m = read_image(p, unchanged=True)
+        out.append((m if m.ndim == 2 else m[..., 0]) > 127)
+    return out
+
+
+def _frame_complete(layout, frame: int, done: dict) -> bool:
+    return frame in done and layout.object(frame).is_file() and all(
+        layout.contact(frame, e).is_file() for e in (".npz", ".ply", ".png"))
+
+
+def _options_dict(o: SequenceDeformOptions) -> dict:
+    d = asdict(o.deform)
+    d["terms"] = [str(t) for t in o.deform.terms]
+    return {"deform": d, "contact": asdict(o.contact) if o.contact is not None else None, "metrics": o.metrics,
+            "voxel_mm": o.voxel_mm}
+
+
+def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out, *,
+                    options: SequenceDeformOptions | None = None, masks_dir=None, progress=None) -> dict:
+    """Deform the template frame after frame and write meshes, contact maps and the report.
+
+    Parameters
+    ----------
+    session_root : capture session folder (its frame count bounds the frames)
+    rig : Rig or path of rig.json (cam_from_world at the masks' resolution)
+    template_dir : template folder with template.ply and graph.npz
+    poses_path : SEQ folder or its poses.json (world_from_object per frame)
+    hands_dir : SEQ folder holding hand/<frame:06d>.ply (world frame)
+    out : SEQ folder to write
+    options : SequenceDeformOptions, optional
+    masks_dir : MASKS folder (<camera>/<frame:06d>.png), optional (silhouette term off without it)
+    progress : callable(done, total), optional
+
+    Returns
+    -------
+    dict, the report (also written to OUT/reports/deform.json)
+    """
+    from hmdo_geom.dataset import SequenceLayout, provenance, read_session
+    from hmdo_geom.deform.contact import ContactDiffuser
+    from hmdo_geom.deform.contact_map import write_contact_map
+    from hmdo_geom.fileio import read_json, write_json
+    from hmdo_geom.mesh.io import load_mesh, save_mesh
+    from hmdo_geom.metrics import intersection_volume_cm3, penetration_depth_mm
+    from hmdo_geom.rig import Rig, load_rig
+
+    o = options or SequenceDeformOptions()
+    rig = rig if isinstance(rig, Rig) else load_rig(rig)
+    session = read_session(session_root)
+    template, graph = load_template_and_graph(template_dir)
+    poses = read_poses(poses_path)
+    frames = sorted(f for f in poses if f < session.n_frames and (o.frames is None or f in o.frames))
+    if not frames:
+        raise ValueError(f"{poses_path}: no posed frame within the session's {session.n_frames} frames")
+    layout = SequenceLayout(Path(out))
+    report_path = layout.root / "reports" / REPORT_NAME
+    prior = read_json(report_path) if report_path.is_file() else {}
+    done = {int(r["frame"]): r for r in prior.get("frames", [])}
+    deformer = FrameDeformer(template, graph, o.deform, source=str(Path(template_dir) / "graph.npz"))
+    diffuser = ContactDiffuser(template, o.contact)
+    report = {"stage": "deform", "units": {"energies": "λ·Σ|r|², residuals in mm / px", "seconds": "s"},
+              "config": _options_dict(o),
+              "provenance": provenance("hmdo object deform", config=_options_dict(o),
+                                       inputs=[p for p in (Path(template_dir) / "template.ply",
+                                                           Path(template_dir) / "graph.npz") if p.is_file()]),
+              "inputs": {"session": str(session_root), "template": str(template_dir), "poses": str(poses_path),
+                         "hands": str(hands_dir), "masks": None if masks_dir is None else str(masks_dir)},
+              "frames": []}
+    records = dict(done)
+    previous = None
+    prev_frame = None
+    for i, k in enumerate(frames):
+        R, t = poses[k]
+        if _frame_complete(layout, k, done):
+            previous, prev_frame = None, k
+            if progress is not None:
+                progress(i + 1, len(frames))
+            continue
+        if previous is None and prev_frame is not None and prev_frame == k - 1 and layout.object(prev_frame).is_file():
+            Rp, tp = poses[prev_frame]
+            previous = (load_mesh(layout.object(prev_frame)).vertices - tp) @ Rp  # back to the object frame
+        if prev_frame is not None and prev_frame != k - 1:
+            previous = None
+        hand = read_hand(hands_dir, k)
+        masks = read_masks(masks_dir, rig.names, k)
+        t0 = time.perf_counter()
+        res: DeformResult = deformer.deform((R, t), hand, cameras=list(rig), masks=masks, previous=previous,
+                                            diffuser=diffuser)
+        rigid = template.vertices @ R.T + t
+        deformed = template.copy_with(vertices=res.vertices, vertex_normals=None)
+        cmap = write_contact_map(layout, k, template, rigid, res.vertices, cameras=list(rig))
+        rec = {"frame": k, **res.summary(), "contact_map": {kk: cmap[kk] for kk in ("max_mm", "mean_mm",
+                                                                                     "n_displaced")}}
+        if o.metrics and hand is not None:
+            rest_posed = template.copy_with(vertices=rigid, vertex_normals=None)
+            rec["metrics"] = {
+                "intersection_cm3_rigid": intersection_volume_cm3(rest_posed, hand, voxel_mm=o.voxel_mm),
+                "intersection_cm3": intersection_volume_cm3(deformed, hand, voxel_mm=o.voxel_mm),
+                "penetration_mm_rigid": penetration_depth_mm(rest_posed, hand),
+                "penetration_mm": penetration_depth_mm(deformed, hand)}
+        save_mesh(layout.object(k), deformed)  # last: marks the frame complete (with the report record)
+        rec["seconds_total"] = time.perf_counter() - t0
+        records[k] = rec
+        report["frames"] = [records[f] for f in sorted(records)]
+        write_json(report_path, report)
+        log.info("frame %d: %s, %d iterations, %.2f s, max displacement %.1f mm", k, res.reason, res.n_iterations,
+                 res.seconds, cmap["max_mm"])
+        previous, prev_frame = res, k
+        if progress is not None:
+            progress(i + 1, len(frames))
+    report["frames"] = [records[f] for f in sorted(records)]
+    write_json(report_path, report)
+    return report
