@@ -1,0 +1,216 @@
+"""Per-session segmentation driver: masks ``S_n`` for every camera and frame of a capture session.
+
+Output (CONVENTIONS "Masks folders")::
+
+    MASKS/<camera>/<frame:06d>.png   uint8 0/255, the object's visible pixels
+    MASKS/segmentation.json          provenance, options, per-view mask areas and timings
+
+Masks already on disk are kept (a rerun resumes); each is written atomically. The driver reads only what a
+real capture has: the images, one empty-studio plate per camera (``SESSION/background/<cam>.png`` or
+``background_dir/<cam>.png``) and, optionally, the template (whose vertex colours tell skin from object).
+It never reads ``SESSION/truth``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from enum import StrEnum
+from pathlib import Path
+
+import numpy as np
+
+from hmdo_geom.dataset import provenance, read_session
+from hmdo_geom.fileio import read_image, read_json, write_json, write_png
+from hmdo_geom.segment.classical import ClassicalOptions, segment_classical
+
+log = logging.getLogger(__name__)
+
+REPORT_NAME = "segmentation.json"
+
+
+class SegmentMethod(StrEnum):
+    """How masks are made: ``classical`` (plates, colour thresholds, optional GrabCut) or ``net`` (ONNX model)."""
+
+    CLASSICAL = "classical"
+    NET = "net"
+
+
+def parse_frames(spec: str | None, n_frames: int) -> list[int]:
+    """Frame indices from ``"a:b"`` (half-open), ``"a:"``, ``":b"``, ``"k"`` or None (all) within ``[0, n_frames)``."""
+    if spec is None or spec == "":
+        return list(range(n_frames))
+    try:
+        if ":" in spec:
+            a, b = spec.split(":", 1)
+            lo = int(a) if a.strip() else 0
+            hi = int(b) if b.strip() else n_frames
+        else:
+            lo = int(spec)
+            hi = lo + 1
+    except ValueError:
+        raise ValueError(f"--frames: expected 'a:b', 'a:', ':b' or an index, got {spec!r}") from None
+    if not 0 <= lo < hi <= n_frames:
+        raise ValueError(f"--frames: {spec!r} selects no frames of [0, {n_frames})")
+    return list(range(lo, hi))
+
+
+def load_plates(session_root: Path, cameras: Sequence[str], background_dir: str | os.PathLike | None = None
+                ) -> dict[str, np.ndarray]:
+    """{camera: (H, W, 3) uint8 RGB plate}; a missing plate raises FileNotFoundError naming the file."""
+    folder = Path(background_dir) if background_dir is not None else Path(session_root) / "background"
+    plates = {}
+    for cam in cameras:
+        path = folder / f"{cam}.png"
+        if not path.is_file():
+            alt = [folder / f"{cam}{e}" for e in (".jpg", ".jpeg")]
+            found = [p for p in alt if p.is_file()]
+            if not found:
+                raise FileNotFoundError(f"{path}: no background plate for camera {cam!r} (record an empty-studio "
+                                        "frame per camera, or pass --background DIR)")
+            path = found[0]
+        plates[cam] = read_image(path)
+    return plates
+
+
+def template_colors(template: str | os.PathLike | None) -> np.ndarray | None:
+    """(N, 3) uint8 vertex colours of a template mesh (a ``template.ply`` or a template folder), or None."""
+    if template is None:
+        return None
+    from hmdo_geom.mesh.io import load_mesh
+
+    path = Path(template)
+    if path.is_dir():
+        path = path / "template.ply"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such template mesh")
+    try:
+        mesh = load_mesh(path)
+    except Exception as exc:  # noqa: BLE001 - any loader failure is bad input naming the file
+        raise ValueError(f"{path}: cannot load the template mesh ({exc})") from None
+    if mesh.vertex_colors is None:
+        log.warning("%s has no vertex colours; skin is told from the object by the YCrCb box alone", path)
+        return None
+    return np.asarray(mesh.vertex_colors, np.uint8)
+
+
+def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | str = SegmentMethod.CLASSICAL,
+                    out: str | os.PathLike, options: ClassicalOptions | None = None,
+                    model: str | os.PathLike | None = None, frames: Sequence[int] | str | None = None,
+                    background_dir: str | os.PathLike | None = None, template: str | os.PathLike | None = None,
+                    progress: Callable[[int, int], None] | None = None) -> dict:
+    """Write the object masks of every (camera, frame) of a session.
+
+    Parameters
+    ----------
+    session_root : session folder (``cams/``, ``background/``, ``manifest.json``)
+    method : SegmentMethod, ``classical`` (default) or ``net``
+    out : masks folder to write (``<camera>/<frame:06d>.png``)
+    options : ClassicalOptions (classical; for ``net`` its ``min_area_*`` clean the network's mask)
+    model : ONNX file (``net`` only; its ``.json`` sidecar from ``hmdo object train-segmenter``)
+    frames : frame indices or an ``"a:b"`` string (default all)
+    background_dir : folder of ``<camera>.png`` plates (default ``SESSION/background``)
+    template : template mesh (or folder); its vertex colours become ``options.object_colors`` when those are unset
+    progress : callback ``(done, total)`` after each view
+
+    Returns
+    -------
+    dict report: method, cameras, frames, views written / kept, per-view ``area_px`` and seconds, mean seconds.
+    """
+    method = SegmentMethod(method)
+    session = read_session(session_root)
+    root = Path(session_root)
+    out = Path(out)
+    o = options or ClassicalOptions()
+    inputs: list[Path] = []
+    if template is not None:
+        tpath = Path(template) / "template.ply" if Path(template).is_dir() else Path(template)
+        if not tpath.is_file():
+            raise FileNotFoundError(f"{tpath}: no such template mesh")
+        if o.object_colors is None:
+            o = replace(o, object_colors=template_colors(tpath))
+        inputs.append(tpath)
+    cams = session.camera_names
+    frame_list = parse_frames(frames, session.n_frames) if frames is None or isinstance(frames, str) \
+        else [int(f) for f in frames]
+    for f in frame_list:
+        if not 0 <= f < session.n_frames:
+            raise ValueError(f"frames: {f} out of range [0, {session.n_frames}) of {root}")
+    plates: dict[str, np.ndarray] = {}
+    net = None
+    if method is SegmentMethod.CLASSICAL:
+        plates = load_plates(root, cams, background_dir)
+        folder = Path(background_dir) if background_dir is not None else root / "background"
+        inputs += [p for p in (folder / f"{c}.png" for c in cams) if p.is_file()]
+        if o.remove_hand and o.object_colors is None:
+            log.warning("no template colours: skin is told from the object by the YCrCb box alone, which also "
+                        "removes skin-like dolls (pink, beige, light brown); pass the template")
+    else:
+        if model is None:
+            raise ValueError("--model: the net method needs an ONNX file (hmdo object train-segmenter --out net.onnx)")
+        from hmdo_geom.segment.infer import OnnxSegmenter
+
+        net = OnnxSegmenter(model)
+        inputs.append(Path(model))
+    report_path = out / REPORT_NAME
+    views: dict[str, dict] = {}
+    if report_path.is_file():
+        old = read_json(report_path)
+        if old.get("method") == method.value:
+            views = dict(old.get("views", {}))
+    total = len(cams) * len(frame_list)
+    done = kept = written = 0
+    seconds: list[float] = []
+    for f in frame_list:
+        for cam in cams:
+            dest = out / cam / f"{f:06d}.png"
+            key = f"{cam}/{f:06d}"
+            if dest.is_file():
+                kept += 1
+            else:
+                image = session.image(cam, f)
+                t0 = time.perf_counter()
+                if net is not None:
+                    mask = net.segment(image, options=o)
+                else:
+                    plate = plates[cam]
+                    if plate.shape != image.shape:
+                        raise ValueError(f"{Path(background_dir or root / 'background') / (cam + '.png')}: plate "
+                                         f"size {plate.shape[1]}×{plate.shape[0]} differs from the camera's image "
+                                         f"size {image.shape[1]}×{image.shape[0]} (frame {f})")
+                    mask = segment_classical(image, plate, o)
+                dt = time.perf_counter() - t0
+                seconds.append(dt)
+                write_png(dest, mask.astype(np.uint8) * 255)
+                views[key] = {"area_px": int(mask.sum()), "seconds": round(dt, 4)}
+                written += 1
+            done += 1
+            if progress is not None:
+                progress(done, total)
+    empty = sorted(k for k, v in views.items() if v.get("area_px", 1) == 0)
+    if empty:
+        log.warning("%d view(s) have an empty object mask (e.g. %s)", len(empty), empty[0])
+    report = {
+        "method": method.value, "session": str(root), "cameras": cams, "frames": frame_list,
+        "views_written": written, "views_kept": kept, "empty_views": empty,
+        "mean_seconds_per_view": float(np.mean(seconds)) if seconds else None,
+        "options": o.to_dict(), "model": None if net is None else net.describe(),
+        "views": views,
+        "provenance": provenance("hmdo object segment", config={"method": method.value,
+                                                                  "background_dir": str(background_dir or "")},
+                                 inputs=inputs),
+    }
+    write_json(report_path, report)
+    return report
+
+
+def read_masks(masks_dir: str | os.PathLike, camera: str, frame: int) -> np.ndarray:
+    """(H, W) bool mask of ``camera`` at ``frame`` from a masks folder (FileNotFoundError naming the file)."""
+    path = Path(masks_dir) / camera / f"{frame:06d}.png"
+    img = read_image(path, unchanged=True)
+    if img.ndim == 3:
+        img = img[..., 0]
+    return img > 127
