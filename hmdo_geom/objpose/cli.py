@@ -1,0 +1,104 @@
+"""``hmdo object pose``: the object's global pose per frame from masks (paper §4.2)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+log = logging.getLogger("hmdo.object")
+
+
+def register(groups: argparse._SubParsersAction) -> None:
+    from hmdo_geom.cli import add_command, add_group
+
+    sub = add_group(groups, "object", help="object segmentation, pose and deformation (§4.2–4.3)",
+                    description="Object masks per view, the object's global pose by a genetic search over "
+                                "hand-occluded silhouettes, and its deformation.",
+                    examples=["hmdo object pose session/ --rig rig.json --template template.ply "
+                              "--masks session/truth/masks --out seq/"])
+    p = add_command(sub, "pose", cmd_pose,
+                    help="object pose per frame by a genetic search over hand-occluded silhouettes (Eq. 5-6)",
+                    example="hmdo object pose session/ --rig session/truth/rig.json --template "
+                            "session/truth/object.ply --masks session/truth/masks --hands session/truth --out seq/")
+    p.add_argument("session", type=Path, help="capture session folder (images back the overlays)")
+    p.add_argument("--rig", required=True, type=Path, help="rig.json at the masks' resolution")
+    p.add_argument("--template", required=True, type=Path, help="template mesh (.ply/.obj/.off), object frame")
+    p.add_argument("--masks", required=True, type=Path, help="MASKS/<camera>/<frame:06d>.png, 0/255")
+    p.add_argument("--hands", type=Path,
+                   help="folder holding hand/<frame:06d>.ply in the world frame (a SEQ, or SESSION/truth for "
+                        "ground-truth hands); without it no hand occlusion")
+    p.add_argument("--out", required=True, type=Path, help="sequence folder SEQ (poses.json, reports/, overlays/)")
+    p.add_argument("--population", type=int, default=500, help="first-frame population")
+    p.add_argument("--iterations", type=int, default=20, help="first-frame generations")
+    p.add_argument("--tracking-population", type=int, default=500)
+    p.add_argument("--tracking-iterations", type=int, default=1)
+    p.add_argument("--method", choices=("ga", "cma", "ga+refine"), default="ga+refine")
+    p.add_argument("--init", choices=("uniform", "normal"), default="uniform")
+    p.add_argument("--lambda-o", type=float, default=0.05, help="weight of the pose-change regulariser (Eq. 5)")
+    p.add_argument("--smoothing", type=float, default=0.3, help="temporal smoothing weight (0: off)")
+    p.add_argument("--frames", help="frames to process, e.g. 0-11 or 0,3,5 (default: all with masks)")
+    p.add_argument("--overlays", type=int, default=3, help="number of frames with overlays")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _parse_frames(text: str | None) -> list[int] | None:
+    if not text:
+        return None
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            if "-" in part:
+                a, b = part.split("-")
+                out.extend(range(int(a), int(b) + 1))
+            else:
+                out.append(int(part))
+    except ValueError:
+        raise ValueError(f"--frames: expected e.g. 0-11 or 0,3,5, got {text!r}") from None
+    return sorted(set(out))
+
+
+def cmd_pose(args: argparse.Namespace) -> int:
+    import numpy as np
+    from tqdm import tqdm
+
+    from hmdo_geom.objpose.estimate import PoseSearchOptions
+    from hmdo_geom.objpose.track import load_template, track_object
+    from hmdo_geom.rig import load_rig
+
+    if not args.session.is_dir():
+        raise FileNotFoundError(f"{args.session}: session folder not found")
+    if not args.rig.is_file():
+        raise FileNotFoundError(f"{args.rig}: rig file not found")
+    rig = load_rig(args.rig)
+    template = load_template(args.template)
+    if args.hands is not None and not (args.hands / "hand").is_dir():
+        raise FileNotFoundError(f"{args.hands}: no hand/ folder (expected hand/<frame:06d>.ply, world frame)")
+    options = PoseSearchOptions(population=args.population, iterations=args.iterations,
+                                tracking_population=args.tracking_population,
+                                tracking_iterations=args.tracking_iterations, method=args.method, init=args.init,
+                                lambda_o=args.lambda_o)
+    if args.hands is not None and args.hands.resolve().name == "truth":
+        log.info("hand occlusion from ground-truth hands (%s), standing in for tracked ones", args.hands)
+    bar = tqdm(total=None, unit="frame", desc="object pose", disable=None)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        report = track_object(args.session, rig, template, args.masks, out=args.out, hands_dir=args.hands,
+                              options=options, seed=args.seed, frames=_parse_frames(args.frames),
+                              smoothing=args.smoothing, overlay_frames=args.overlays, progress=progress,
+                              config={"argv": {k: str(v) for k, v in vars(args).items() if k != "func"}})
+    finally:
+        bar.close()
+    if report["n_ok"] == 0:
+        reasons = sorted({f["reason"] for f in report["frames"] if f["reason"]})
+        raise ValueError(f"{args.masks}: no frame gave a pose: {'; '.join(reasons)}")
+    log.info("wrote %s: %d/%d frames, mIoU %.2f%% (raw %.2f%%), first frame %.1f s, later %.2f s/frame",
+             args.out / "poses.json", report["n_ok"], report["n_frames"], 100 * report["miou_mean"],
+             100 * report["miou_raw_mean"], report["seconds_initial_mean"] or np.nan,
+             report["seconds_tracking_mean"] or np.nan)
+    return 0

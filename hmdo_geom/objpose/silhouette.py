@@ -1,0 +1,293 @@
+"""Hand-occluded object silhouettes by ray casting, the H_n(M̃_h, M(α)) of Eq. 6, for many poses at once.
+
+One BVH of the template (object frame) serves every candidate pose: a pixel ray ``o + s d`` is moved
+into the object frame of a candidate ``world_from_object = (R, t)`` as ``o' = Rᵀ(o − t)``, ``d' = Rᵀ d``
+(the ray parameter is unchanged by a rigid motion). The hand is handled once per frame: its z-depth
+is cast per pixel, and each pixel direction is scaled by it, so an any-hit query on the object with
+``tfar = 1`` answers "the object is hit in front of the hand" (Embree ``test_occlusions``). A whole
+population is packed into one (P·N, 6) float32 ray array and answered by one Embree call.
+
+Only a region of interest per view is cast (:func:`mask_roi`), at a chosen resolution ``scale``
+relative to the masks; the target masks are area-averaged to that resolution, so a coarse level
+compares the binary silhouette with the fraction of each coarse pixel the mask covers ("soft IoU").
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import open3d as o3d
+
+from hmdo_geom.camera import Camera
+from hmdo_geom.mesh.rays import build_scene
+from hmdo_geom.mesh.trimesh import TriMesh
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["FrameTarget", "SilhouetteRenderer", "mask_roi", "project_bbox", "iou"]
+
+#: z-depth (metres, pixel directions have camera z = 1) standing for "no hand on this pixel".
+FAR_DEPTH = 1000.0
+Box = tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive), pixels
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two boolean masks (1.0 when both are empty)."""
+    a = np.asarray(a, dtype=bool)
+    b = np.asarray(b, dtype=bool)
+    union = np.count_nonzero(a | b)
+    return 1.0 if union == 0 else np.count_nonzero(a & b) / union
+
+
+def mask_roi(mask: np.ndarray, *, margin: float = 0.25, min_margin_px: int = 4,
+             extra: Box | None = None) -> Box | None:
+    """Region of interest of one view: the mask's bounding box grown by ``margin`` of its size.
+
+    Parameters
+    ----------
+    mask : (H, W) bool
+    margin : float, fraction of the box's larger side added on every side
+    min_margin_px : int, at least this many pixels added on every side
+    extra : box (x0, y0, x1, y1), optional, united with the result (e.g. the previous projection)
+
+    Returns
+    -------
+    (x0, y0, x1, y1) int box clipped to the image, or None when the mask is empty and no extra box is given.
+    """
+    h, w = mask.shape
+    ys, xs = np.nonzero(mask)
+    boxes = []
+    if len(xs):
+        x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+        m = max(min_margin_px, int(np.ceil(margin * max(x1 - x0, y1 - y0))))
+        boxes.append((x0 - m, y0 - m, x1 + m, y1 + m))
+    if extra is not None:
+        boxes.append(extra)
+    if not boxes:
+        return None
+    b = np.array(boxes)
+    x0, y0 = max(0, int(b[:, 0].min())), max(0, int(b[:, 1].min()))
+    x1, y1 = min(w, int(b[:, 2].max())), min(h, int(b[:, 3].max()))
+    return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
+
+
+def project_bbox(camera: Camera, points: np.ndarray, *, margin_px: int = 4) -> Box | None:
+    """Pixel bounding box of world ``points`` (N, 3) seen by ``camera`` (points behind it ignored)."""
+    uv, z = camera.project(points)
+    uv = uv[z > 1e-6]
+    if not len(uv):
+        return None
+    w, h = camera.size_wh
+    x0, y0 = np.floor(uv.min(0)).astype(int) - margin_px
+    x1, y1 = np.ceil(uv.max(0)).astype(int) + 1 + margin_px
+    x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
+    return (int(x0), int(y0), int(x1), int(y1)) if x1 > x0 and y1 > y0 else None
+
+
+@dataclass(kw_only=True, eq=False)
+class FrameTarget:
+    """One frame's target masks and hand-scaled pixel rays at one resolution, every view concatenated.
+
+    Attributes
+    ----------
+    scale : float, resolution relative to the masks given to :meth:`SilhouetteRenderer.prepare`
+    origins : (N, 3) float32, world, metres (camera centre of each ray)
+    directions : (N, 3) float32, world; camera-frame z = hand depth (metres) or :data:`FAR_DEPTH`
+    target : (N,) float32 in [0, 1], mask coverage of each ray's pixel
+    starts : (V,) int64, first ray of each view (views with no rays are absent from ``views``)
+    views : (V,) int64, index of each ray block's view in the camera list
+    target_area : (V,) float64, the mask's whole area at this resolution (pixels), inside the ROI or not
+    rois : list of box per camera (at this resolution) or None
+    sizes_wh : list of (w, h) per camera at this resolution
+    """
+
+    scale: float
+    origins: np.ndarray
+    directions: np.ndarray
+    target: np.ndarray
+    starts: np.ndarray
+    views: np.ndarray
+    target_area: np.ndarray
+    rois: list[Box | None]
+    sizes_wh: list[tuple[int, int]]
+
+    @property
+    def n_rays(self) -> int:
+        return len(self.target)
+
+
+class SilhouetteRenderer:
+    """Ray-cast silhouettes of one rigid template (one BVH, built once) under many poses.
+
+    Parameters
+    ----------
+    template : TriMesh, object frame, metres
+    nthreads : int, Embree threads (0: all)
+    max_rays_per_call : int, rays per Embree call (bounds memory: 24 bytes a ray)
+    """
+
+    def __init__(self, template: TriMesh, *, nthreads: int = 0, max_rays_per_call: int = 4_000_000) -> None:
+        if not isinstance(template, TriMesh) or template.n_faces == 0:
+            raise ValueError("template: expected a TriMesh with faces")
+        self.template = template
+        self._scene = build_scene([template], nthreads=nthreads)
+        self._nthreads = int(nthreads)
+        self._hand_cache: tuple[int, o3d.t.geometry.RaycastingScene] | None = None
+        self.max_rays_per_call = int(max_rays_per_call)
+        self._grids: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        #: Candidate poses evaluated so far (each pose counts once, whatever the number of views).
+        self.n_evaluations = 0
+
+    def _hand_scene(self, hand: TriMesh) -> o3d.t.geometry.RaycastingScene:
+        if self._hand_cache is None or self._hand_cache[0] != id(hand):
+            self._hand_cache = (id(hand), build_scene([hand], nthreads=self._nthreads))
+        return self._hand_cache[1]
+
+    def _ray_grid(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """(3,) centre and (H, W, 3) float32 z-unit directions of every pixel (undistorted once per camera)."""
+        key = (cam.name, cam.size_wh, cam.K.tobytes(), cam.dist.tobytes(), cam.R.tobytes(), cam.t.tobytes())
+        if key not in self._grids:
+            if len(self._grids) > 64:
+                self._grids.clear()
+            o, d = cam.pixel_rays(normalize=False)
+            w, h = cam.size_wh
+            self._grids[key] = (o[0].astype(np.float32), d.astype(np.float32).reshape(h, w, 3))
+        return self._grids[key]
+
+    def prepare(self, cameras: Sequence[Camera], masks: np.ndarray | None, *, scale: float = 1.0,
+                rois: Sequence[Box | None] | None = None, hand_mesh: TriMesh | None = None) -> FrameTarget:
+        """Pixel rays of every view's ROI at ``scale``, hand depth folded into their length.
+
+        Parameters
+        ----------
+        cameras : V cameras at the masks' resolution
+        masks : (V, H, W) bool target masks, or None (rendering only: targets are zero)
+        scale : float in (0, 1], resolution of the rays relative to the masks
+        rois : per view box (x0, y0, x1, y1) at the masks' resolution, None for a view to skip;
+            default the whole image
+        hand_mesh : TriMesh, world frame, optional; its pixels hide the object behind it
+        """
+        V = len(cameras)
+        if masks is not None and (masks.ndim != 3 or masks.shape[0] != V):
+            raise ValueError(f"masks: expected shape ({V}, H, W), got {masks.shape}")
+        if rois is None:
+            rois = [(0, 0, c.size_wh[0], c.size_wh[1]) for c in cameras]
+        o_parts, d_parts, t_parts, starts, views, areas, level_rois, sizes = [], [], [], [], [], [], [], []
+        n = 0
+        for i, cam in enumerate(cameras):
+            c = cam.scaled(scale) if scale != 1.0 else cam
+            w, h = c.size_wh
+            sizes.append((w, h))
+            if masks is not None:
+                m = masks[i]
+                if m.shape != (cam.size_wh[1], cam.size_wh[0]):
+                    raise ValueError(f"masks[{i}] ({cam.name}): expected shape {(cam.size_wh[1], cam.size_wh[0])}, "
+                                     f"got {m.shape}")
+                soft = m.astype(np.float32)
+                if (w, h) != cam.size_wh:
+                    soft = cv2.resize(soft, (w, h), interpolation=cv2.INTER_AREA)
+            else:
+                soft = np.zeros((h, w), np.float32)
+            box = rois[i]
+            if box is None:
+                level_rois.append(None)
+                continue
+            x0, y0, x1, y1 = (int(np.floor(box[0] * scale)), int(np.floor(box[1] * scale)),
+                              int(np.ceil(box[2] * scale)), int(np.ceil(box[3] * scale)))
+            x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
+            if x1 <= x0 or y1 <= y0:
+                level_rois.append(None)
+                continue
+            level_rois.append((x0, y0, x1, y1))
+            centre, grid = self._ray_grid(c)
+            dirs = grid[y0:y1, x0:x1].reshape(-1, 3)
+            origins = np.broadcast_to(centre, dirs.shape)
+            depth = np.full(len(dirs), FAR_DEPTH, dtype=np.float32)
+            if hand_mesh is not None:
+                rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
+                t_hand = self._hand_scene(hand_mesh).cast_rays(o3d.core.Tensor.from_numpy(rays))["t_hit"].numpy()
+                hit = np.isfinite(t_hand)
+                depth[hit] = t_hand[hit]
+            o_parts.append(np.array(origins, dtype=np.float32))
+            d_parts.append(dirs * depth[:, None])
+            t_parts.append(soft[y0:y1, x0:x1].ravel())
+            starts.append(n)
+            views.append(i)
+            areas.append(float(soft.sum(dtype=np.float64)))
+            n += len(dirs)
+
+        def cat(parts: list[np.ndarray], k: int) -> np.ndarray:
+            return np.concatenate(parts) if parts else np.zeros((0, k), np.float32)
+
+        return FrameTarget(scale=scale, origins=cat(o_parts, 3), directions=cat(d_parts, 3),
+                           target=np.concatenate(t_parts) if t_parts else np.zeros(0, np.float32),
+                           starts=np.asarray(starts, np.int64), views=np.asarray(views, np.int64),
+                           target_area=np.asarray(areas, np.float64), rois=level_rois, sizes_wh=sizes)
+
+    def visible(self, frame: FrameTarget, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Whether each ray sees the object (in front of the hand) under each pose.
+
+        Parameters
+        ----------
+        frame : FrameTarget
+        R : (P, 3, 3) float, world_from_object rotations; t : (P, 3) float, metres
+
+        Returns
+        -------
+        hits : (P, N) bool
+        """
+        R = np.asarray(R, dtype=np.float32).reshape(-1, 3, 3)
+        t = np.asarray(t, dtype=np.float32).reshape(-1, 3)
+        P, N = len(R), frame.n_rays
+        self.n_evaluations += P
+        out = np.zeros((P, N), dtype=bool)
+        if N == 0:
+            return out
+        per = max(1, self.max_rays_per_call // N)
+        rays = np.empty((min(per, P), N, 6), dtype=np.float32)
+        for a in range(0, P, per):
+            b = min(P, a + per)
+            k = b - a
+            buf = rays[:k]
+            # rows: (Rᵀ x)ᵀ = xᵀ R, batched over candidates
+            np.matmul(frame.origins[None] - t[a:b, None, :], R[a:b], out=buf[..., :3])
+            np.matmul(frame.directions[None], R[a:b], out=buf[..., 3:])
+            res = self._scene.test_occlusions(o3d.core.Tensor.from_numpy(buf.reshape(k * N, 6)),
+                                              tnear=0.0, tfar=1.0, nthreads=self._nthreads)
+            out[a:b] = res.numpy().reshape(k, N)
+        return out
+
+    def iou(self, frame: FrameTarget, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Soft IoU of each pose's silhouette with the target, per view.
+
+        Returns
+        -------
+        iou : (P, V) float64, columns in ``frame.views`` order; pixels outside a view's ROI count as
+            not covered by the silhouette (the ROI is meant to hold every plausible pose's silhouette).
+        """
+        hits = self.visible(frame, R, t)
+        P = hits.shape[0]
+        if frame.n_rays == 0:
+            return np.zeros((P, 0))
+        hf = hits.astype(np.float32)
+        inter = np.add.reduceat(hf * frame.target[None], frame.starts, axis=1).astype(np.float64)
+        area = np.add.reduceat(hf, frame.starts, axis=1).astype(np.float64)
+        union = area + frame.target_area[None] - inter
+        return np.where(union > 0, inter / np.maximum(union, 1e-12), 1.0)
+
+    def render(self, frame: FrameTarget, R: np.ndarray, t: np.ndarray) -> list[np.ndarray | None]:
+        """Full-size boolean silhouettes of one pose, per camera (None for a camera with no ROI)."""
+        hits = self.visible(frame, np.asarray(R)[None], np.asarray(t)[None])[0]
+        out: list[np.ndarray | None] = [None] * len(frame.sizes_wh)
+        bounds = list(frame.starts) + [frame.n_rays]
+        for j, i in enumerate(frame.views):
+            w, h = frame.sizes_wh[i]
+            x0, y0, x1, y1 = frame.rois[i]
+            m = np.zeros((h, w), dtype=bool)
+            m[y0:y1, x0:x1] = hits[bounds[j]:bounds[j + 1]].reshape(y1 - y0, x1 - x0)
+            out[i] = m
+        return out

@@ -1,0 +1,256 @@
+"""Per-sequence object pose: :func:`track_object` runs :func:`estimate_pose` frame by frame and writes
+``SEQ/poses.json``, ``SEQ/reports/object_pose.json`` and mask-versus-silhouette overlays.
+
+The first frame (or the first after a failure) is a global search; later frames start from the
+previous raw pose. The written pose is temporally smoothed (causal): a blend of the raw estimate with
+the constant-velocity prediction from the two previous written poses (``smoothing`` its weight; 0 off),
+kept only when it does not cost more than ``smoothing_tolerance`` of mIoU against the masks, so a fast
+motion is never smoothed away. Each frame is appended to ``poses.json`` atomically; a rerun skips the
+complete frames already there (resume) when the options are unchanged.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from hmdo_geom.dataset import SequenceLayout, provenance, read_session
+from hmdo_geom.fileio import read_image, read_json, write_json, write_png
+from hmdo_geom.mesh.io import load_mesh
+from hmdo_geom.mesh.trimesh import TriMesh
+from hmdo_geom.objpose.estimate import Pose, PoseSearchOptions, estimate_pose, pose_ious
+from hmdo_geom.objpose.silhouette import SilhouetteRenderer
+from hmdo_geom.rig import Rig
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["read_masks", "mask_frames", "smooth_pose", "track_object", "read_poses"]
+
+STAGE = "object_pose"
+
+
+def mask_frames(masks_dir: Path, cameras: list[str]) -> list[int]:
+    """Frames with a mask PNG for every camera in ``cameras`` (sorted)."""
+    masks_dir = Path(masks_dir)
+    if not masks_dir.is_dir():
+        raise FileNotFoundError(f"{masks_dir}: masks folder not found (expected MASKS/<camera>/<frame:06d>.png)")
+    present = sorted(p.name for p in masks_dir.iterdir() if p.is_dir())
+    missing = [c for c in cameras if c not in present]
+    if missing:
+        raise ValueError(f"{masks_dir}: rig/mask camera mismatch: no mask folder for rig camera(s) "
+                         f"{', '.join(missing[:4])} (mask folders: {', '.join(present[:6]) or 'none'})")
+    sets = [{int(p.stem) for p in (masks_dir / c).glob("*.png") if p.stem.isdigit()} for c in cameras]
+    return sorted(set.intersection(*sets)) if sets else []
+
+
+def read_masks(masks_dir: Path, rig: Rig, frame: int) -> np.ndarray:
+    """(V, H, W) bool masks of one frame in rig order; raises ValueError on a size mismatch."""
+    out = []
+    for cam in rig:
+        path = Path(masks_dir) / cam.name / f"{frame:06d}.png"
+        m = read_image(path, unchanged=True)
+        if m.ndim == 3:
+            m = m[..., 0]
+        w, h = cam.size_wh
+        if m.shape != (h, w):
+            raise ValueError(f"{path}: mask is {m.shape[1]}x{m.shape[0]} but rig camera {cam.name!r} is {w}x{h} "
+                             "(rig/mask camera mismatch)")
+        out.append(m > 127)
+    return np.stack(out)
+
+
+def smooth_pose(raw: Pose, history: list[Pose], weight: float) -> Pose:
+    """Blend ``raw`` with the constant-velocity prediction from the last two poses of ``history``."""
+    if weight <= 0 or len(history) < 2:
+        return raw
+    a, b = history[-2], history[-1]
+    dR = b.R @ a.R.T
+    R_pred = dR @ b.R
+    t_pred = b.t + (b.t - a.t)
+    rots = Rotation.from_matrix(np.stack([raw.R, R_pred]))
+    R = Slerp([0.0, 1.0], rots)([weight]).as_matrix()[0]
+    return Pose(R=R, t=(1 - weight) * raw.t + weight * t_pred)
+
+
+def read_poses(path: Path) -> dict:
+    """``poses.json`` as written by :func:`track_object` (``{"frames": [...]}``)."""
+    d = read_json(path)
+    if d.get("frame_of") != "world_from_object" or not isinstance(d.get("frames"), list):
+        raise ValueError(f"{path}: expected a poses file with frame_of 'world_from_object' and a 'frames' list")
+    return d
+
+
+def _overlay(image: np.ndarray | None, mask: np.ndarray, sil: np.ndarray) -> np.ndarray:
+    h, w = mask.shape
+    base = (np.zeros((h, w, 3), np.uint8) if image is None or image.shape[:2] != (h, w)
+            else (image[..., :3] * 0.5).astype(np.uint8))
+    out = base.copy()
+    out[mask & ~sil] = (0, 200, 0)     # mask only: green
+    out[sil & ~mask] = (220, 0, 0)     # silhouette only: red
+    out[mask & sil] = (230, 230, 60)   # both: yellow
+    return out
+
+
+def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_dir: str | Path, *,
+                 out: str | Path, hands_dir: str | Path | None = None, options: PoseSearchOptions | None = None,
+                 seed: int = 0, frames: list[int] | None = None, smoothing: float = 0.3,
+                 smoothing_tolerance: float = 0.002, overlay_frames: int = 3,
+                 progress: Callable[[int, int], None] | None = None, config: dict | None = None) -> dict:
+    """Object pose for every frame of a session.
+
+    Parameters
+    ----------
+    session_root : capture session (its images back the overlays; its frame count bounds ``frames``)
+    rig : Rig at the masks' resolution; template : TriMesh, object frame
+    masks_dir : MASKS/<camera>/<frame:06d>.png (0/255)
+    out : SEQ folder
+    hands_dir : folder with ``hand/<frame:06d>.ply`` (world frame), optional; SESSION/truth may stand in
+    options : PoseSearchOptions; seed : int (frame k uses seed + k)
+    frames : frame indices (default: every frame with masks in all views)
+    smoothing : weight of the constant-velocity prediction in the written pose (0: off)
+    smoothing_tolerance : largest mIoU loss the smoothing may cost before the raw pose is written
+    overlay_frames : how many frames (spread over the sequence) get overlays
+    progress : callable(done, total), optional
+    config : extra provenance (the command line)
+
+    Returns
+    -------
+    dict: the report written to ``SEQ/reports/object_pose.json``.
+    """
+    o = options or PoseSearchOptions()
+    session_root, masks_dir, out = Path(session_root), Path(masks_dir), Path(out)
+    layout = SequenceLayout(out)
+    session = read_session(session_root) if (session_root / "manifest.json").is_file() or \
+        (session_root / "cams").is_dir() else None
+    names = rig.names
+    available = mask_frames(masks_dir, names)
+    if not available:
+        raise ValueError(f"{masks_dir}: no frame has a mask for every rig camera")
+    if frames is None:
+        frames = available
+        if session is not None:
+            frames = [f for f in frames if f < session.n_frames]
+    else:
+        gone = sorted(set(frames) - set(available))
+        if gone:
+            raise ValueError(f"{masks_dir}: frames {gone[:5]} lack a mask in some view")
+    if not frames:
+        raise ValueError(f"{masks_dir}: no frames to process")
+    cfg = {"options": {k: str(v) if not isinstance(v, (int, float, type(None), tuple)) else v
+                       for k, v in asdict(o).items()},
+           "smoothing": smoothing, "smoothing_tolerance": smoothing_tolerance, "seed": seed,
+           "hands": None if hands_dir is None else str(hands_dir), "masks": str(masks_dir)}
+    cfg = json.loads(json.dumps(cfg))  # as it reads back from poses.json (tuples become lists)
+    done: dict[int, dict] = {}
+    if layout.poses.is_file():
+        old = read_poses(layout.poses)
+        if old.get("config") == cfg:
+            done = {int(f["frame"]): f for f in old["frames"] if f.get("complete")}
+        else:
+            logger.info("%s: options changed; recomputing every frame", layout.poses)
+    renderer = SilhouetteRenderer(template)
+    cams = list(rig)
+    records: list[dict] = []
+    history: list[Pose] = []
+    previous: Pose | None = None
+    overlay_at = set(np.unique(np.linspace(0, len(frames) - 1, max(0, overlay_frames)).round().astype(int))
+                     .tolist()) if overlay_frames else set()
+    overlay_at = {frames[i] for i in overlay_at}
+    t_start = time.perf_counter()
+    for n, k in enumerate(frames):
+        if k in done:
+            rec = done[k]
+            records.append(rec)
+            if rec.get("ok", False):
+                previous = Pose(R=np.array(rec["R_raw"]), t=np.array(rec["t_raw"]))
+                history.append(Pose(R=np.array(rec["R"]), t=np.array(rec["t"])))
+            if progress:
+                progress(n + 1, len(frames))
+            continue
+        masks = read_masks(masks_dir, rig, k)
+        hand = None
+        if hands_dir is not None:
+            hp = Path(hands_dir) / "hand" / f"{k:06d}.ply"
+            if hp.is_file():
+                hand = load_mesh(hp)
+            else:
+                logger.warning("%s: no hand mesh for frame %d; no hand occlusion", hp, k)
+        res = estimate_pose(cams, masks, template, hand_mesh=hand, previous=previous, options=o, seed=seed + k,
+                            renderer=renderer)
+        rec = {"frame": k, "complete": True, "ok": res.ok, "reason": res.reason, "initial": previous is None,
+               "n_evaluations": res.n_evaluations, "seconds": res.seconds, "fitness": res.fitness,
+               "hand": hand is not None}
+        if res.ok:
+            raw = res.pose
+            sm = smooth_pose(raw, history, smoothing)
+            used = np.isfinite(res.ious)
+            miou_sm = float(np.nanmean(pose_ious(renderer, cams, masks, sm.R, sm.t, hand_mesh=hand, views=used)))
+            if sm is not raw and miou_sm < res.miou - smoothing_tolerance:
+                sm, miou_sm = raw, res.miou
+            rec.update({"R": sm.R, "t": sm.t, "rotvec": sm.rotvec, "miou": miou_sm, "R_raw": raw.R, "t_raw": raw.t,
+                        "miou_raw": res.miou, "smoothed": sm is not raw,
+                        "ious": {c.name: (None if not np.isfinite(v) else float(v))
+                                 for c, v in zip(cams, res.ious, strict=True)}})
+            previous = raw
+            history.append(sm)
+            if k in overlay_at:
+                frame = renderer.prepare(cams, None, scale=1.0, hand_mesh=hand)
+                sils = renderer.render(frame, sm.R, sm.t)
+                renderer.n_evaluations -= 1
+                for ci, cam in enumerate(cams):
+                    img = session.image(cam.name, k) if session is not None else None
+                    write_png(out / "overlays" / "pose" / cam.name / f"{k:06d}.png",
+                              _overlay(img, masks[ci], sils[ci]))
+        else:
+            if np.isfinite(res.t).all():  # the search ran but did not converge: keep its best, flagged
+                rec.update({"R_raw": res.R, "t_raw": res.t, "miou_raw": res.miou})
+            logger.warning("frame %d: no pose (%s); the next frame searches globally", k, res.reason)
+            previous, history = None, []
+        records.append(rec)
+        _write_poses(layout, records, cfg)
+        if progress:
+            progress(n + 1, len(frames))
+    _write_poses(layout, records, cfg)
+    ok = [r for r in records if r.get("ok")]
+    first = [r for r in ok if r["initial"]]
+    later = [r for r in ok if not r["initial"]]
+    report = {
+        "stage": STAGE, "n_frames": len(records), "n_ok": len(ok),
+        "miou_mean": float(np.mean([r["miou"] for r in ok])) if ok else None,
+        "miou_raw_mean": float(np.mean([r["miou_raw"] for r in ok])) if ok else None,
+        "seconds_initial_mean": float(np.mean([r["seconds"] for r in first])) if first else None,
+        "seconds_tracking_mean": float(np.mean([r["seconds"] for r in later])) if later else None,
+        "seconds_total": time.perf_counter() - t_start,
+        "hands": None if hands_dir is None else str(hands_dir),
+        "frames": [{k: r.get(k) for k in ("frame", "ok", "reason", "initial", "miou", "miou_raw", "fitness",
+                                          "seconds", "n_evaluations", "smoothed", "hand")} for r in records],
+        "provenance": provenance("hmdo object pose", config={**cfg, **(config or {})}, seed=seed),
+    }
+    write_json(out / "reports" / f"{STAGE}.json", report)
+    return report
+
+
+def _write_poses(layout: SequenceLayout, records: list[dict], cfg: dict) -> None:
+    write_json(layout.poses, {"frame_of": "world_from_object", "units": "metres", "config": cfg,
+                              "frames": sorted(records, key=lambda r: r["frame"])})
+
+
+def load_template(path: str | Path) -> TriMesh:
+    """The template mesh, with a one-line error when it does not load or has no faces."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: template mesh not found")
+    try:
+        mesh = load_mesh(path)
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"{path}: template does not load: {str(exc).splitlines()[0]}") from None
+    if mesh.n_faces == 0:
+        raise ValueError(f"{path}: template has no faces (a mesh is expected, got a point cloud)")
+    return mesh

@@ -1,0 +1,113 @@
+"""The genetic pose search on a tiny synthetic scene: recovery, determinism by seed, tracking, failures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hmdo_geom.mesh.primitives import box
+from hmdo_geom.mesh.rays import RayCaster
+from hmdo_geom.mesh.trimesh import TriMesh
+from hmdo_geom.objpose.estimate import Pose, PoseSearchOptions, estimate_pose
+from hmdo_geom.objpose.ga import roulette_weights, sample_uniform_rotations, triangulate_centroids
+from hmdo_geom.synth.rig import SynthRigOptions, make_rig
+from hmdo_geom.transforms import rotvec_to_matrix
+
+TINY = dict(coarse_scale=0.25, search_scale=0.5, tracking_scale=0.5, refine_scale=1.0, refine_evaluations=60,
+            tracking_refine_evaluations=60)
+
+
+def chiral_object() -> TriMesh:
+    """Three boxes along x, y and z from different ends: no rotation maps its silhouettes onto themselves."""
+    parts = [box((0.14, 0.04, 0.04), (0.0, 0.0, 0.02)), box((0.04, 0.10, 0.04), (0.05, 0.03, 0.02)),
+             box((0.04, 0.04, 0.09), (-0.05, 0.0, 0.045))]
+    v = np.concatenate([p.vertices for p in parts])
+    f = np.concatenate([p.faces + 8 * i for i, p in enumerate(parts)])
+    return TriMesh(vertices=v, faces=f)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rig = make_rig(SynthRigOptions(n_cameras=4, distortion=False), seed=0).scaled(1 / 16)  # 128×96
+    doll = chiral_object()
+    R = rotvec_to_matrix(np.array([0.3, -0.2, 2.0]))
+    t = np.array([0.02, -0.01, 0.03])
+    return list(rig), doll, R, t
+
+
+def _masks(cams, mesh, R, t):
+    caster = RayCaster(mesh)
+    out = []
+    for c in cams:
+        o, d = c.pixel_rays(normalize=False)
+        out.append(caster.cast(o, d, world_from_body={0: (R, t)}).hit.reshape(c.size_wh[1], c.size_wh[0]))
+    return np.stack(out)
+
+
+def _errors(res, R, t):
+    cos = (np.trace(res.R.T @ R) - 1) / 2
+    return np.degrees(np.arccos(np.clip(cos, -1, 1))), 1000 * np.linalg.norm(res.t - t)
+
+
+def test_uniform_rotations_cover_so3_and_roulette_prefers_small_loss():
+    rv = sample_uniform_rotations(20000, np.random.default_rng(0))
+    ang = np.linalg.norm(rv, axis=1)
+    # Haar measure: the angle has density (1 − cos θ) / π on [0, π]; its mean is π/2 + 2/π
+    assert abs(ang.mean() - (np.pi / 2 + 2 / np.pi)) < 0.02
+    w = roulette_weights(np.array([0.1, 0.2, 0.5, 0.9]), 0.3)
+    assert np.isclose(w.sum(), 1) and np.all(np.diff(w) < 0)
+
+
+def test_centroids_triangulate_near_the_object(scene):
+    cams, doll, R, t = scene
+    masks = _masks(cams, doll, R, t)
+    c = triangulate_centroids(cams, masks)
+    centre = R @ (0.5 * (doll.vertices.min(0) + doll.vertices.max(0))) + t
+    assert np.linalg.norm(c - centre) < 0.03  # silhouette centroids are not the box centre's image
+
+
+def test_ga_recovers_a_known_pose_deterministically_by_seed(scene):
+    cams, doll, R, t = scene
+    masks = _masks(cams, doll, R, t)
+    o = PoseSearchOptions(population=150, iterations=10, **TINY)
+    a = estimate_pose(cams, masks, doll, options=o, seed=3)
+    b = estimate_pose(cams, masks, doll, options=o, seed=3)
+    assert a.ok and a.reason == ""
+    np.testing.assert_array_equal(a.R, b.R)
+    np.testing.assert_array_equal(a.t, b.t)
+    deg, mm = _errors(a, R, t)
+    assert a.miou > 0.9, (a.miou, deg, mm)
+    assert deg < 5 and mm < 5, (deg, mm)
+    assert a.n_evaluations >= 150 * 11
+
+
+def test_plain_ga_and_cma_also_find_the_pose(scene):
+    cams, doll, R, t = scene
+    masks = _masks(cams, doll, R, t)
+    for method in ("ga", "cma"):
+        res = estimate_pose(cams, masks, doll, options=PoseSearchOptions(population=150, iterations=10,
+                                                                         method=method, **TINY), seed=1)
+        deg, mm = _errors(res, R, t)
+        assert res.miou > 0.8 and deg < 10 and mm < 10, (method, res.miou, deg, mm)
+
+
+def test_non_initial_step_tracks_a_small_motion(scene):
+    cams, doll, R, t = scene
+    dR = rotvec_to_matrix(np.array([0.0, 0.03, 0.05]))
+    R1, t1 = dR @ R, t + np.array([0.006, -0.004, 0.002])
+    masks = _masks(cams, doll, R1, t1)
+    o = PoseSearchOptions(tracking_population=120, tracking_iterations=1, **TINY)
+    res = estimate_pose(cams, masks, doll, previous=Pose(R=R, t=t), options=o, seed=0)
+    deg, mm = _errors(res, R1, t1)
+    deg0 = np.degrees(np.linalg.norm(np.array([0.0, 0.03, 0.05])))
+    assert deg < 1.5 < deg0 and mm < 3, (deg, mm)
+    assert res.n_evaluations < 400  # one generation after the first, plus the refinement
+
+
+def test_empty_masks_give_a_result_with_a_reason(scene):
+    cams, doll, _, _ = scene
+    w, h = cams[0].size_wh
+    res = estimate_pose(cams, np.zeros((len(cams), h, w), bool), doll, options=PoseSearchOptions(population=10))
+    assert not res.ok and "too few views" in res.reason and np.isnan(res.t).all()
+    with pytest.raises(ValueError, match="masks"):
+        estimate_pose(cams, np.zeros((2, h, w), bool), doll)

@@ -1,0 +1,106 @@
+"""Ray-cast silhouettes: analytic areas, exact hand occlusion, batched populations = single poses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hmdo_geom.camera import Camera
+from hmdo_geom.mesh.primitives import box, icosphere
+from hmdo_geom.mesh.rays import RayCaster
+from hmdo_geom.objpose.silhouette import SilhouetteRenderer, mask_roi
+from hmdo_geom.transforms import look_at, rotvec_to_matrix
+
+F = 400.0
+W, H = 200, 160
+
+
+def _camera(eye=(0.0, 0.0, -1.0), target=(0.0, 0.0, 0.0), name="c0") -> Camera:
+    R, t = look_at(np.array(eye, float), np.array(target, float), up=(0.0, -1.0, 0.0))
+    K = np.array([[F, 0, (W - 1) / 2], [0, F, (H - 1) / 2], [0, 0, 1]])
+    return Camera(name=name, size_wh=(W, H), K=K, R=R, t=t)
+
+
+def _full(renderer, cams, R, t, hand=None):
+    frame = renderer.prepare(cams, None, hand_mesh=hand)
+    return renderer.render(frame, R, t)
+
+
+def test_sphere_silhouette_area_is_the_analytic_disc():
+    r, d = 0.1, 1.0
+    cam = _camera(eye=(0.0, 0.0, -d))
+    sil = _full(SilhouetteRenderer(icosphere(r, 5)), [cam], np.eye(3), np.zeros(3))[0]
+    rho = F * r / np.sqrt(d ** 2 - r ** 2)  # tangent cone half-angle: tan = r / sqrt(d² − r²)
+    expected = np.pi * rho ** 2
+    assert abs(sil.sum() - expected) < 0.01 * expected
+    ys, xs = np.nonzero(sil)
+    assert abs(xs.mean() - (W - 1) / 2) < 0.5 and abs(ys.mean() - (H - 1) / 2) < 0.5
+
+
+def test_box_silhouette_is_the_front_face_rectangle():
+    ex, ey, ez = 0.2, 0.1, 0.3
+    d = 1.0
+    cam = _camera(eye=(0.0, 0.0, -d))
+    sil = _full(SilhouetteRenderer(box((ex, ey, ez))), [cam], np.eye(3), np.zeros(3))[0]
+    z_front = d - ez / 2
+    w_px, h_px = F * ex / z_front, F * ey / z_front
+    expected = w_px * h_px
+    assert abs(sil.sum() - expected) <= 2 * (w_px + h_px)  # one pixel row/column of rounding per edge
+    rows = np.nonzero(sil.any(axis=1))[0]
+    cols = np.nonzero(sil.any(axis=0))[0]
+    assert abs(len(cols) - w_px) <= 1.5 and abs(len(rows) - h_px) <= 1.5
+
+
+def test_hand_in_front_removes_exactly_its_pixels_and_a_hand_behind_removes_none():
+    obj = box((0.3, 0.3, 0.1))
+    cam = _camera(eye=(0.0, 0.0, -1.0))
+    rend = SilhouetteRenderer(obj)
+    R, t = rotvec_to_matrix(np.array([0.1, -0.2, 0.05])), np.array([0.01, 0.0, 0.02])
+    bare = _full(rend, [cam], R, t)[0]
+    front = icosphere(0.05, 3, center=(0.03, -0.02, -0.3))
+    behind = icosphere(0.05, 3, center=(0.03, -0.02, 0.4))
+    o, dirs = cam.pixel_rays(normalize=False)
+    hand_px = RayCaster(front).cast(o, dirs).hit.reshape(H, W)
+    assert (hand_px & bare).sum() > 500  # the hand really covers part of the object
+    occluded = _full(rend, [cam], R, t, hand=front)[0]
+    np.testing.assert_array_equal(occluded, bare & ~hand_px)
+    np.testing.assert_array_equal(_full(rend, [cam], R, t, hand=behind)[0], bare)
+
+
+def test_population_batch_matches_single_poses_and_the_foundation_caster():
+    obj = box((0.2, 0.12, 0.08))
+    cams = [_camera(eye=(0.0, 0.0, -1.0), name="a"), _camera(eye=(0.8, 0.2, -0.6), name="b")]
+    rend = SilhouetteRenderer(obj, max_rays_per_call=20_000)  # forces several Embree calls
+    rng = np.random.default_rng(0)
+    rv = rng.normal(0, 0.4, (7, 3))
+    Rs = np.stack([rotvec_to_matrix(v) for v in rv])
+    ts = rng.normal(0, 0.03, (7, 3))
+    truth = _full(rend, cams, Rs[0], ts[0])
+    masks = np.stack(truth)
+    rois = [mask_roi(m, margin=0.5) for m in masks]
+    frame = rend.prepare(cams, masks, rois=rois)
+    batch = rend.iou(frame, Rs, ts)
+    for p in range(7):
+        single = rend.iou(frame, Rs[p][None], ts[p][None])[0]
+        np.testing.assert_allclose(batch[p], single)
+    np.testing.assert_allclose(batch[0], 1.0)
+    assert (batch[1:] < 0.99).all()
+    caster = RayCaster(obj)
+    for ci, cam in enumerate(cams):
+        o, dirs = cam.pixel_rays(normalize=False)
+        ref = caster.cast(o, dirs, world_from_body={0: (Rs[0], ts[0])}).hit.reshape(H, W)
+        np.testing.assert_array_equal(truth[ci], ref)
+
+
+def test_coarse_level_uses_area_averaged_masks():
+    obj = icosphere(0.1, 4)
+    cam = _camera()
+    rend = SilhouetteRenderer(obj)
+    masks = np.stack(_full(rend, [cam], np.eye(3), np.zeros(3)))
+    frame = rend.prepare([cam], masks, scale=0.25)
+    assert frame.sizes_wh[0] == (W // 4, H // 4)
+    assert abs(frame.target_area[0] - masks.sum() / 16) < 1e-3 * masks.sum()
+    iou = rend.iou(frame, np.eye(3)[None], np.zeros((1, 3)))[0, 0]
+    assert 0.9 < iou <= 1.0
+    with pytest.raises(ValueError, match="masks"):
+        rend.prepare([cam], masks[:, :10], scale=0.5)
