@@ -368,7 +368,7 @@ class SequenceFrame:
     ----------
     frame : int
     hands : dict side -> TriMesh, world frame (side ``""`` for a single unnamed hand)
-    hand_state : dict or None, the frame's entry of ``hand/track.json`` (theta, joints, keypoints, flags)
+    hand_state : dict side -> the frame's entry of ``hand/track.json`` (theta, joints, keypoints, flags)
     object : TriMesh or None, the deformed object in template topology, world frame
     world_from_object : ((3, 3), (3,)) or None, the object's rigid pose (metres)
     pose_state : dict or None, the frame's entry of ``poses.json``
@@ -377,7 +377,7 @@ class SequenceFrame:
 
     frame: int
     hands: dict
-    hand_state: dict | None
+    hand_state: dict
     object: object | None
     world_from_object: tuple | None
     pose_state: dict | None
@@ -402,8 +402,8 @@ class Sequence:
         if not self.layout.root.is_dir():
             raise FileNotFoundError(f"{self.layout.root}: no such sequence folder")
         self._poses = self._frames_of(self.layout.poses, "frames")
-        self._track = self._frames_of(self.layout.root / "hand" / "track.json", "frames")
-        found: set[int] = set(self._poses) | set(self._track)
+        self._track = self._hand_frames(self.layout.root / "hand" / "track.json")
+        found: set[int] = set(self._poses) | {k for rows in self._track.values() for k in rows}
         for sub in ("hand", "object", "contact"):
             folder = self.layout.root / sub
             if folder.is_dir():
@@ -414,18 +414,36 @@ class Sequence:
         self.frames: list[int] = sorted(found)
 
     @staticmethod
-    def _frames_of(path: Path, key: str) -> dict[int, dict]:
-        if not path.is_file():
-            return {}
-        doc = read_json(path)
+    def _frames_of(path: Path, key: str, *, doc: dict | None = None, where: str | None = None) -> dict[int, dict]:
+        if doc is None:
+            if not path.is_file():
+                return {}
+            doc = read_json(path)
+        where = where or key
         rows = doc.get(key) if isinstance(doc, dict) else None
         if not isinstance(rows, list):
-            raise ValueError(f"{path}: {key}: expected a list of per-frame entries")
+            raise ValueError(f"{path}: {where}: expected a list of per-frame entries")
         out = {}
         for i, row in enumerate(rows):
             if not isinstance(row, dict) or not isinstance(row.get("frame"), int):
-                raise ValueError(f"{path}: {key}[{i}].frame: expected an integer frame number")
+                raise ValueError(f"{path}: {where}[{i}].frame: expected an integer frame number")
             out[row["frame"]] = row
+        return out
+
+    @classmethod
+    def _hand_frames(cls, path: Path) -> dict[str, dict[int, dict]]:
+        """``hand/track.json`` (``{"hands": [{"hand": side, "frames": [...]}]}``) as side -> frame -> entry."""
+        if not path.is_file():
+            return {}
+        doc = read_json(path)
+        hands = doc.get("hands") if isinstance(doc, dict) else None
+        if not isinstance(hands, list):
+            raise ValueError(f"{path}: hands: expected a list of {{'hand': side, 'frames': [...]}}")
+        out = {}
+        for i, h in enumerate(hands):
+            if not isinstance(h, dict) or not isinstance(h.get("hand"), str):
+                raise ValueError(f"{path}: hands[{i}].hand: expected 'right' or 'left'")
+            out[h["hand"]] = cls._frames_of(path, "frames", doc=h, where=f"hands[{i}].frames")
         return out
 
     def __len__(self) -> int:
@@ -454,7 +472,8 @@ class Sequence:
         if self.layout.contact(frame).is_file():
             with np.load(self.layout.contact(frame)) as z:
                 disp = np.asarray(z["displacement_mm"], dtype=np.float64)
-        return SequenceFrame(frame=frame, hands=hands, hand_state=self._track.get(frame),
+        hand_state = {side: rows[frame] for side, rows in self._track.items() if frame in rows}
+        return SequenceFrame(frame=frame, hands=hands, hand_state=hand_state,
                              object=load_mesh(obj_path) if obj_path.is_file() else None,
                              world_from_object=world_from_object, pose_state=pose, displacement_mm=disp)
 

@@ -23,7 +23,8 @@ def _write_seq(root):
     save_mesh(lay.hand(1, "left"), hand)
     write_json(lay.poses, {"frame_of": "world_from_object", "units": "metres",
                            "frames": [{"frame": k, "R": R, "t": [0.0, 0.0, 0.01 * k]} for k in (0, 1, 2)]})
-    write_json(root / "hand" / "track.json", {"frames": [{"frame": 1, "flags": [], "theta": [0.0] * 3}]})
+    write_json(root / "hand" / "track.json", {"schema_version": 1, "hands": [
+        {"hand": "right", "frames": [{"frame": 1, "flags": [], "theta": [0.0] * 3}]}]})
     return obj
 
 
@@ -38,7 +39,7 @@ def test_sequence_reads_every_part(tmp_path):
     np.testing.assert_allclose(fr.object.vertices - obj.vertices, np.tile([0.0, 0.0, 0.01], (len(obj.vertices), 1)),
                                atol=1e-7)
     assert fr.displacement_mm.shape == (len(obj.vertices), 3) and fr.displacement_mm[0, 0] == 1.0
-    assert fr.hand_state["theta"] == [0.0] * 3 and seq[0].hand_state is None
+    assert fr.hand_state["right"]["theta"] == [0.0] * 3 and seq[0].hand_state == {}
     assert [f.frame for f in seq] == [0, 1, 2]
     with pytest.raises(KeyError, match="no frame 7"):
         seq[7]
