@@ -1,6 +1,7 @@
 """Object-deformation benchmark: the paper's Table 3 ablation on synthetic squeeze and poke sequences.
 
 Run: ``.venv/bin/python benchmarks/deformation.py [--work DIR] [--pairs tiger:squeeze,rabbit:poke] [--frames 10]``
+(or ``--sessions DIR ...`` for existing synthetic sessions)
 
 The sequences are generated here with ``write_interaction_sequence`` (10 cameras, 512×384) into
 ``--work`` (kept: a rerun reuses them), so the benchmark runs from a clean clone. Stand-ins, named as
@@ -17,10 +18,14 @@ row). Scored on the frames where the rigidly posed template intersects the hand:
 * intersection volume (cm³) of object and hand, 1 mm voxels (Hasson et al. 2019);
 * vertex error (mm) against the true deformed mesh: **contact region** = true vertices within 2 mm of
   the hand, and overall;
-* solve seconds per frame.
+* solve seconds per frame, wall and CPU (``time.process_time``, all threads: the figure that does not
+  depend on the other jobs sharing the machine).
+
+``--target-update``, ``--contour-interval`` and ``--cg-tolerance`` set the corresponding
+:class:`~hmdo_geom.deform.solver.DeformOptions` for every row (defaults: the options' defaults).
 
 Then the speed row: one frame of a 10,000-vertex template (same doll, finer tessellation), full model,
-seconds split into contact detection (ContactDiffuser) and the rest of the solve; and one
+CPU seconds split into contact detection (ContactDiffuser) and the rest of the solve, least CPU of 3; and one
 contact-deformation map PNG per interaction form under ``--work/maps``.
 """
 
@@ -120,7 +125,7 @@ def evaluate(seq: Sequence, k: int, V_world: np.ndarray) -> dict:
             "err_all": float(err.mean())}
 
 
-def run_rows(seq: Sequence, graph_nodes: int, iterations: int, update: str) -> dict[str, list[dict]]:
+def run_rows(seq: Sequence, graph_nodes: int, iterations: int, update: str, extra: dict) -> dict[str, list[dict]]:
     graph = build_deformation_graph(seq.template, GraphOptions(n_nodes=graph_nodes))
     deformer = FrameDeformer(seq.template, graph)
     diffuser = ContactDiffuser(seq.template)
@@ -136,19 +141,22 @@ def run_rows(seq: Sequence, graph_nodes: int, iterations: int, update: str) -> d
                 V, secs = seq.world(k, seq.template.vertices), 0.0
                 res = None
             else:
-                opts = DeformOptions(terms=terms, max_iterations=iterations, target_update=update)
+                opts = DeformOptions(terms=terms, max_iterations=iterations, target_update=update, **extra)
+                c0 = time.process_time()
                 res = deformer.deform(seq.poses[k], seq.hands[k], cameras=list(seq.rig), masks=seq.masks[k],
                                       previous=previous, diffuser=diffuser, options=opts)
+                cpu = time.process_time() - c0
                 V, secs = res.vertices, res.seconds
                 previous = res
             if k in scored:
-                rows.append({"frame": k, "seconds": secs, "form": seq.form, **evaluate(seq, k, V),
+                rows.append({"frame": k, "seconds": secs, "cpu": cpu if terms else 0.0, "form": seq.form,
+                             **evaluate(seq, k, V),
                              "V": V if name == "+E_silh" else None})
         out[name] = rows
     return out
 
 
-def speed_row(kind: str, seq: Sequence, iterations: int, seed: int) -> dict:
+def speed_row(kind: str, seq: Sequence, iterations: int, seed: int, extra: dict) -> dict:
     """Seconds per frame for a 10,000-vertex template of the same doll on the sequence's deepest frame."""
     from hmdo_geom.synth.dolls import make_doll
 
@@ -159,26 +167,33 @@ def speed_row(kind: str, seq: Sequence, iterations: int, seed: int) -> dict:
     k = max(seq.frames, key=lambda f: np.abs(seq.truth[f] - seq.template.vertices).max())
 
     class Timed:
-        seconds = 0.0
+        seconds = cpu = 0.0
         calls = 0
 
+        def clear_cache(self):
+            if hasattr(diffuser, "clear_cache"):
+                diffuser.clear_cache()
+
         def targets(self, v, hand):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             r = diffuser.targets(v, hand)
             Timed.seconds += time.perf_counter() - t0
+            Timed.cpu += time.process_time() - c0
             Timed.calls += 1
             return r
 
     times = []
-    for _ in range(2):
-        Timed.seconds = 0.0
+    for _ in range(3):
+        Timed.seconds = Timed.cpu = 0.0
         Timed.calls = 0
+        c0 = time.process_time()
         res = deformer.deform(seq.poses[k], seq.hands[k], cameras=list(seq.rig), masks=seq.masks[k],
-                              diffuser=Timed(), options=DeformOptions(max_iterations=iterations))
-        times.append((res.seconds, Timed.seconds, Timed.calls, res.n_iterations))
-    best = min(times)
-    return {"n_vertices": tpl.n_vertices, "frame": k, "seconds": best[0], "contact_s": best[1],
-            "contact_calls": best[2], "iterations": best[3]}
+                              diffuser=Timed(), options=DeformOptions(max_iterations=iterations, **extra))
+        times.append((time.process_time() - c0, res.seconds, Timed.cpu, Timed.seconds, Timed.calls,
+                      res.n_iterations))
+    best = min(times)  # least CPU time: the run least disturbed by other jobs
+    return {"n_vertices": tpl.n_vertices, "frame": k, "cpu": best[0], "seconds": best[1], "contact_cpu": best[2],
+            "contact_s": best[3], "contact_calls": best[4], "iterations": best[5]}
 
 
 def main() -> int:
@@ -189,12 +204,16 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=10)
     ap.add_argument("--nodes", type=int, default=300, help="deformation-graph nodes")
     ap.add_argument("--iterations", type=int, default=6)
-    ap.add_argument("--target-update", default="escalate", choices=("escalate", "integrate", "replace"),
+    ap.add_argument("--target-update", default="escalate", choices=("escalate", "keep", "integrate", "replace"),
                     help="DeformOptions.target_update for the ablation rows")
+    ap.add_argument("--contour-interval", type=int, help="DeformOptions.contour_interval (default: its default)")
+    ap.add_argument("--cg-tolerance", type=float, help="DeformOptions.cg_tolerance (default: its default)")
     ap.add_argument("--sessions", nargs="*", type=Path, help="use these existing sessions instead")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
+    extra = {k: v for k, v in (("contour_interval", args.contour_interval), ("cg_tolerance", args.cg_tolerance))
+             if v is not None}
     t_start = time.perf_counter()
     if args.sessions:
         roots = [(p, p.name.split("_")[-1]) for p in args.sessions]
@@ -210,7 +229,7 @@ def main() -> int:
         seq = Sequence(root)
         seqs.append((seq, kind))
         t0 = time.perf_counter()
-        res = run_rows(seq, args.nodes, args.iterations, args.target_update)
+        res = run_rows(seq, args.nodes, args.iterations, args.target_update, extra)
         print(f"  {root.name}: {len(res['E_cont'])} scored frames, all rows in {time.perf_counter() - t0:.0f} s",
               flush=True)
         for name, rows in res.items():
@@ -229,10 +248,10 @@ def main() -> int:
 
     print(f"\n## Table 3 — deformation terms ({len(per_row['E_cont'])} scored frames over {len(roots)} sequences: "
           f"{', '.join(r.name for r, _ in roots)}; true poses, true hands, true masks as stand-ins; "
-          f"target update {args.target_update!r}, {args.iterations} iterations, {args.nodes} nodes)\n")
+          f"target update {args.target_update!r}, {args.iterations} iterations, {args.nodes} nodes, options {extra})\n")
     print("| terms | mIoU % | Inter. cm³ | Inter. vs init | vertex err contact mm | vertex err all mm | s/frame "
-          "| paper mIoU % | paper Inter. cm³ |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| CPU s/frame | paper mIoU % | paper Inter. cm³ |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     init_inter = mean(per_row["Initialization"], "inter")
     for name, _ in ROWS:
         rows = per_row[name]
@@ -240,7 +259,7 @@ def main() -> int:
         pm, pi = PAPER[name]
         print(f"| {name} | {100 * mean(rows, 'iou'):.2f} | {inter:.2f} | {100 * (inter / init_inter - 1):+.0f} % "
               f"| {mean(rows, 'err_contact'):.2f} | {mean(rows, 'err_all'):.2f} | {mean(rows, 'seconds'):.2f} "
-              f"| {pm:.2f} | {pi:.2f} |")
+              f"| {mean(rows, 'cpu'):.2f} | {pm:.2f} | {pi:.2f} |")
     full = per_row["+E_silh"]
     others = [n for n, _ in ROWS if n != "+E_silh"]
     best_both = all(mean(full, "iou") >= mean(per_row[n], "iou") and mean(full, "inter") <= mean(per_row[n], "inter")
@@ -260,13 +279,15 @@ def main() -> int:
               f"| {mean(b, 'err_contact'):.2f} | {100 * mean(a, 'iou'):.2f} | {100 * mean(b, 'iou'):.2f} |")
     seq0, kind0 = seqs[0]
     print(f"\n## Speed, full model, 10,000-vertex template of {kind0} (300 nodes), deepest frame of "
-          f"{seq0.root.name}, best of 2 (goal <= 0.5 s per frame; 2 cores shared with other jobs)\n")
-    print("| iterations | vertices | s/frame | contact detection + diffusion s (calls) | rest of the solve s |")
-    print("|---|---|---|---|---|")
+          f"{seq0.root.name}, least CPU of 3 (goal <= 0.5 s per frame; 2 cores shared with other jobs: CPU "
+          f"seconds are the load-independent figure, wall seconds include waiting for the cores)\n")
+    print("| iterations | vertices | CPU s/frame | wall s/frame | contact detection + diffusion CPU s (calls) "
+          "| rest of the solve CPU s |")
+    print("|---|---|---|---|---|---|")
     for its in sorted({args.iterations, 3}, reverse=True):
-        sp = speed_row(kind0, seq0, its, args.seed)
-        print(f"| {its} (ran {sp['iterations']}) | {sp['n_vertices']} | {sp['seconds']:.2f} "
-              f"| {sp['contact_s']:.2f} ({sp['contact_calls']}) | {sp['seconds'] - sp['contact_s']:.2f} |")
+        sp = speed_row(kind0, seq0, its, args.seed, extra)
+        print(f"| {its} (ran {sp['iterations']}) | {sp['n_vertices']} | {sp['cpu']:.2f} | {sp['seconds']:.2f} "
+              f"| {sp['contact_cpu']:.2f} ({sp['contact_calls']}) | {sp['cpu'] - sp['contact_cpu']:.2f} |")
     for form, png in maps.items():
         print(f"contact-deformation map ({form}): {png}")
     print(f"\ntotal {time.perf_counter() - t_start:.0f} s")

@@ -42,6 +42,11 @@ batches. Paths shorter than ``R_i`` never leave the ball, so these distances mat
 whole-template heat method except within a few edges of the patch border, which lies beyond every
 ``R_i`` (tests compare against :class:`~hmdo_geom.mesh.geodesics.HeatGeodesicSolver`: within 0.25 mm
 on a 10k-vertex, 0.1 m sphere). Patches that touch several components are handled per component.
+Between calls for the same hand object (the solver's iterations within a frame) the last patch's
+factorisations and every source's distances are kept, and reused while the patch a call needs lies
+within it; a patch is built with 25 % more reach than needed (and joined with the last one), so the
+contacts that shift and shrink as the mesh is pushed out stay within it. :meth:`ContactDiffuser.clear_cache`
+(called by the solver at the start of each frame) forgets them.
 
 Cost (2-core machine shared with other jobs, load ≈ 6): a squeeze frame of the synthetic tiger (7,115
 vertices, 72 penetrating vertices up to 35 mm deep, a 1,559-vertex patch) ≈ 0.06 s per call, of which
@@ -55,12 +60,11 @@ import logging
 import math
 from dataclasses import dataclass, field
 
-import igl
 import numpy as np
 import open3d as o3d
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
+from hmdo_geom.deform.patch_geodesics import PatchSystem, TemplateGeometry, face_terms
 from hmdo_geom.mesh.rays import RayCaster
 from hmdo_geom.mesh.trimesh import TriMesh
 
@@ -299,42 +303,6 @@ class _HandQuery:
         return out
 
 
-def _face_terms(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-face area (F,), corner cotangents (F, 3) and hat-function gradients (F, 3 corners, 3 xyz)."""
-    x = V[F]  # (F, 3, 3)
-    e = np.stack([x[:, 2] - x[:, 1], x[:, 0] - x[:, 2], x[:, 1] - x[:, 0]], axis=1)  # edge opposite corner k
-    cross = np.cross(e[:, 0], e[:, 1])
-    dbl = np.linalg.norm(cross, axis=1)
-    safe = np.where(dbl > 0, dbl, 1.0)
-    normal = cross / safe[:, None]
-    # cot of the angle at corner k: between the two edges leaving it, = −e_{k+1}·e_{k+2} / |e_{k+1} × e_{k+2}|
-    cot = np.stack([-(e[:, 1] * e[:, 2]).sum(1), -(e[:, 2] * e[:, 0]).sum(1), -(e[:, 0] * e[:, 1]).sum(1)],
-                   axis=1) / safe[:, None]
-    grad = np.cross(normal[:, None, :], e) / safe[:, None, None]  # ∇φ_k = N × e_k / (2A)
-    return 0.5 * dbl, cot, grad
-
-
-class _SPDSolver:
-    """A sparse symmetric positive-definite factorisation with multi-column solves (libigl's Eigen LLT).
-
-    SciPy's SuperLU solves many right-hand sides column by column through its own reference kernels,
-    ~15× slower here than Eigen's simplicial Cholesky behind ``igl.min_quad_with_fixed``.
-    """
-
-    def __init__(self, A: sp.spmatrix) -> None:
-        self._n = A.shape[0]
-        self._data = igl.min_quad_with_fixed_data()
-        igl.min_quad_with_fixed_precompute(sp.csc_matrix(A), np.zeros(0, dtype=np.int64),
-                                           sp.csc_matrix((0, self._n)), True, self._data)
-
-    def solve(self, B: np.ndarray) -> np.ndarray:
-        """(n, k) solution of ``A Z = B``."""
-        k = B.shape[1]
-        # min ½ Zᵀ A Z + Zᵀ C  gives  A Z = −C
-        return igl.min_quad_with_fixed_solve(self._data, np.ascontiguousarray(-B), np.zeros((0, k)),
-                                             np.zeros((0, k)))
-
-
 class ContactDiffuser:
     """Contact targets (Eq. 9–11) for one template, with its geodesic operators precomputed.
 
@@ -370,11 +338,14 @@ class ContactDiffuser:
         # mean edge length over face sides (each edge of a closed mesh counted twice: the same mean)
         self._h = float(np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2).mean())
         self._t = self._h**2  # libigl's default heat time
-        self._area, self._cot, self._grad = _face_terms(V, F)
+        self._area, self._cot, self._grad = face_terms(V, F)
+        self._geometry = TemplateGeometry(V=V, F=F, area=self._area, cot=self._cot, grad=self._grad,
+                                          heat_time=self._t, mean_edge=self._h)
         # vertex -> incident faces (CSR), for cutting patches out
         self._incidence = sp.csr_matrix((np.ones(F.size), (F.ravel(), np.repeat(np.arange(len(F)), 3))),
                                         shape=(template.n_vertices, len(F)))
         self._hand: _HandQuery | None = None
+        self._geo: PatchSystem | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -390,6 +361,7 @@ class ContactDiffuser:
     def _hand_query(self, hand: TriMesh) -> _HandQuery:
         if self._hand is None or self._hand.hand is not hand:
             self._hand = _HandQuery(hand, self.options)
+            self._geo = None
         return self._hand
 
     # -- geodesics ---------------------------------------------------------------------------
@@ -449,55 +421,22 @@ class ContactDiffuser:
         Yields ``(cols, distance)``: source positions (s,) and their (P, s) distances, metres, ``inf`` in
         other connected components of the patch.
         """
-        n = self.n_vertices
-        in_patch = np.zeros(n, dtype=bool)
-        in_patch[patch] = True
-        fsel = np.flatnonzero(in_patch[self._F].all(axis=1))
-        local = np.full(n, -1, dtype=np.int64)
-        local[patch] = np.arange(len(patch))
-        Fl = local[self._F[fsel]]
-        P, S, Fn = len(patch), len(src), len(fsel)
-        src_l = local[src]
-        if Fn == 0:
-            out = np.full((P, S), np.inf)
-            out[src_l, np.arange(S)] = 0.0
-            yield np.arange(S), out
-            return
-        # cotangent stiffness K = −L (positive semi-definite) and lumped (barycentric) mass, from the
-        # per-face terms precomputed on the template; only the patch's faces, i.e. Neumann boundaries
-        w = 0.5 * self._cot[fsel]  # weight of the edge opposite each corner
-        rows = np.concatenate([Fl[:, 1], Fl[:, 2], Fl[:, 2], Fl[:, 0], Fl[:, 0], Fl[:, 1]])
-        cols = np.concatenate([Fl[:, 2], Fl[:, 1], Fl[:, 0], Fl[:, 2], Fl[:, 1], Fl[:, 0]])
-        vals = -np.concatenate([w[:, 0], w[:, 0], w[:, 1], w[:, 1], w[:, 2], w[:, 2]])
-        K = sp.csr_matrix((vals, (rows, cols)), shape=(P, P))
-        K = K - sp.diags(np.asarray(K.sum(axis=1)).ravel())
-        area = self._area[fsel]
-        mass = np.bincount(Fl.ravel(), weights=np.repeat(area / 3.0, 3), minlength=P)
-        lonely = mass <= 0  # a patch vertex without patch faces: a unit row keeps the systems regular
-        mass_reg = np.where(lonely, 1.0, mass)
-        extent = float(np.linalg.norm(self._V[patch].max(axis=0) - self._V[patch].min(axis=0))) or self._h
-        eps = 1e-4 / extent**2  # far below the patch's first Neumann eigenvalue (~10 / extent²)
-        heat = _SPDSolver(sp.diags(mass_reg) + self._t * K)
-        poisson = _SPDSolver(K + sp.diags(eps * mass + lonely))
-        _, comp = connected_components(K, directed=False)
-        grad = self._grad[fsel]  # (Fn, 3 corners, 3 xyz) gradients of the hat functions
-        agrad = grad * area[:, None, None]
-        scatter = sp.csr_matrix((np.ones(3 * Fn), (Fl.ravel(), np.arange(3 * Fn))), shape=(P, 3 * Fn))
-        for lo in range(0, S, self.options.batch):
-            c = np.arange(lo, min(lo + self.options.batch, S))
-            B = np.zeros((P, len(c)))
-            B[src_l[c], np.arange(len(c))] = 1.0
-            u = heat.solve(B)
-            g = np.einsum("fkd,fks->fds", grad, u[Fl])  # (Fn, 3, s) face gradients of u
-            norm = np.sqrt(np.einsum("fds,fds->fs", g, g))
-            X = g / -np.where(norm > 0, norm, 1.0)[:, None, :]
-            # least squares ∇φ ≈ X: K φ = Gᵀ A X (weak divergence), scattered from face corners
-            corner = np.einsum("fkd,fds->fks", agrad, X).reshape(3 * Fn, len(c))
-            phi = poisson.solve(scatter @ corner)
-            phi -= phi[src_l[c], np.arange(len(c))][None, :]
-            np.maximum(phi, 0.0, out=phi)
-            same = comp[:, None] == comp[src_l[c]][None, :]
-            yield c, np.where(same, phi, np.inf)
+        yield from PatchSystem(self._geometry, patch).columns(np.asarray(src, dtype=np.int64), self.options.batch)
+
+    def clear_cache(self) -> None:
+        """Forget the hand's BVH and the geodesic patch reused between calls (the solver calls it per frame)."""
+        self._hand = None
+        self._geo = None
+
+    def _cached_system(self, src: np.ndarray, reach: np.ndarray) -> PatchSystem:
+        """The patch system of the last call when it covers the patch of ``src`` (its distances are reused),
+        else a new one over a wider patch (reach × 1.25, joined with the last patch), with room for the
+        contacts to shift in the next iterations."""
+        geo = self._geo
+        if geo is None or not geo.covers(self._patch_for(src, reach)):
+            wide = self._patch_for(src, 1.25 * reach)
+            geo = self._geo = PatchSystem(self._geometry, wide if geo is None else np.union1d(wide, geo.patch))
+        return geo
 
     # -- targets -----------------------------------------------------------------------------
 
@@ -553,8 +492,9 @@ class ContactDiffuser:
             src = pen[active]
             d_u = depth[active] * scale
             u_act = u_pen[active]
-            patch = self._patch_for(src, reach[active])
-            for cols, G in self._solve_patch(patch, src):  # column batches bound the memory
+            geo = self._cached_system(src, reach[active])
+            patch = geo.patch
+            for cols, G in geo.columns(src, opts.batch):  # column batches bound the memory
                 with np.errstate(over="ignore", invalid="ignore"):
                     I = d_u[None, cols] * np.exp(-opts.lambda_c * G * scale)
                 ok = I >= opts.cutoff

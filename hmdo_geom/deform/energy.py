@@ -206,8 +206,9 @@ def silhouette_residuals(model: EmbeddedDeformation, x: np.ndarray, vertex_ids: 
     step : float, metres, central-difference step of the projection's 3×2 derivative (lens distortion
         included); the chain through the ED map is analytic
 
-    factored : bool, return J as the pair ``(S, J_v)`` with ``J = S @ J_v`` (S: (2C, 3N), the projection
-        derivatives; J_v the ED Jacobian) so that products need not form J
+    factored : bool, return J as the pair ``(S, J_v)`` with ``J = S @ J_v`` (S: (2C, 3U), the projection
+        derivatives over the U distinct contour vertices; J_v: the ED Jacobian's (3U, 12M) rows of those
+        vertices) so that products need not form J
 
     Returns
     -------
@@ -231,13 +232,16 @@ def silhouette_residuals(model: EmbeddedDeformation, x: np.ndarray, vertex_ids: 
         uv[sel] = q[0]
         D[sel] = np.transpose((q[1:4] - q[4:7]) / (2 * step), (1, 2, 0))
     r = (uv - targets_px).ravel()
-    # S (2C, 3N): block D_j at rows (2j, 2j+1), columns of vertex ids[j]
+    # S (2C, 3U) over the U distinct contour vertices: block D_j at rows (2j, 2j+1), columns of ids[j];
+    # J_v's rows of those vertices only (a vertex seen on the contour of several views appears once)
+    uids, inv = np.unique(ids, return_inverse=True)
     rows = np.repeat(2 * np.arange(C)[:, None] + np.arange(2)[None, :], 3, axis=1).ravel()
-    cols = np.tile(3 * ids[:, None] + np.arange(3)[None, :], (1, 2)).ravel()
-    S = csr_matrix((D.ravel(), (rows, cols)), shape=(2 * C, 3 * model.n_vertices))
+    cols = np.tile(3 * inv[:, None] + np.arange(3)[None, :], (1, 2)).ravel()
+    S = csr_matrix((D.ravel(), (rows, cols)), shape=(2 * C, 3 * len(uids)))
+    Jv = model.jacobian[(3 * uids[:, None] + np.arange(3)[None, :]).ravel()]
     if factored:
-        return r, (S, model.jacobian)
-    return r, (S @ model.jacobian).tocsr()
+        return r, (S, Jv)
+    return r, (S @ Jv).tocsr()
 
 
 # -- silhouette correspondences (Eq. 12's C, N(v) and c_{v,n}) ------------------------------------------
@@ -274,30 +278,38 @@ class MaskContours:
         import cv2
 
         o = options or SilhouetteOptions()
-        self.views: list[tuple[np.ndarray, np.ndarray, np.ndarray] | None] = []
+        self.views: list[tuple | None] = []  # (dist, labels, lut, (x0, y0) of the crop) per view
         for m in masks:
             if m is None or int(np.count_nonzero(m)) < o.min_mask_pixels:
                 self.views.append(None)
                 continue
-            mk = (np.asarray(m) > 0).astype(np.uint8)
+            full = np.asarray(m) > 0
+            # the transform runs on the mask's bounding box grown by more than max_distance_px: a pixel
+            # outside it is farther than that from every contour pixel (its correspondence is dropped)
+            rows, cols = np.flatnonzero(full.any(axis=1)), np.flatnonzero(full.any(axis=0))
+            pad = int(np.ceil(o.max_distance_px)) + 2
+            y0, x0 = max(int(rows[0]) - pad, 0), max(int(cols[0]) - pad, 0)
+            y1, x1 = min(int(rows[-1]) + pad + 1, full.shape[0]), min(int(cols[-1]) + pad + 1, full.shape[1])
+            mk = full[y0:y1, x0:x1].astype(np.uint8)
             inner = mk & (1 - cv2.erode(mk, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE))
             src = np.where(inner > 0, 0, 255).astype(np.uint8)
             dist, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
             rr, cc = np.nonzero(src == 0)
             lut = np.zeros((int(labels.max()) + 1, 2))
-            lut[labels[rr, cc]] = np.stack([cc, rr], axis=1).astype(np.float64)  # (u, v) pixels
-            self.views.append((dist, labels, lut))
+            lut[labels[rr, cc]] = np.stack([cc + x0, rr + y0], axis=1).astype(np.float64)  # (u, v) pixels
+            self.views.append((dist, labels, lut, (x0, y0)))
 
     def nearest(self, view: int, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest contour pixel (P, 2) and its distance (P,) pixels (inf outside the image / no mask)."""
+        """Nearest contour pixel (P, 2) and its distance (P,) pixels (inf outside the image / no mask, and
+        beyond ``max_distance_px`` + 2 pixels of the mask's bounding box)."""
         out = np.full((len(uv), 2), np.nan)
         d = np.full(len(uv), np.inf)
         v = self.views[view]
         if v is None or len(uv) == 0:
             return out, d
-        dist, labels, lut = v
+        dist, labels, lut, (x0, y0) = v
         h, w = dist.shape
-        c = np.rint(uv).astype(np.int64)
+        c = np.rint(uv).astype(np.int64) - np.array([x0, y0])
         ok = (c[:, 0] >= 0) & (c[:, 0] < w) & (c[:, 1] >= 0) & (c[:, 1] < h)
         out[ok] = lut[labels[c[ok, 1], c[ok, 0]]]
         d[ok] = np.linalg.norm(out[ok] - uv[ok], axis=1)
@@ -371,7 +383,6 @@ def contour_correspondences(vertices: np.ndarray, faces: np.ndarray, edges4: np.
     a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
     fn = np.cross(b - a, c - a)
     centroid = (a + b + c) / 3.0
-    self_caster = RayCaster(TriMesh(vertices=vertices, faces=faces))
     ids_all, tg_all, cam_all = [], [], []
     for ci, cam in enumerate(cameras):
         if contours.views[ci] is None:
@@ -391,16 +402,18 @@ def contour_correspondences(vertices: np.ndarray, faces: np.ndarray, edges4: np.
             keep[np.flatnonzero(keep)[zone[tp[:, 1], tp[:, 0]]]] = False
         if not keep.any():
             continue
-        vid, tgt = vid[keep], tgt[keep]
-        d = vertices[vid] - centre[None, :]
-        length = np.linalg.norm(d, axis=1)
-        slack = 1.0 - o.visibility_tolerance / np.maximum(length, 1e-9)
-        vis = self_caster.cast(np.broadcast_to(centre, d.shape), d).t_hit >= slack
-        if occluder is not None:
-            vis &= ~(occluder.cast(np.broadcast_to(centre, d.shape), d).t_hit < slack)
-        ids_all.append(vid[vis])
-        tg_all.append(tgt[vis])
-        cam_all.append(np.full(int(vis.sum()), ci, dtype=np.int64))
+        ids_all.append(vid[keep])
+        tg_all.append(tgt[keep])
+        cam_all.append(np.full(int(keep.sum()), ci, dtype=np.int64))
     if not ids_all:
         return np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0, np.int64)
-    return np.concatenate(ids_all), np.concatenate(tg_all), np.concatenate(cam_all)
+    vid, tgt, cam = np.concatenate(ids_all), np.concatenate(tg_all), np.concatenate(cam_all)
+    # visibility of every view's candidates in one ray cast per body (a ray from the camera centre)
+    origin = np.stack([c.center for c in cameras])[cam]
+    d = vertices[vid] - origin
+    length = np.linalg.norm(d, axis=1)
+    slack = 1.0 - o.visibility_tolerance / np.maximum(length, 1e-9)
+    vis = RayCaster(TriMesh(vertices=vertices, faces=faces)).cast(origin, d).t_hit >= slack
+    if occluder is not None:
+        vis &= ~(occluder.cast(origin, d).t_hit < slack)
+    return vid[vis], tgt[vis], cam[vis]

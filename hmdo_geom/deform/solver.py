@@ -1,23 +1,32 @@
 """Levenberg–Marquardt solve of Eq. 8 for one frame, with the analytic sparse Jacobian (paper §4.3).
 
 Per iteration, as the paper does: the contact targets are re-detected on the current deformed mesh
-(a :class:`~hmdo_geom.deform.contact.ContactDiffuser`), the silhouette correspondences re-found, one
-damped Gauss–Newton step ``(Σ λ JᵀJ + μ D) δ = −Σ λ Jᵀr`` solved and the mesh updated (the paper used
-Ceres). The linear terms (contact over all vertices, temporal, regularisation) have a constant ``JᵀJ``
-per template, built once per :class:`FrameDeformer`; it acts on each output coordinate through the same
-4M unknowns, so one sparse LU (``scipy.sparse.linalg.splu``) of that 4M × 4M block preconditions
-conjugate gradients on the whole 12M system, in which the changing terms (rigidity, silhouette) stay
-matrix-free. Dense BLAS is avoided on purpose: with Open3D's worker threads alive, OpenBLAS calls on
-vectors of this size were measured ~1000× slower on the project's shared 2-core machine.
+(a :class:`~hmdo_geom.deform.contact.ContactDiffuser`), the silhouette correspondences re-found (every
+``DeformOptions.contour_interval`` iterations, default 2), one damped Gauss–Newton step
+``(Σ λ JᵀJ + μ D) δ = −Σ λ Jᵀr`` solved and the mesh updated (the paper used Ceres). The linear terms
+(contact over all vertices, temporal, regularisation) have a constant ``JᵀJ`` per template, built once
+per :class:`FrameDeformer`; it acts on each output coordinate through the same 4M unknowns, so one
+sparse Cholesky factorisation (Eigen's, through libigl) of that 4M × 4M block preconditions conjugate
+gradients on the whole 12M system, in which the changing terms (rigidity, silhouette) stay
+matrix-free; the silhouette's products go through the ED Jacobian's rows of the contour vertices only.
+CG stops at a relative residual of ``DeformOptions.cg_tolerance`` (1e-3: an inexact Gauss–Newton step;
+the vertices differ by < 0.03 mm from 1e-7's on the benchmark's 10k-vertex frame). Dense BLAS is
+avoided on purpose: with Open3D's worker threads alive, OpenBLAS calls on vectors of this size were
+measured ~1000× slower on the project's shared 2-core machine.
 
 Contact targets are re-detected every iteration. A penetrating vertex takes the first hit on the hand,
-its surroundings the geodesic diffusion of Eq. 10, both measured on the current mesh. The regulariser
-holds a penetrating vertex short of its target, so a vertex still inside the hand at a re-detection has
-its contact weight doubled (up to ×16: a penalty continuation, ``DeformOptions.target_update``), which
-drives it onto the hand surface without moving its target past it. A vertex never reached
-keeps its rigidly posed position as its target (Eq. 9 sums over every vertex). A hand that does not
-penetrate the rigidly posed template leaves it undeformed exactly: the solve is skipped and the
-identity returned.
+its surroundings the geodesic diffusion of Eq. 10, both measured on the current mesh (the diffuser
+reuses its geodesics within the frame; :meth:`FrameDeformer.deform` clears them at the start of each
+frame, so a frame's result never depends on earlier calls). The regulariser holds a penetrating vertex
+short of its target, so a vertex still inside the hand at a re-detection has its contact weight doubled
+(up to ×16: a penalty continuation, ``DeformOptions.target_update``), which drives it onto the hand
+surface without moving its target past it. A vertex never reached keeps its rigidly posed position as
+its target (Eq. 9 sums over every vertex). A hand that does not penetrate the rigidly posed template
+leaves it undeformed exactly: the solve is skipped and the identity returned.
+
+Cost (benchmarks/deformation.py, 10,127-vertex tiger, 300 nodes, deepest squeeze frame, 6 iterations):
+0.83 → 0.50 CPU s per frame with the changes above (contour rows, Cholesky preconditioner, batched
+visibility rays, reused geodesics, CG at 1e-3, contours every 2 iterations), measured side by side.
 """
 
 from __future__ import annotations
@@ -56,6 +65,7 @@ class TargetUpdate(StrEnum):
     """How contact targets re-detected on the current mesh update the previous ones (see DeformOptions)."""
 
     ESCALATE = "escalate"
+    KEEP = "keep"
     INTEGRATE = "integrate"
     REPLACE = "replace"
 
@@ -80,12 +90,20 @@ class DeformOptions:
         regulariser holds a penetrating vertex short of its target; re-issuing the same target (``replace``)
         stalls there. ``escalate`` (default) replaces the targets and multiplies the contact weight of each
         vertex still inside the hand by ``escalation`` (up to ``max_escalation``), a penalty continuation
-        that drives it onto the hand surface without moving the target past it. ``integrate`` adds what is
+        that drives it onto the hand surface without moving the target past it. ``keep`` escalates the same
+        way but keeps each vertex's first target (found on the rigidly posed or warm-started mesh, as the
+        synthetic truth's collision constraints persist); only vertices without one take new targets.
+        ``integrate`` adds what is
         still missing to the target (``target += gain · (v_target(current) − v_current)``, integral
         action); it winds up (overshoots) where two fingers squeeze a thin part from both sides
     escalation : float, weight factor per re-detection for vertices still inside the hand (``escalate``)
     max_escalation : float, cap of that factor
     integral_gain : float, the gain of the ``integrate`` update
+    contour_interval : int, re-find the silhouette correspondences every this many iterations (1: every
+        iteration; in between, the last correspondences are kept and their residuals re-evaluated on the
+        current mesh)
+    cg_tolerance : float, relative residual at which conjugate gradients stop on each LM step (an inexact
+        Gauss–Newton step; the contacts and contours are re-found after it anyway)
     warm_start : bool, start from the previous frame's parameters (when it was deformed) instead of the
         identity; the contact targets of the first iteration are then measured on that mesh
     silhouette : SilhouetteOptions
@@ -103,6 +121,8 @@ class DeformOptions:
     escalation: float = 2.0
     max_escalation: float = 16.0
     integral_gain: float = 0.5
+    contour_interval: int = 2
+    cg_tolerance: float = 1e-3
     warm_start: bool = True
     silhouette: SilhouetteOptions = field(default_factory=SilhouetteOptions)
 
@@ -116,6 +136,10 @@ class DeformOptions:
         if not (self.escalation >= 1 and self.max_escalation >= 1):
             raise ValueError(f"DeformOptions.escalation / max_escalation: got {self.escalation} / "
                              f"{self.max_escalation}, expected >= 1")
+        if self.contour_interval < 1:
+            raise ValueError(f"DeformOptions.contour_interval: got {self.contour_interval}, expected >= 1")
+        if not 0 < self.cg_tolerance < 1:
+            raise ValueError(f"DeformOptions.cg_tolerance: got {self.cg_tolerance}, expected in (0, 1)")
         if not self.length_unit > 0:
             raise ValueError(f"DeformOptions.length_unit: got {self.length_unit}, expected > 0 metres")
 
@@ -183,12 +207,6 @@ class FrameDeformer:
         self.mean_node_spacing = float(np.mean(graph.node_radius)) if len(graph.node_radius) else 0.0
 
     # -- constant parts ----------------------------------------------------------------------------
-    def _jvt(self):
-        """The ED Jacobian's transpose as CSR (cached; for the silhouette's matrix-free products)."""
-        if "jvt" not in self._cache:
-            self._cache["jvt"] = self.model.jacobian.T.tocsr()
-        return self._cache["jvt"]
-
     def _vtv(self, unit: float):
         key = ("vtv", unit)
         if key not in self._cache:
@@ -244,6 +262,8 @@ class FrameDeformer:
             return finish(x, rest.copy(), "no hand", 0, {}, {})
         if diffuser is None:
             raise ValueError("deform: diffuser: got None, expected a ContactDiffuser for a frame with a hand")
+        if hasattr(diffuser, "clear_cache"):  # reuse within this frame only: a frame never depends on earlier calls
+            diffuser.clear_cache()
         unit = o.length_unit
         prev = previous.vertices_object if isinstance(previous, DeformResult) else previous
         if prev is not None:
@@ -333,12 +353,15 @@ class FrameDeformer:
                 new = (np.asarray(ct.targets, dtype=np.float64)[aff] - t) @ R
                 if it > 1 and o.target_update == TargetUpdate.INTEGRATE:  # push on by what is missing
                     targets[aff] += o.integral_gain * (new - V[aff])
+                elif it > 1 and o.target_update == TargetUpdate.KEEP:  # only vertices without a target yet
+                    fresh = ~reached[aff]
+                    targets[aff[fresh]] = new[fresh]
                 else:
                     targets[aff] = new
-                if it > 1 and o.target_update == TargetUpdate.ESCALATE and len(pen):
+                if it > 1 and o.target_update in (TargetUpdate.ESCALATE, TargetUpdate.KEEP) and len(pen):
                     boost[pen] = np.minimum(boost[pen] * o.escalation, o.max_escalation)
                 reached[aff] = True
-            if contours is not None:
+            if contours is not None and (it - 1) % o.contour_interval == 0:
                 sil = contour_correspondences(V, self.faces, self._edges4, cams_obj, contours, zones, occluder,
                                               o.silhouette)
                 n_con = len(sil[0])
@@ -352,7 +375,7 @@ class FrameDeformer:
             g = system[2]
             accepted = False
             for _ in range(6):
-                dx = _solve(system, g, mu, pre, self._jvt())
+                dx = _solve(system, g, mu, pre, o.cg_tolerance)
                 x_new = x + dx.reshape(x.shape)
                 E_new = sum(weighted(residuals(x_new, False)).values())
                 log.debug("deform: iteration %d, mu %.1e, E %.6g -> %.6g", it, mu, E, E_new)
@@ -413,7 +436,8 @@ class FrameDeformer:
         if key in self._cache:
             return self._cache[key]
         from scipy.sparse import diags
-        from scipy.sparse.linalg import splu
+
+        from hmdo_geom.deform.patch_geodesics import SPDSolver
 
         M = self.model.n_nodes
         H = self._reg(unit)[1] * (o.weights.reg if o.on(Term.REG) else 0.0)
@@ -428,8 +452,7 @@ class FrameDeformer:
             add[np.arange(4 * M) % 4 != 3] = 2.0 * o.weights.rigid * rigid_scale**2
         d = K.diagonal() + add
         K = (K + diags(add + 1e-4 * d + 1e-8 * max(float(d.max()), 1.0))).tocsc()
-        lu = splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
-        self._cache[key] = (idx, lu)
+        self._cache[key] = (idx, SPDSolver(K))  # Eigen's sparse Cholesky: 3 columns at once
         return self._cache[key]
 
     def _silhouette_setup(self, o: DeformOptions, R, t, hand: TriMesh, cameras, masks):
@@ -465,13 +488,14 @@ def _rmatvec(J, r: np.ndarray) -> np.ndarray:
     return J[1].T @ (J[0].T @ r) if isinstance(J, tuple) else J.T @ r
 
 
-def _normal_op(J, JvT=None):
+def _normal_op(J):
     """``p -> JᵀJ p`` for one variable block; a factored pair ``(S, J_v)`` goes through the vertex-space
-    block-diagonal ``SᵀS`` (3N × 3N) and the cached transpose of ``J_v`` (three sparse products)."""
+    block-diagonal ``SᵀS`` (3U × 3U) and the transpose of ``J_v`` (three sparse products)."""
     if isinstance(J, tuple):
         S, Jv = J
         StS = (S.T @ S).tocsr()
-        JvT = Jv.T.tocsr() if JvT is None else JvT
+        Jv = Jv.tocsr()
+        JvT = Jv.T.tocsr()
         return lambda p: JvT @ (StS @ (Jv @ p))
     Jc = J.tocsr()
     JT = Jc.T.tocsr()
@@ -485,7 +509,7 @@ def _col_sq(J) -> np.ndarray:
     return np.asarray(J.multiply(J).sum(axis=0)).ravel()
 
 
-def _solve(system, g: np.ndarray, mu: float, pre, jvt=None) -> np.ndarray:
+def _solve(system, g: np.ndarray, mu: float, pre, rtol: float = 1e-7) -> np.ndarray:
     """Solve ``(H + μ (diag H + ε)) δ = −g`` by conjugate gradients (matrix-free for the variable terms),
     preconditioned with the factorised linear-term block (:meth:`FrameDeformer._preconditioner`)."""
     H0, variable, _ = system
@@ -497,7 +521,7 @@ def _solve(system, g: np.ndarray, mu: float, pre, jvt=None) -> np.ndarray:
     damp = mu * (d + eps) + eps
     idx, lu = pre
 
-    ops = [(lam, _normal_op(J, jvt)) for lam, J in variable]
+    ops = [(lam, _normal_op(J)) for lam, J in variable]
 
     def A(p):
         out = damp * p
@@ -512,7 +536,7 @@ def _solve(system, g: np.ndarray, mu: float, pre, jvt=None) -> np.ndarray:
         z[idx.T] = lu.solve(np.ascontiguousarray(v[idx.T]))
         return z
 
-    return _pcg(A, -g, apply, rtol=1e-7, maxiter=300)
+    return _pcg(A, -g, apply, rtol=rtol, maxiter=300)
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:

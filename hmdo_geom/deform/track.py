@@ -11,12 +11,16 @@ Outputs under ``OUT`` (:class:`~hmdo_geom.dataset.SequenceLayout`):
 * ``contact/<frame:06d>.npz|.ply|.png`` — the contact-deformation map (displacement from the rigidly
   posed template, mm), by :func:`hmdo_geom.deform.contact_map.write_contact_map`;
 * ``reports/deform.json`` — per frame: energies per term, iterations, seconds, reason, contact counts,
-  intersection volume and penetration depth before and after; the configuration and provenance.
+  intersection volume and penetration depth before and after; the configuration and provenance;
+* ``deform/<frame:06d>.npz`` — the solver state the next frame starts from: the ED parameters
+  ``params`` (M, 12), the object-frame vertices ``vertices_object`` (N, 3) (E_temp's ``v̂_last``) and
+  ``n_iterations`` (:func:`save_state` / :func:`load_state`; written before the mesh).
 
 A frame is complete when its mesh, its three contact-map files and its report record exist; a rerun
-skips complete frames (the temporal term reads the previous frame's mesh back; the warm start of
-:class:`~hmdo_geom.deform.solver.DeformOptions` needs the previous frame's parameters, so the first frame
-solved after a resume starts from the identity and may differ slightly from an uninterrupted run).
+skips complete frames. The first frame solved after a resume reads the previous frame's state back
+(its warm start and temporal term), so an interrupted and restarted run gives the same outputs as an
+uninterrupted one. Without a state file (outputs of an older version) the previous frame's mesh stands
+in for E_temp and the solve starts from the identity.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from hmdo_geom.mesh.trimesh import TriMesh
 log = logging.getLogger(__name__)
 
 __all__ = ["SequenceDeformOptions", "deform_sequence", "read_poses", "load_template_and_graph", "read_hand",
-           "read_masks"]
+           "read_masks", "state_path", "save_state", "load_state"]
 
 REPORT_NAME = "deform.json"
 
@@ -155,6 +159,58 @@ def read_masks(masks_dir: str | os.PathLike | None, camera_names, frame: int) ->
     return out
 
 
+def state_path(out: str | os.PathLike, frame: int) -> Path:
+    """``OUT/deform/<frame:06d>.npz``: the solver state of a frame (see :func:`save_state`)."""
+    return Path(out) / "deform" / f"{frame:06d}.npz"
+
+
+def save_state(out: str | os.PathLike, frame: int, result: DeformResult) -> Path:
+    """Write what the next frame needs of ``result`` atomically: params, object-frame vertices, iterations.
+
+    Returns the path (:func:`state_path`).
+    """
+    from hmdo_geom.fileio import atomic_path
+
+    path = state_path(out, frame)
+    with atomic_path(path) as tmp:
+        np.savez(tmp, params=np.asarray(result.params, dtype=np.float64),
+                 vertices_object=np.asarray(result.vertices_object, dtype=np.float64),
+                 n_iterations=np.int64(result.n_iterations), reason=np.str_(result.reason))
+    return path
+
+
+def load_state(out: str | os.PathLike, frame: int, world_from_object, *, n_nodes: int,
+               n_vertices: int) -> DeformResult | None:
+    """The :class:`DeformResult` stand-in of a solved frame from its state file (None when there is none).
+
+    Only what :meth:`FrameDeformer.deform` reads of ``previous`` is restored (``params``,
+    ``vertices_object``, ``n_iterations``; ``vertices`` from the pose); energies are empty.
+
+    Raises
+    ------
+    ValueError
+        A state of another template or graph (shapes differ), naming the file.
+    """
+    path = state_path(out, frame)
+    if not path.is_file():
+        return None
+    with np.load(path) as z:
+        try:
+            params = np.asarray(z["params"], dtype=np.float64)
+            V = np.asarray(z["vertices_object"], dtype=np.float64)
+            its = int(z["n_iterations"])
+            reason = str(z["reason"])
+        except KeyError as e:
+            raise ValueError(f"{path}: missing {e.args[0]!r}, expected params, vertices_object, n_iterations, "
+                             "reason (delete it to recompute the frame)") from None
+    if params.shape != (n_nodes, 12) or V.shape != (n_vertices, 3):
+        raise ValueError(f"{path}: params {params.shape} / vertices_object {V.shape}, expected ({n_nodes}, 12) / "
+                         f"({n_vertices}, 3): a state of another template or graph (delete the output folder)")
+    R, t = world_from_object
+    return DeformResult(vertices=V @ np.asarray(R).T + np.asarray(t), vertices_object=V, params=params,
+                        energies={}, energies_initial={}, n_iterations=its, seconds=0.0, reason=reason)
+
+
 def _frame_complete(layout, frame: int, done: dict) -> bool:
     return frame in done and layout.object(frame).is_file() and all(
         layout.contact(frame, e).is_file() for e in (".npz", ".ply", ".png"))
@@ -227,9 +283,12 @@ def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out,
             if progress is not None:
                 progress(i + 1, len(frames))
             continue
-        if previous is None and prev_frame is not None and prev_frame == k - 1 and layout.object(prev_frame).is_file():
-            Rp, tp = poses[prev_frame]
-            previous = (load_mesh(layout.object(prev_frame)).vertices - tp) @ Rp  # back to the object frame
+        if previous is None and prev_frame is not None and prev_frame == k - 1:
+            previous = load_state(layout.root, prev_frame, poses[prev_frame], n_nodes=deformer.model.n_nodes,
+                                  n_vertices=template.n_vertices)
+            if previous is None and layout.object(prev_frame).is_file():  # an older output without a state
+                Rp, tp = poses[prev_frame]
+                previous = (load_mesh(layout.object(prev_frame)).vertices - tp) @ Rp  # back to the object frame
         if prev_frame is not None and prev_frame != k - 1:
             previous = None
         hand = read_hand(hands_dir, k)
@@ -249,6 +308,7 @@ def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out,
                 "intersection_cm3": intersection_volume_cm3(deformed, hand, voxel_mm=o.voxel_mm),
                 "penetration_mm_rigid": penetration_depth_mm(rest_posed, hand),
                 "penetration_mm": penetration_depth_mm(deformed, hand)}
+        save_state(layout.root, k, res)
         save_mesh(layout.object(k), deformed)  # last: marks the frame complete (with the report record)
         rec["seconds_total"] = time.perf_counter() - t0
         records[k] = rec

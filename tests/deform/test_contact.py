@@ -236,3 +236,22 @@ def test_inward_facing_hand_is_handled(sphere, diffuser):
     a, b = diffuser.targets(sphere.vertices, hand), diffuser.targets(sphere.vertices, flipped)
     np.testing.assert_allclose(b.depth, a.depth, atol=1e-9)  # the ray hit, not the closest-point fallback
     np.testing.assert_allclose(b.targets, a.targets, atol=1e-9)
+
+
+def test_repeated_calls_reuse_geodesics_within_the_patch(sphere):
+    """A second call with the same hand (the solver's next iteration) reuses the first call's patch;
+    its distances agree with a fresh diffuser's within the patch-boundary tolerance."""
+    k = int(np.argmax(sphere.vertices[:, 0]))
+    hand = _pressing_box(sphere.vertices[k], 0.004, size=0.02)
+    d = ContactDiffuser(sphere)
+    a = d.targets(sphere.vertices, hand)
+    pushed = sphere.vertices + 0.3 * (a.targets - sphere.vertices)  # fewer, shallower contacts
+    geo = d._geo
+    b = d.targets(pushed, hand)
+    assert d._geo is geo and 0 < len(b.penetrating) <= len(a.penetrating)
+    assert b.depth.max() < 0.8 * a.depth.max()
+    fresh = ContactDiffuser(sphere).targets(pushed, hand)
+    np.testing.assert_array_equal(b.penetrating, fresh.penetrating)
+    np.testing.assert_allclose(b.targets, fresh.targets, atol=0.05 * d.mean_edge_length)
+    d.clear_cache()
+    assert d._geo is None

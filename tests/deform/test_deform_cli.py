@@ -99,6 +99,7 @@ def test_deform_writes_meshes_maps_and_report(case, capsys):
     assert 2.0 < np.linalg.norm(disp, axis=1).max() < 10.0
     assert (out / "contact" / "000001.png").stat().st_size > 0 and (out / "contact" / "000001.ply").is_file()
     assert rep["provenance"]["tool"] == "hmdo object deform"
+    assert all((out / "deform" / f"{k:06d}.npz").is_file() for k in range(N_FRAMES))  # the resume state
     # rerun: complete frames are kept
     stamp = (out / "object" / "000001.ply").stat().st_mtime_ns
     assert main(_args(root, out)) == 0

@@ -184,6 +184,41 @@ def test_options_are_checked():
         EnergyWeights(reg=-1.0)
     with pytest.raises(ValueError):
         DeformOptions(terms=("contact", "bogus"))
+    with pytest.raises(ValueError, match="contour_interval"):
+        DeformOptions(contour_interval=0)
+    with pytest.raises(ValueError, match="cg_tolerance"):
+        DeformOptions(cg_tolerance=0.0)
+    with pytest.raises(ValueError):
+        DeformOptions(target_update="sticky")
+
+
+def test_a_frame_does_not_depend_on_earlier_calls(pressed):
+    """The diffuser reuses geodesics within a frame only: the same frame solved again gives the same result."""
+    mesh, graph, pose, finger = pressed
+    diffuser = ContactDiffuser(mesh)
+    fd = FrameDeformer(mesh, graph)
+    a = fd.deform(pose, finger, diffuser=diffuser)
+    closer = (pose[0], pose[1] + np.array([0.003, 0.012, 0.0]))  # the same hand object, elsewhere and deeper
+    fd.deform(closer, finger, diffuser=diffuser)  # another frame in between (a wider patch)
+    b = fd.deform(pose, finger, diffuser=diffuser)
+    c = FrameDeformer(mesh, graph).deform(pose, finger, diffuser=ContactDiffuser(mesh))
+    np.testing.assert_array_equal(b.params, a.params)
+    np.testing.assert_allclose(c.vertices, a.vertices, rtol=0, atol=1e-12)
+
+
+def test_keep_update_holds_first_targets(pressed):
+    mesh, graph, (R, t), finger = pressed
+    diffuser = ContactDiffuser(mesh)
+    fd = FrameDeformer(mesh, graph)
+    rigid = mesh.vertices @ R.T + t
+    first = diffuser.targets(rigid, finger)
+    res = fd.deform((R, t), finger, diffuser=diffuser, options=DeformOptions(target_update="keep"))
+    before = intersection_volume_cm3(mesh.copy_with(vertices=rigid), finger, voxel_mm=0.5)
+    after = intersection_volume_cm3(mesh.copy_with(vertices=res.vertices), finger, voxel_mm=0.5)
+    assert after < 0.25 * before, (before, after)
+    # the penetrating vertices end near their rigid-pose targets (on the finger's face, 6 mm in)
+    gap = np.linalg.norm(res.vertices[first.penetrating] - first.targets[first.penetrating], axis=1)
+    assert np.median(gap) < 1.5e-3, np.median(gap)
 
 
 def _cameras(centre):
@@ -258,3 +293,22 @@ def test_warm_start_from_previous_frame(pressed):
     res = fd.deform(pose, away, diffuser=diffuser, previous=second)
     assert res.reason == "no contact"
     np.testing.assert_array_equal(res.vertices_object, mesh.vertices)
+
+
+def test_mask_contours_nearest_on_a_disk():
+    """The distance transform runs on a crop around the mask; far points get inf, near ones the circle."""
+    from hmdo_geom.deform.energy import MaskContours, SilhouetteOptions
+
+    h, w, cx, cy, r = 200, 300, 180.0, 90.0, 40.0
+    yy, xx = np.mgrid[0:h, 0:w]
+    mask = (xx - cx) ** 2 + (yy - cy) ** 2 <= r**2
+    mc = MaskContours([mask, None], SilhouetteOptions(max_distance_px=10.0))
+    ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    for rad in (r - 6.0, r + 7.0):
+        uv = np.stack([cx + rad * np.cos(ang), cy + rad * np.sin(ang)], axis=1)
+        tgt, dist = mc.nearest(0, uv)
+        np.testing.assert_allclose(np.linalg.norm(tgt - [cx, cy], axis=1), r, atol=1.5)
+        np.testing.assert_allclose(dist, abs(rad - r), atol=1.5)
+    _, far = mc.nearest(0, np.array([[5.0, 5.0], [cx, cy + r + 30.0], [-4.0, 10.0]]))
+    assert np.all(far > 10.0)
+    assert np.all(np.isinf(mc.nearest(1, np.array([[cx, cy]]))[1]))
