@@ -1,0 +1,378 @@
+"""Evaluation of a reconstructed sequence against a synthetic session's ground truth (paper §5).
+
+:func:`evaluate_sequence` computes every metric whose inputs are present (a partial ``SEQ`` — only hands,
+or hands and poses — is evaluated on what it has), per frame and summarised:
+
+- **hand**: joint error (MPJPE over the 16 joints and over the 21 keypoints, mm) against
+  ``truth/hand_poses.json``; jitter of the keypoints (mean acceleration, mm/s²), with the truth's own;
+- **object pose**: rotation error (deg) and translation error (mm) of ``SEQ/poses.json`` against
+  ``truth/object_poses.json``;
+- **object shape**: true vertex error (mm) of ``SEQ/object/<frame>.ply`` against the true deformed
+  object (``truth/object/<frame>.ply``, object frame, placed in the world by the true pose), over all
+  vertices and over the true contact region (vertices the true deformation moved by more than 1 mm);
+  the same for the rigidly posed template (what the deformation stage improves on) when the template
+  has the truth's topology; object vertex jitter (mm/s²);
+- **masks**: IoU per view of the reconstructed object's visible silhouette (the reconstructed hand
+  occluding, :func:`hmdo_geom.metrics.mask_iou`) with ``truth/masks`` — mIoU per view and overall;
+- **interaction**: intersection volume (cm³) and penetration depth (mm) of the reconstructed hand and
+  object (the truth's, of the true meshes, beside them: the synthetic contact leaves a fraction of a
+  millimetre), and the contact ratio (fraction of frames in contact), with the truth's.
+
+The object of a frame is the deformed mesh when ``SEQ/object/`` has it, else the template (from the
+manifest's template folder, or ``truth/object.ply``) rigidly posed by ``SEQ/poses.json``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hmdo_geom.fileio import read_json
+
+log = logging.getLogger(__name__)
+
+__all__ = ["EvaluateOptions", "evaluate_sequence", "markdown_table", "rotation_error_deg"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvaluateOptions:
+    """Options of :func:`evaluate_sequence`.
+
+    Attributes
+    ----------
+    voxel_mm : float, voxel edge of the intersection volume
+    contact_threshold_mm : float, hand–object distance counted as contact (contact ratio)
+    region_threshold_mm : float, true displacement above which a vertex is in the contact region
+    """
+
+    voxel_mm: float = 1.0
+    contact_threshold_mm: float = 2.0
+    region_threshold_mm: float = 1.0
+
+
+def rotation_error_deg(R_pred: np.ndarray, R_true: np.ndarray) -> float:
+    """Angle of ``R_pred @ R_true.T``, degrees."""
+    c = (np.trace(np.asarray(R_pred) @ np.asarray(R_true).T) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def _finite_mean(values) -> float | None:
+    v = np.asarray([x for x in values if x is not None], dtype=np.float64)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else None
+
+
+def _truth_hands(truth: Path) -> dict[str, dict[int, dict]]:
+    path = truth / "hand_poses.json"
+    if not path.is_file():
+        return {}
+    doc = read_json(path)
+    if not isinstance(doc, dict) or not isinstance(doc.get("hands"), list):
+        raise ValueError(f"{path}: hands: expected a list of per-hand frame lists")
+    return {h["hand"]: {int(f["frame"]): f for f in h.get("frames", [])} for h in doc["hands"]}
+
+
+def _truth_poses(truth: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    path = truth / "object_poses.json"
+    if not path.is_file():
+        return {}
+    return {int(f["frame"]): (np.asarray(f["R"], float), np.asarray(f["t"], float)) for f in read_json(path)["frames"]}
+
+
+def _hand_meshes(folder: Path, frame: int):
+    """The hand meshes of a frame merged into one body (None when there is none)."""
+    from hmdo_geom.mesh.io import load_mesh
+    from hmdo_geom.mesh.trimesh import TriMesh
+
+    one = folder / f"{frame:06d}.ply"
+    paths = [one] if one.is_file() else sorted(folder.glob(f"{frame:06d}_*.ply"))
+    meshes = [load_mesh(p) for p in paths]
+    if not meshes:
+        return None
+    if len(meshes) == 1:
+        return meshes[0]
+    offs = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
+    return TriMesh(vertices=np.concatenate([m.vertices for m in meshes]),
+                   faces=np.concatenate([m.faces + o for m, o in zip(meshes, offs, strict=True)]))
+
+
+def _template(seq_root: Path, truth: Path):
+    """The template used by the reconstruction (manifest's template folder) or ``truth/object.ply``."""
+    from hmdo_geom.mesh.io import load_mesh
+
+    man = seq_root / "manifest.json"
+    if man.is_file():
+        tdir = read_json(man).get("provenance", {}).get("config", {}).get("template_dir")
+        if tdir and (Path(tdir) / "template.ply").is_file():
+            return load_mesh(Path(tdir) / "template.ply")
+    p = truth / "object.ply"
+    return load_mesh(p) if p.is_file() else None
+
+
+def _load_masks(truth: Path, cams, frame: int) -> np.ndarray | None:
+    from hmdo_geom.fileio import read_image
+
+    out = []
+    for c in cams:
+        p = truth / "masks" / c.name / f"{frame:06d}.png"
+        if not p.is_file():
+            return None
+        m = read_image(p, unchanged=True)
+        out.append((m if m.ndim == 2 else m[..., 0]) > 127)
+    return np.stack(out)
+
+
+def evaluate_sequence(seq: str | os.PathLike, truth_session: str | os.PathLike,
+                      options: EvaluateOptions | None = None) -> dict:
+    """Every metric of a reconstructed sequence against a synthetic session's ``truth/``.
+
+    Parameters
+    ----------
+    seq : the sequence folder SEQ (any subset of the stages' outputs)
+    truth_session : a synthetic session folder holding ``truth/``
+    options : EvaluateOptions
+
+    Returns
+    -------
+    dict with ``available`` (what the sequence holds), ``summary`` (metric -> value; units in the names)
+    and ``frames`` (per-frame metrics).
+
+    Raises
+    ------
+    FileNotFoundError / ValueError for a missing sequence or truth folder, or a sequence with no output.
+    """
+    from hmdo_geom import metrics
+    from hmdo_geom.dataset import SequenceLayout
+    from hmdo_geom.mesh.io import load_mesh
+    from hmdo_geom.rig import load_rig
+
+    o = options or EvaluateOptions()
+    seq_root, session = Path(seq), Path(truth_session)
+    truth = session / "truth"
+    if not truth.is_dir():
+        raise FileNotFoundError(f"{truth}: no ground truth (--truth expects a synthetic session folder)")
+    if not seq_root.is_dir():
+        raise FileNotFoundError(f"{seq_root}: no such sequence folder")
+    layout = SequenceLayout(seq_root)
+    poses = {}
+    if layout.poses.is_file():
+        poses = {int(f["frame"]): f for f in read_json(layout.poses).get("frames", [])
+                 if f.get("R") is not None and f.get("t") is not None}
+    track = {}
+    if (seq_root / "hand" / "track.json").is_file():
+        from hmdo_geom.hand.track import read_track
+
+        track = read_track(seq_root)
+    # dataset.Sequence expects a flat track.json ("frames"); track_hands writes one list per hand
+    frames = set(poses) | {int(f) for tr in track.values() for f in tr["frames"]}
+    for sub in ("hand", "object"):
+        if (seq_root / sub).is_dir():
+            frames |= {int(p.stem[:6]) for p in (seq_root / sub).glob("*.ply") if p.stem[:6].isdigit()}
+    frames = sorted(frames)
+    if not frames:
+        raise ValueError(f"{seq_root}: the sequence holds no frame (no hand/, poses.json or object/)")
+    man = session / "manifest.json"
+    fps = float(read_json(man).get("fps", 110.0)) if man.is_file() else 110.0
+    rig = load_rig(truth / "rig.json") if (truth / "rig.json").is_file() else None
+    t_hands = _truth_hands(truth)
+    t_poses = _truth_poses(truth)
+    template = _template(seq_root, truth)
+    true_rest = load_mesh(truth / "object.ply") if (truth / "object.ply").is_file() else None
+    rows: list[dict] = []
+    seq_objects, seq_hands, true_objects, true_hands = [], [], [], []
+    kp_pred, kp_true, v_pred, v_true = [], [], [], []
+    available = {"hand": bool(track), "poses": layout.poses.is_file(),
+                 "object": (seq_root / "object").is_dir(), "masks_truth": (truth / "masks").is_dir()}
+    for k in frames:
+        row: dict = {"frame": k}
+        pose = poses.get(k)
+        world_from_object = None if pose is None else (np.asarray(pose["R"], float), np.asarray(pose["t"], float))
+        seq_obj = load_mesh(layout.object(k)) if layout.object(k).is_file() else None
+        # -- hands
+        for side, tr in track.items():
+            idx = np.flatnonzero(tr["frames"] == k)
+            truth_f = t_hands.get(side, {}).get(k)
+            if idx.size and truth_f is not None and np.isfinite(tr["keypoints"][idx[0]]).all():
+                kp, jt = tr["keypoints"][idx[0]], tr["joints"][idx[0]]
+                tk, tj = np.asarray(truth_f["keypoints"], float), np.asarray(truth_f["joints"], float)
+                row.setdefault("hand", {})[side] = {
+                    "keypoint_error_mm": metrics.joint_error_mm(kp, tk)["mean"],
+                    "joint_error_mm": metrics.joint_error_mm(jt, tj)["mean"], "status": tr["status"][idx[0]]}
+                if side == next(iter(track)):
+                    kp_pred.append((k, kp))
+                    kp_true.append((k, tk))
+        # -- object pose
+        tp = t_poses.get(k)
+        if world_from_object is not None and tp is not None:
+            R, t = world_from_object
+            row["pose"] = {"rotation_error_deg": rotation_error_deg(R, tp[0]),
+                           "translation_error_mm": float(np.linalg.norm(t - tp[1]) * 1e3)}
+        # -- object shape
+        obj = seq_obj
+        if obj is None and world_from_object is not None and template is not None:
+            obj = template.transformed(*world_from_object)
+            row["object_source"] = "rigid template"
+        elif obj is not None:
+            row["object_source"] = "deformed"
+        t_obj_path = truth / "object" / f"{k:06d}.ply"
+        true_world = None
+        if tp is not None and t_obj_path.is_file():
+            true_world = load_mesh(t_obj_path).transformed(*tp)
+        if obj is not None and true_world is not None and obj.n_vertices == true_world.n_vertices:
+            region = None
+            if true_rest is not None and true_rest.n_vertices == true_world.n_vertices:
+                region = metrics.displaced_region(true_rest.transformed(*tp).vertices, true_world.vertices,
+                                                  threshold_mm=o.region_threshold_mm)
+            shape = {"vertex_error_mm": metrics.vertex_error_mm(obj.vertices, true_world.vertices)["mean"]}
+            if region is not None and region.size:
+                shape["contact_vertex_error_mm"] = metrics.vertex_error_mm(obj.vertices, true_world.vertices,
+                                                                           region)["mean"]
+                shape["n_contact_vertices"] = int(region.size)
+            if (seq_obj is not None and world_from_object is not None and template is not None
+                    and template.n_vertices == obj.n_vertices):
+                rigid = template.transformed(*world_from_object).vertices
+                shape["rigid_vertex_error_mm"] = metrics.vertex_error_mm(rigid, true_world.vertices)["mean"]
+                if region is not None and region.size:
+                    shape["rigid_contact_vertex_error_mm"] = metrics.vertex_error_mm(
+                        rigid, true_world.vertices, region)["mean"]
+            row["shape"] = shape
+            v_pred.append((k, obj.vertices))
+            v_true.append((k, true_world.vertices))
+        # -- masks
+        hand = _hand_meshes(seq_root / "hand", k)
+        if obj is not None and rig is not None:
+            masks = _load_masks(truth, list(rig), k)
+            if masks is not None:
+                iou = metrics.mask_iou(obj, list(rig), masks, occluder=hand)
+                row["iou"] = {c.name: (float(v) if np.isfinite(v) else None) for c, v in zip(rig, iou, strict=True)}
+        # -- interaction
+        if obj is not None and hand is not None:
+            row["interaction"] = {
+                "intersection_cm3": metrics.intersection_volume_cm3(obj, hand, voxel_mm=o.voxel_mm),
+                "penetration_mm": metrics.penetration_depth_mm(obj, hand)}
+            seq_objects.append(obj)
+            seq_hands.append(hand)
+            t_hand = _hand_meshes(truth / "hand", k)
+            if true_world is not None and t_hand is not None:
+                true_objects.append(true_world)
+                true_hands.append(t_hand)
+                row["interaction"].update({
+                    "intersection_truth_cm3": metrics.intersection_volume_cm3(true_world, t_hand,
+                                                                              voxel_mm=o.voxel_mm),
+                    "penetration_truth_mm": metrics.penetration_depth_mm(true_world, t_hand)})
+        rows.append(row)
+    summary = _summarise(rows, rig, fps, kp_pred, kp_true, v_pred, v_true, seq_objects, seq_hands, true_objects,
+                         true_hands, o)
+    return {"seq": str(seq_root), "truth": str(session), "fps": fps, "available": available,
+            "n_frames": len(rows), "summary": summary, "frames": rows}
+
+
+def _consecutive(pairs: list[tuple[int, np.ndarray]]) -> list[np.ndarray]:
+    """Runs of consecutive frames (≥ 3) of (frame, array) pairs, stacked."""
+    runs, cur, last = [], [], None
+    for k, a in pairs:
+        if last is not None and k != last + 1:
+            runs.append(cur)
+            cur = []
+        cur.append(a)
+        last = k
+    runs.append(cur)
+    return [np.stack(r) for r in runs if len(r) >= 3]
+
+
+def _jitter(pairs, fps) -> float | None:
+    from hmdo_geom.metrics import jitter_acceleration
+
+    runs = _consecutive(pairs)
+    if not runs:
+        return None
+    n = [len(r) - 2 for r in runs]
+    return float(np.average([jitter_acceleration(r, fps) for r in runs], weights=n))
+
+
+def _summarise(rows, rig, fps, kp_pred, kp_true, v_pred, v_true, objs, hands, t_objs, t_hands, o) -> dict:
+    from hmdo_geom.metrics import contact_ratio
+
+    def col(path):
+        out = []
+        for r in rows:
+            v = r
+            for key in path:
+                v = v.get(key) if isinstance(v, dict) else None
+            out.append(v)
+        return out
+
+    hand_rows = [h for r in rows for h in r.get("hand", {}).values()]
+    s: dict = {
+        "hand_keypoint_error_mm": _finite_mean(h["keypoint_error_mm"] for h in hand_rows),
+        "hand_joint_error_mm": _finite_mean(h["joint_error_mm"] for h in hand_rows),
+        "hand_frames": len(hand_rows),
+        "hand_jitter_mm_s2": _jitter(kp_pred, fps), "hand_jitter_truth_mm_s2": _jitter(kp_true, fps),
+        "pose_rotation_error_deg": _finite_mean(col(("pose", "rotation_error_deg"))),
+        "pose_translation_error_mm": _finite_mean(col(("pose", "translation_error_mm"))),
+        "vertex_error_mm": _finite_mean(col(("shape", "vertex_error_mm"))),
+        "contact_vertex_error_mm": _finite_mean(col(("shape", "contact_vertex_error_mm"))),
+        "rigid_vertex_error_mm": _finite_mean(col(("shape", "rigid_vertex_error_mm"))),
+        "rigid_contact_vertex_error_mm": _finite_mean(col(("shape", "rigid_contact_vertex_error_mm"))),
+        "object_jitter_mm_s2": _jitter(v_pred, fps), "object_jitter_truth_mm_s2": _jitter(v_true, fps),
+        "intersection_cm3": _finite_mean(col(("interaction", "intersection_cm3"))),
+        "intersection_truth_cm3": _finite_mean(col(("interaction", "intersection_truth_cm3"))),
+        "penetration_mm": _finite_mean(col(("interaction", "penetration_mm"))),
+        "penetration_truth_mm": _finite_mean(col(("interaction", "penetration_truth_mm"))),
+        "penetration_max_mm": max((v for v in col(("interaction", "penetration_mm")) if v is not None),
+                                  default=None),
+        "contact_ratio": contact_ratio(objs, hands, threshold_mm=o.contact_threshold_mm) if objs else None,
+        "contact_ratio_truth": (contact_ratio(t_objs, t_hands, threshold_mm=o.contact_threshold_mm)
+                                if t_objs else None),
+    }
+    if rig is not None:
+        per_view = {c.name: _finite_mean(r.get("iou", {}).get(c.name) for r in rows) for c in rig}
+        s["miou_per_view"] = per_view
+        s["miou"] = _finite_mean(per_view.values())
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in s.items()}
+
+
+ROWS = [  # (key, label, unit, format)
+    ("hand_joint_error_mm", "hand joint error (16 joints, MPJPE)", "mm", "{:.2f}"),
+    ("hand_keypoint_error_mm", "hand keypoint error (21 keypoints)", "mm", "{:.2f}"),
+    ("hand_jitter_mm_s2", "hand keypoint jitter (acceleration)", "mm/s²", "{:.0f}"),
+    ("hand_jitter_truth_mm_s2", "  truth", "mm/s²", "{:.0f}"),
+    ("pose_rotation_error_deg", "object rotation error", "deg", "{:.2f}"),
+    ("pose_translation_error_mm", "object translation error", "mm", "{:.2f}"),
+    ("miou", "mask mIoU (hand-occluded)", "%", "{:.2f}"),
+    ("vertex_error_mm", "true vertex error", "mm", "{:.2f}"),
+    ("contact_vertex_error_mm", "true vertex error, contact region", "mm", "{:.2f}"),
+    ("rigid_vertex_error_mm", "  rigid template (no deformation)", "mm", "{:.2f}"),
+    ("rigid_contact_vertex_error_mm", "  rigid template, contact region", "mm", "{:.2f}"),
+    ("object_jitter_mm_s2", "object vertex jitter (acceleration)", "mm/s²", "{:.0f}"),
+    ("object_jitter_truth_mm_s2", "  truth", "mm/s²", "{:.0f}"),
+    ("intersection_cm3", "hand-object intersection volume", "cm³", "{:.3f}"),
+    ("intersection_truth_cm3", "  truth", "cm³", "{:.3f}"),
+    ("penetration_mm", "penetration depth (mean)", "mm", "{:.2f}"),
+    ("penetration_truth_mm", "  truth", "mm", "{:.2f}"),
+    ("penetration_max_mm", "penetration depth (max)", "mm", "{:.2f}"),
+    ("contact_ratio", "contact ratio", "%", "{:.1f}"),
+    ("contact_ratio_truth", "  truth", "%", "{:.1f}"),
+]
+
+
+def markdown_table(result: dict) -> str:
+    """The summary of :func:`evaluate_sequence` as a markdown table (metrics absent from the sequence: '–')."""
+    s = result["summary"]
+    lines = [f"Evaluation of {result['seq']} against {result['truth']} ({result['n_frames']} frames)", "",
+             "| metric | value | unit |", "|---|---:|---|"]
+    for key, label, unit, fmt in ROWS:
+        v = s.get(key)
+        if v is not None and unit == "%":
+            v = 100.0 * v
+        lines.append(f"| {label} | {fmt.format(v) if v is not None else '–'} | {unit} |")
+    per_view = s.get("miou_per_view") or {}
+    if per_view:
+        lines += ["", "| view | mIoU % |", "|---|---:|"]
+        lines += [f"| {c} | {100 * v:.2f} |" if v is not None else f"| {c} | – |" for c, v in per_view.items()]
+    return "\n".join(lines)

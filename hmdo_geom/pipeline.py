@@ -1,0 +1,529 @@
+"""The reconstruction pipeline end to end (paper §4): keypoints → hands → masks → object pose → deformation.
+
+:func:`reconstruct` chains the stages through the files of the sequence folder ``SEQ``
+(:class:`~hmdo_geom.dataset.SequenceLayout`, CONVENTIONS.md), each stage reading only what the previous
+ones wrote:
+
+1. **keypoints**: a given ``kp2d.json``, or one detected into ``SEQ/kp2d.json`` (MediaPipe, or a
+   caller-supplied detector such as the synthetic world's simulated one, which the CLI passes in);
+2. **hand** (§4.1): :func:`hmdo_geom.hand.track.track_hands` → ``SEQ/hand/<frame>.ply``, ``hand/track.json``;
+3. **masks**: a given masks folder, or :func:`hmdo_geom.segment.session.segment_session` into ``SEQ/masks/``;
+4. **object pose** (§4.2): :func:`hmdo_geom.objpose.track.track_object` → ``SEQ/poses.json``, occluded by
+   the tracked hands of ``SEQ/hand/``;
+5. **deform** (§4.3): :func:`hmdo_geom.deform.track.deform_sequence` → ``SEQ/object/``, ``SEQ/contact/``.
+
+Stage order. The paper runs, per frame T, hand → pose → deform, each using the history of T−1. Here each
+stage runs over all frames in order before the next starts, which gives the same result because no stage
+at frame T reads a later stage's result at T−1 (checked in the stage code): the hand tracker's history is
+its own previous fit and filter state (it never reads the object); the pose search reads the hand mesh at
+T (an earlier stage) and its own raw and smoothed poses at T−1 (it fits the *rigid* template's silhouettes,
+never the deformed mesh of T−1); the deformation reads the pose and hand at T and its own mesh at T−1.
+
+Resume. Every stage keeps its complete frames (hand: ``track.json`` entries with their filter state;
+masks: PNGs on disk; pose: complete ``poses.json`` records; deform: mesh + contact maps + report record),
+and each file is written atomically, so a run killed at any point and restarted continues where it
+stopped, with the same result as an uninterrupted run: each stage restores the history its next frame
+needs from its files (the hand filter state in ``track.json``; the raw and smoothed poses in ``poses.json``;
+the deformation's warm start and temporal term in ``SEQ/deform/<frame>.npz``), and the frame-wise seeds
+do not depend on where a run started. ``tests/test_pipeline.py`` checks it array by array, for a run
+interrupted in every stage in turn and for a ``kill -9``.
+
+Records: ``SEQ/manifest.json`` (provenance: configuration, versions, input hashes; a rerun with another
+configuration or other inputs into the same ``SEQ`` is refused) and ``SEQ/reports/pipeline.json`` (per run
+and stage: wall seconds, frames computed and kept, seconds per computed frame).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from enum import StrEnum
+from pathlib import Path
+
+import numpy as np
+
+from hmdo_geom.dataset import SequenceLayout, TemplateLayout, provenance, read_session
+from hmdo_geom.fileio import read_json, write_json
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Detector", "STAGES", "ReconstructOptions", "ReconstructResult", "check_inputs", "reconstruct"]
+
+#: stage names, in run order (also the keys of ``reports/pipeline.json``)
+STAGES = ("keypoints", "hand", "masks", "object_pose", "deform")
+IMAGE_MAGIC = {b"\x89PNG": "png", b"\xff\xd8\xff": "jpeg"}
+
+Progress = Callable[[str, int, int], None]
+
+
+class Detector(StrEnum):
+    """2D hand keypoint detector run when no keypoint file is given."""
+
+    MEDIAPIPE = "mediapipe"
+    SIMULATED = "simulated"  # the synthetic world's (reads SESSION/truth): supplied by the caller
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReconstructOptions:
+    """Options of :func:`reconstruct`.
+
+    Attributes
+    ----------
+    keypoints : Path or None, a ``kp2d.json`` to use (else ``detector`` writes ``SEQ/kp2d.json``)
+    detector : Detector or None, when ``keypoints`` is None
+    masks : Path or None, a masks folder ``<camera>/<frame:06d>.png`` (else ``segment`` writes ``SEQ/masks``)
+    segment : ``"classical"`` or ``"net"`` (:class:`hmdo_geom.segment.session.SegmentMethod`)
+    segment_model : Path or None, the ONNX network of ``segment = "net"``
+    frames : (a, b) or None, frames a ≤ f < b (None: all)
+    fps : float or None, Hz (None: the session manifest's)
+    noise_px : float, 2D keypoint noise σ, pixels (hand fit weights; RANSAC threshold max(4σ, 1 % diagonal))
+    min_confidence : float, 2D keypoint confidence threshold (Eq. 1)
+    hand_model : Path or None, a ``HandModel.save`` file (None: the open hand model)
+    pose : PoseSearchOptions or None (defaults: the paper's 500 × 20, then 500 × 1)
+    pose_smoothing : float, temporal smoothing weight of the object pose (0: off)
+    overlay_frames : int, frames with mask/silhouette overlays from the pose stage
+    deform : SequenceDeformOptions or None (defaults)
+    seed : int, the pose search's seed (frame k uses seed + k)
+    """
+
+    keypoints: Path | None = None
+    detector: Detector | None = None
+    masks: Path | None = None
+    segment: str = "classical"
+    segment_model: Path | None = None
+    frames: tuple[int, int] | None = None
+    fps: float | None = None
+    noise_px: float = 2.0
+    min_confidence: float = 0.6
+    hand_model: Path | None = None
+    pose: object = None
+    pose_smoothing: float = 0.3
+    overlay_frames: int = 3
+    deform: object = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.keypoints is None and self.detector is None:
+            raise ValueError("keypoints: give a kp2d.json (--keypoints) or a detector (--detector)")
+        if self.detector is not None:
+            object.__setattr__(self, "detector", Detector(self.detector))
+        if self.frames is not None:
+            a, b = self.frames
+            if not 0 <= a < b:
+                raise ValueError(f"frames: expected 0 <= a < b, got {self.frames}")
+        if not self.noise_px > 0:
+            raise ValueError(f"noise_px: expected a positive pixel std, got {self.noise_px}")
+        if self.fps is not None and not self.fps > 0:
+            raise ValueError(f"fps: expected a positive rate, got {self.fps}")
+
+    def to_dict(self) -> dict:
+        """JSON-ready configuration (what the manifest records and compares on a rerun)."""
+        d = {k: v for k, v in asdict(self).items() if k not in ("pose", "deform")}
+        d = {k: (str(v) if isinstance(v, (Path, StrEnum)) else v) for k, v in d.items()}
+        from hmdo_geom.deform.track import _options_dict  # the deform driver's own record of its options
+
+        d["pose"] = {k: (v if isinstance(v, (int, float, str, type(None), tuple, list)) else str(v))
+                     for k, v in asdict(self.pose_options()).items()}
+        d["deform"] = _options_dict(self.deform_options())
+        return json.loads(json.dumps(d))
+
+    def pose_options(self):
+        from hmdo_geom.objpose.estimate import PoseSearchOptions
+
+        return self.pose if self.pose is not None else PoseSearchOptions()
+
+    def deform_options(self):
+        from hmdo_geom.deform.track import SequenceDeformOptions
+
+        return self.deform if self.deform is not None else SequenceDeformOptions()
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ReconstructResult:
+    """What :func:`reconstruct` did.
+
+    Attributes
+    ----------
+    out : Path, the SEQ folder
+    frames : list of int, the frames reconstructed
+    stages : dict stage -> {"seconds", "frames", "computed", "kept", "seconds_per_frame", ...}
+    reports : dict stage -> the stage's own report (dict) where it returns one
+    """
+
+    out: Path
+    frames: list[int]
+    stages: dict
+    reports: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------------- checks
+def _check_image(path: Path) -> None:
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not any(head.startswith(m) for m in IMAGE_MAGIC):
+        raise ValueError(f"{path}: unreadable frame (neither PNG nor JPEG data)")
+
+
+def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.PathLike,
+                 options: ReconstructOptions) -> dict:
+    """Check every input before any work; return what the stages need.
+
+    Raises ``ValueError``/``FileNotFoundError`` with one line naming the file and field: a session that does
+    not open, a rig whose cameras differ from the session's or whose image sizes differ, an unreadable
+    frame, a template that is not watertight genus 0 or lacks its graph, a keypoint file of other cameras,
+    a masks folder missing a camera or frame, missing background plates (classical segmentation).
+
+    Returns
+    -------
+    dict with ``session``, ``rig``, ``template``, ``graph``, ``keypoints`` (Keypoints2D or None), ``frames``
+    (list of int) and ``fps``.
+    """
+    from hmdo_geom.deform.track import load_template_and_graph
+    from hmdo_geom.fileio import read_image
+    from hmdo_geom.rig import Rig, load_rig
+
+    session = read_session(session_root)
+    rig_name = "rig" if isinstance(rig, Rig) else str(rig)
+    rig = rig if isinstance(rig, Rig) else load_rig(rig)
+    names, cams = list(rig.names), list(session.camera_names)
+    if set(names) != set(cams):
+        missing = [c for c in cams if c not in names]
+        extra = [c for c in names if c not in cams]
+        raise ValueError(f"{rig_name}: cameras differ from the session {session.root}: "
+                         + (f"the rig lacks {missing}" if missing else "") + ("; " if missing and extra else "")
+                         + (f"the session lacks {extra}" if extra else ""))
+    n = session.n_frames
+    if n == 0:
+        raise ValueError(f"{session.root}: the session has no frames")
+    a, b = options.frames if options.frames is not None else (0, n)
+    if a >= n:
+        raise ValueError(f"frames: {a}:{b} selects none of the session's frames [0, {n})")
+    frames = list(range(a, min(b, n)))
+    for cam in rig:
+        paths = session.frames.get(cam.name, [])
+        for k in frames:
+            if k < len(paths):
+                _check_image(paths[k])
+        if paths:
+            img = read_image(paths[frames[0]])
+            if (img.shape[1], img.shape[0]) != tuple(cam.size_wh):
+                raise ValueError(f"{paths[frames[0]]}: image size {img.shape[1]}x{img.shape[0]} differs from rig "
+                                 f"camera {cam.name!r} size_wh {cam.size_wh[0]}x{cam.size_wh[1]} (give the rig at "
+                                 "the images' scale)")
+    template, graph = load_template_and_graph(template_dir)
+    kp = None
+    if options.keypoints is not None:
+        from hmdo_geom.hand.kp2d import read_kp2d
+
+        if not Path(options.keypoints).is_file():
+            raise FileNotFoundError(f"{options.keypoints}: no such keypoint file (make one with `hmdo hand detect`)")
+        kp = read_kp2d(options.keypoints, camera_names=names)
+        missing = sorted(set(frames) - {int(f) for f in kp.frames})
+        if len(missing) == len(frames):
+            raise ValueError(f"{options.keypoints}: frames: none of frames {a}..{frames[-1]} has keypoints")
+    if options.masks is not None:
+        from hmdo_geom.objpose.track import mask_frames
+
+        have = set(mask_frames(Path(options.masks), names))
+        lack = [k for k in frames if k not in have]
+        if lack:
+            raise ValueError(f"{options.masks}: frames {lack[:5]} lack a mask in some rig camera "
+                             "(expected MASKS/<camera>/<frame:06d>.png)")
+    elif options.segment == "classical":
+        for c in names:
+            if not any((session.root / "background" / f"{c}{e}").is_file() for e in (".png", ".jpg", ".jpeg")):
+                raise FileNotFoundError(f"{session.root / 'background' / (c + '.png')}: no background plate for "
+                                        f"camera {c!r} (classical segmentation needs one per camera; or pass --masks)")
+    elif options.segment == "net":
+        if options.segment_model is None:
+            raise ValueError("segment_model: --segment net needs an ONNX model (--segment-model net.onnx)")
+        if not Path(options.segment_model).is_file():
+            raise FileNotFoundError(f"{options.segment_model}: no such segmentation model (--segment-model)")
+    else:
+        raise ValueError(f"segment: expected 'classical' or 'net', got {options.segment!r}")
+    fps = options.fps
+    if fps is None:
+        fps = session.manifest.fps if session.manifest is not None else 110.0
+    return {"session": session, "rig": rig, "template": template, "graph": graph, "keypoints": kp,
+            "frames": frames, "fps": float(fps)}
+
+
+def _input_files(session_root: Path, rig_path, template_dir: Path, options: ReconstructOptions) -> list[Path]:
+    files = [p for p in (session_root / "manifest.json", TemplateLayout(template_dir).mesh,
+                         TemplateLayout(template_dir).graph) if p.is_file()]
+    if rig_path is not None:
+        files.insert(0, Path(rig_path))
+    if options.keypoints is not None:
+        files.append(Path(options.keypoints))
+    return files
+
+
+VERSIONED = ("numpy", "scipy", "open3d", "opencv-python-headless", "libigl", "mediapipe", "onnxruntime")
+
+
+def _versions() -> dict:
+    """Installed versions of the numeric dependencies that shape the result (None: not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in VERSIONED:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _check_manifest(layout: SequenceLayout, prov: dict) -> None:
+    """Refuse to resume a SEQ made with another configuration or other inputs (frames may differ)."""
+    if not layout.manifest.is_file():
+        return
+    old = read_json(layout.manifest).get("provenance", {})
+    for key in ("config", "inputs"):
+        a, b = dict(old.get(key, {})), dict(prov.get(key, {}))
+        a.pop("frames", None)
+        b.pop("frames", None)
+        if a != b:
+            diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+            raise ValueError(f"{layout.manifest}: {key}: this sequence was made with other {key} (differing: "
+                             f"{', '.join(diff[:4])}); write to a new --out or remove the folder")
+
+
+# ----------------------------------------------------------------------------------------- stages
+class _Timer:
+    """Per-stage records of one run, written to ``reports/pipeline.json`` after every stage."""
+
+    def __init__(self, layout: SequenceLayout, run: dict) -> None:
+        self.path = layout.root / "reports" / "pipeline.json"
+        prior = read_json(self.path) if self.path.is_file() else {}
+        self.runs = list(prior.get("runs", [])) if isinstance(prior, dict) else []
+        self.run = {**run, "stages": {}, "status": "running"}
+        self.runs.append(self.run)
+
+    def record(self, stage: str, seconds: float, frames: int, computed: int, **extra) -> dict:
+        rec = {"seconds": round(seconds, 4), "frames": frames, "computed": computed, "kept": frames - computed,
+               "seconds_per_frame": round(seconds / computed, 4) if computed else None, **extra}
+        self.run["stages"][stage] = rec
+        self.write()
+        return rec
+
+    def write(self, status: str | None = None) -> None:
+        if status is not None:
+            self.run["status"] = status
+        latest = {}
+        for r in self.runs:  # the latest measurement of each stage that computed frames
+            for s, rec in r["stages"].items():
+                if rec.get("computed"):
+                    latest[s] = rec
+        write_json(self.path, {"stages": list(STAGES), "latest": latest, "runs": self.runs})
+
+
+def _keypoints_stage(ctx: dict, layout: SequenceLayout, options: ReconstructOptions, detect, progress):
+    """Keypoints2D in rig order: the given file, a kept ``SEQ/kp2d.json``, or a new detection."""
+    from hmdo_geom.hand.kp2d import read_kp2d, write_kp2d
+
+    names = list(ctx["rig"].names)
+    if ctx["keypoints"] is not None:
+        return ctx["keypoints"], Path(options.keypoints), 0
+    path = layout.root / "kp2d.json"
+    if path.is_file():
+        return read_kp2d(path, camera_names=names), path, 0
+    session = ctx["session"]
+    if detect is not None:
+        kp = detect(session.root)
+    elif options.detector is Detector.MEDIAPIPE:
+        from hmdo_geom.hand.detect.base import detect_images
+        from hmdo_geom.hand.detect.mediapipe_backend import MediaPipeBackend
+
+        try:
+            backend = MediaPipeBackend()
+        except ImportError as exc:  # names the extra to install (detect)
+            raise ValueError(str(exc).splitlines()[0]) from None
+        with backend:
+            kp = detect_images(backend, session, frames=ctx["frames"],
+                               progress=None if progress is None else (lambda d, n: progress("keypoints", d, n)))
+    else:
+        raise ValueError(f"detector: {options.detector} needs a detector function (the simulated detector reads "
+                         "SESSION/truth; `hmdo reconstruct --detector simulated` supplies it)")
+    kp = kp.for_cameras(names)
+    write_kp2d(path, kp, provenance=provenance("hmdo reconstruct: keypoints",
+                                               config={"detector": str(options.detector)}))
+    return kp, path, len(ctx["frames"])
+
+
+def _hand_stage(ctx, layout, options, kp, kp_path, prov, progress) -> tuple[dict, int]:
+    from hmdo_geom.hand.fit import FitOptions
+    from hmdo_geom.hand.model import HandModel
+    from hmdo_geom.hand.track import TrackOptions, track_hands
+    from hmdo_geom.hand.triangulate import TriangulationOptions
+
+    rig = ctx["rig"]
+    frames = [int(f) for f in kp.frames if int(f) in set(ctx["frames"])]
+    if not frames:
+        raise ValueError(f"{kp_path}: frames: no keypoints in the selected frames")
+    if not kp.hands:
+        raise ValueError(f"{kp_path}: hands: no hand detected in any frame")
+    diag = min(float(np.hypot(*c.size_wh)) for c in rig)
+    opts = TrackOptions(triangulation=TriangulationOptions(min_confidence=options.min_confidence, ransac=True,
+                                                           inlier_threshold_px=max(4.0 * options.noise_px,
+                                                                                   0.01 * diag)),
+                        fit=FitOptions(min_confidence=options.min_confidence, sigma_px=options.noise_px))
+    model = HandModel.load(options.hand_model) if options.hand_model is not None else None
+    res = track_hands(list(rig), kp, layout.root, model=model, frames=frames, fps=ctx["fps"], options=opts,
+                      provenance=prov, progress=None if progress is None else (lambda d, n: progress("hand", d, n)))
+    kept = sum(h["resumed"] for h in res.hands.values())
+    n = len(frames) * len(res.hands)
+    return {"hands": res.hands, "frames": n}, n - kept
+
+
+def _masks_stage(ctx, layout, options, progress) -> tuple[Path, int, dict | None]:
+    if options.masks is not None:
+        return Path(options.masks), 0, None
+    from hmdo_geom.segment.session import segment_session
+
+    out = layout.root / "masks"
+    rep = segment_session(ctx["session"].root, method=options.segment, out=out, model=options.segment_model,
+                          frames=ctx["frames"], template=TemplateLayout(Path(ctx["template_dir"])).mesh,
+                          progress=None if progress is None else (lambda d, n: progress("masks", d, n)))
+    n_cams = max(len(ctx["rig"].names), 1)
+    return out, int(np.ceil(rep["views_written"] / n_cams)), rep
+
+
+def _stage_mean(path: Path, key: str, sub: str | None = None, scale: float = 1.0) -> float | None:
+    """Mean of a per-frame timing of a stage report (``frames[i][key][sub]``), times ``scale``."""
+    vals = []
+    for r in read_json(path).get("frames", []) if path.is_file() else []:
+        v = r.get(key)
+        v = v.get(sub) if isinstance(v, dict) and sub is not None else v
+        if isinstance(v, (int, float)):
+            vals.append(float(v) * scale)
+    return round(float(np.mean(vals)), 4) if vals else None
+
+
+def _complete_records(path: Path, key: str = "frames") -> dict[int, str]:
+    """{frame: JSON of its record} of a stage file (to tell kept frames from recomputed ones)."""
+    if not path.is_file():
+        return {}
+    try:
+        doc = read_json(path)
+    except ValueError:
+        return {}
+    return {int(r["frame"]): json.dumps(r, sort_keys=True, default=str) for r in doc.get(key, [])
+            if isinstance(r, dict) and "frame" in r}
+
+
+def _pose_stage(ctx, layout, options, masks_dir, progress) -> tuple[dict, int]:
+    from hmdo_geom.objpose.track import track_object
+
+    before = _complete_records(layout.poses)
+    rep = track_object(ctx["session"].root, ctx["rig"], ctx["template"], masks_dir, out=layout.root,
+                       hands_dir=layout.root, options=options.pose_options(), seed=options.seed,
+                       frames=ctx["frames"], smoothing=options.pose_smoothing, overlay_frames=options.overlay_frames,
+                       progress=None if progress is None else (lambda d, n: progress("object_pose", d, n)),
+                       config={"tool": "hmdo reconstruct"})
+    after = _complete_records(layout.poses)
+    computed = sum(1 for k in ctx["frames"] if k in after and before.get(k) != after[k])
+    return rep, computed
+
+
+def _deform_stage(ctx, layout, options, masks_dir, progress) -> tuple[dict, int, int]:
+    from hmdo_geom.deform.track import deform_sequence, read_poses
+
+    report_path = layout.root / "reports" / "deform.json"
+    before = _complete_records(report_path)
+    o = options.deform_options()
+    posed = sorted(k for k in read_poses(layout.poses) if k in set(ctx["frames"]))
+    if not posed:
+        raise ValueError(f"{layout.poses}: no frame has an object pose; nothing to deform")
+    args = (ctx["session"].root, ctx["rig"], ctx["template_dir"], layout.root, layout.root, layout.root)
+    rep = deform_sequence(*args, options=replace(o, frames=tuple(posed)), masks_dir=masks_dir,
+                          progress=None if progress is None else (lambda d, n: progress("deform", d, n)))
+    after = _complete_records(report_path)
+    computed = sum(1 for k in posed if k in after and before.get(k) != after[k])
+    return rep, len(posed), computed
+
+
+# ----------------------------------------------------------------------------------------- the driver
+def reconstruct(session_root: str | os.PathLike, rig, template_dir: str | os.PathLike, out: str | os.PathLike,
+                options: ReconstructOptions, *, progress: Progress | None = None,
+                detect: Callable[[Path], object] | None = None, rig_path: str | os.PathLike | None = None,
+                config: dict | None = None) -> ReconstructResult:
+    """Reconstruct a capture session into a sequence folder (see the module docstring).
+
+    Parameters
+    ----------
+    session_root : capture session folder
+    rig : Rig or path of ``rig.json`` (cam_from_world, at the images' scale)
+    template_dir : template folder (``template.ply`` watertight genus 0, ``graph.npz``)
+    out : the sequence folder SEQ (complete frames already there are kept)
+    options : ReconstructOptions
+    progress : callable(stage, done, total), optional, after each unit of work of a stage (an exception it
+        raises stops the run; a rerun resumes)
+    detect : callable(session_root) -> Keypoints2D, optional; the detector of ``options.detector`` when
+        the library has none of its own (the simulated detector)
+    rig_path : the rig file, for the input hashes when ``rig`` is a Rig
+    config : extra provenance (e.g. the command line)
+
+    Returns
+    -------
+    ReconstructResult
+    """
+    session_root, template_dir = Path(session_root), Path(template_dir)
+    if not isinstance(rig, (str, os.PathLike)):
+        rig_file = rig_path
+    else:
+        rig_file = Path(rig)
+    ctx = check_inputs(session_root, rig, template_dir, options)
+    ctx["template_dir"] = template_dir
+    layout = SequenceLayout(Path(out))
+    inputs = _input_files(session_root, rig_file, template_dir, options)
+    prov = provenance("hmdo reconstruct", config={**options.to_dict(), "session": str(session_root),
+                                                  "template_dir": str(template_dir), **(config or {})},
+                      seed=options.seed, inputs=inputs)
+    _check_manifest(layout, prov)
+    layout.root.mkdir(parents=True, exist_ok=True)
+    frames = ctx["frames"]
+    prov["versions"] = _versions()
+    write_json(layout.manifest, {"stage": "reconstruct", "complete": False, "frames": [frames[0], frames[-1] + 1],
+                                 "provenance": prov})
+    timer = _Timer(layout, {"started_utc": prov["created_utc"], "frames": [frames[0], frames[-1] + 1]})
+    reports: dict = {}
+    try:
+        t0 = time.perf_counter()
+        kp, kp_path, n_kp = _keypoints_stage(ctx, layout, options, detect, progress)
+        timer.record("keypoints", time.perf_counter() - t0, len(frames), n_kp, file=str(kp_path),
+                     given=options.keypoints is not None)
+
+        t0 = time.perf_counter()
+        reports["hand"], n = _hand_stage(ctx, layout, options, kp, kp_path, prov, progress)
+        timer.record("hand", time.perf_counter() - t0, reports["hand"]["frames"], n,
+                     mean_fit_seconds=_stage_mean(layout.root / "reports" / "hand.json", "timings_ms", "fit", 1e-3))
+
+        t0 = time.perf_counter()
+        masks_dir, n, reports["masks"] = _masks_stage(ctx, layout, options, progress)
+        timer.record("masks", time.perf_counter() - t0, len(frames), n, folder=str(masks_dir),
+                     given=options.masks is not None)
+
+        t0 = time.perf_counter()
+        reports["object_pose"], n = _pose_stage(ctx, layout, options, masks_dir, progress)
+        rp = reports["object_pose"]
+        timer.record("object_pose", time.perf_counter() - t0, len(frames), n, n_ok=rp["n_ok"],
+                     miou_mean=rp["miou_mean"], seconds_first_frame=rp["seconds_initial_mean"],
+                     seconds_tracking=rp["seconds_tracking_mean"])
+
+        t0 = time.perf_counter()
+        reports["deform"], n_posed, n = _deform_stage(ctx, layout, options, masks_dir, progress)
+        timer.record("deform", time.perf_counter() - t0, n_posed, n,
+                     mean_solve_seconds=_stage_mean(layout.root / "reports" / "deform.json", "seconds"))
+    except BaseException:
+        timer.write("interrupted")
+        raise
+    timer.write("complete")
+    write_json(layout.manifest, {"stage": "reconstruct", "complete": True, "frames": [frames[0], frames[-1] + 1],
+                                 "masks": str(masks_dir), "keypoints": str(kp_path), "provenance": prov})
+    log.info("reconstructed %d frames into %s", len(frames), layout.root)
+    return ReconstructResult(out=layout.root, frames=frames, stages=timer.run["stages"], reports=reports)
