@@ -268,16 +268,33 @@ def test_reconstruct_cli_with_the_simulated_detector(case, tmp_path):
     assert main(argv + ["--deform-iterations", "2"]) == 2
 
 
-@pytest.mark.parametrize("trigger", ["poses.json", "reports/deform.json"])
-def test_kill_9_then_rerun_gives_the_same_result(case, full_run, tmp_path, trigger):
-    """SIGKILL as soon as the pose (deform) stage has written its first frame, then rerun."""
-    out = tmp_path / "seq"
-    argv = ["reconstruct", str(case["session"]), "--rig", str(case["rig"]), "--template", str(case["template"]),
+def _cli_argv(case, out: Path) -> list[str]:
+    return ["reconstruct", str(case["session"]), "--rig", str(case["rig"]), "--template", str(case["template"]),
             "--out", str(out), "--keypoints", str(case["keypoints"]), "--hand-model", str(case["hand_model"]),
             "--population", "60", "--iterations", "5", "--tracking-population", "40", "--deform-iterations", "2",
             "--no-deform-metrics", "--overlays", "1", "--no-report"]  # the options of _options()
-    proc = subprocess.Popen([sys.executable, "-m", "hmdo_geom.cli", "-q", *argv], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+
+
+@pytest.fixture(scope="module")
+def full_run_cli(case):
+    """An uninterrupted run of the command in a fresh interpreter (the reference of the kill -9 tests).
+
+    The killed and the resumed runs are fresh interpreters too: a run inside this test process can differ
+    from one in a new process in the last bit of some coordinates (seen once, on a clean clone, after the
+    whole suite had run in the same process), which is not what these tests are about.
+    """
+    out = case["root"] / "seq_full_cli"
+    subprocess.run([sys.executable, "-m", "hmdo_geom.cli", "-q", *_cli_argv(case, out)], check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return out
+
+
+@pytest.mark.parametrize("trigger", ["poses.json", "reports/deform.json"])
+def test_kill_9_then_rerun_gives_the_same_result(case, full_run_cli, tmp_path, trigger):
+    """SIGKILL as soon as the pose (deform) stage has written its first frame, then rerun."""
+    out = tmp_path / "seq"
+    cmd = [sys.executable, "-m", "hmdo_geom.cli", "-q", *_cli_argv(case, out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 300
         while not (out / trigger).is_file() and proc.poll() is None and time.monotonic() < deadline:
@@ -286,8 +303,8 @@ def test_kill_9_then_rerun_gives_the_same_result(case, full_run, tmp_path, trigg
         proc.kill()
         proc.wait()
     assert (out / trigger).is_file() and not (out / "object" / "000002.ply").is_file()
-    assert main(["-q", *argv]) == 0
-    assert _assert_same_outputs(full_run[0], out) > 20
+    assert subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode == 0
+    assert _assert_same_outputs(full_run_cli, out) > 20
 
 
 def test_quality_flags_from_stage_reports(tmp_path):
