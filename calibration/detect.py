@@ -161,7 +161,7 @@ def detect_session(session, board: Board, *, options: DetectOptions | None = Non
     cams = list(cameras or session.camera_names)
     jobs = []
     for cam in cams:
-        n = len(session.frames.get(cam, [])) if session.manifest is None else session.n_frames
+        n = session.n_frames_of(cam) if session.manifest is None else session.n_frames
         for k in (frames if frames is not None else range(n)):
             if k < n:
                 jobs.append((cam, k))

@@ -184,7 +184,22 @@ class Session:
     def n_frames(self) -> int:
         if self.manifest is not None:
             return self.manifest.n_frames
-        return min((len(v) for v in self.frames.values()), default=0)
+        return min((self.n_frames_of(c) for c in self.camera_names), default=0)
+
+    def n_frames_of(self, camera: str) -> int:
+        """Frames of one camera: its images, or the frame count of its video."""
+        if camera in self.videos:
+            import cv2
+
+            cap = cv2.VideoCapture(str(self.videos[camera]))
+            try:
+                n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+            finally:
+                cap.release()
+            if n <= 0:
+                raise ValueError(f"{self.videos[camera]}: cannot read the video (no frames)")
+            return n
+        return len(self.frames.get(camera, []))
 
     @property
     def has_truth(self) -> bool:
