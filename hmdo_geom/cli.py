@@ -29,6 +29,7 @@ COMMAND_GROUPS = (
     "hmdo_geom.objpose.cli",
     "hmdo_geom.deform.cli",
     "hmdo_geom.pipeline_cli",
+    "hmdo_geom.archive_cli",
 )
 
 
