@@ -16,7 +16,9 @@ from pathlib import Path
 log = logging.getLogger("hmdo.pipeline")
 
 RECONSTRUCT_EXAMPLE = ("hmdo reconstruct session/ --rig session/truth/rig.json --template template/ --out seq/ "
-                       "--keypoints session/kp2d.json --segment classical")
+                       "--keypoints session/kp2d.json --segment classical\n"
+                       "  hmdo reconstruct s1/ s2/ s3/ --rig '{session}/truth/rig.json' --template template/ "
+                       "--out-root seqs/ --workers 2")
 EVALUATE_EXAMPLE = "hmdo evaluate seq/ --truth session/ --json seq/evaluation.json"
 
 
@@ -27,16 +29,32 @@ def register(groups: argparse._SubParsersAction) -> None:
     p = add_command(groups, "reconstruct", cmd_reconstruct,
                     help="reconstruct a session: hand tracking, masks, object pose and deformation per frame "
                          "(resumes a killed run)", example=RECONSTRUCT_EXAMPLE)
-    p.add_argument("session", type=Path, help="capture session folder")
-    p.add_argument("--rig", required=True, type=Path, help="rig.json at the images' scale")
+    p.add_argument("session", type=Path, nargs="+",
+                   help="capture session folder (several: with --out-root, one sequence per session)")
+    p.add_argument("--rig", required=True, type=Path,
+                   help="rig.json at the images' scale ('{session}' in the path: each session's own, e.g. "
+                        "'{session}/truth/rig.json')")
     p.add_argument("--template", required=True, type=Path, help="template folder (template.ply + graph.npz)")
-    p.add_argument("--out", required=True, type=Path, help="sequence folder SEQ (complete frames are kept)")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--out", type=Path, help="sequence folder SEQ (complete frames are kept)")
+    g.add_argument("--out-root", type=Path, help="many sessions: write DIR/<session name> per session")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--keypoints", type=Path, help="kp2d.json of the session (default: SESSION/kp2d.json if present)")
+    g.add_argument("--workers", type=int,
+                   help="run the sessions (one session: its segmentation, in frame chunks) as Dask tasks on a "
+                        "local cluster of N one-thread worker processes (extra: pip install 'hmdo-geom[scale]')")
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help="the same on an existing Dask cluster (tcp://host:8786: `dask scheduler` + `dask worker`, "
+                        "dask-jobqueue SLURMCluster or dask-kubernetes KubeCluster; shared paths; see "
+                        "hmdo_geom/scale.py)")
+    p.add_argument("--chunk", type=int, default=4, help="frames per segmentation task (one session with --workers)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--keypoints", type=Path, help="kp2d.json of the session (default: SESSION/kp2d.json if present; "
+                   "'{session}' as in --rig)")
     g.add_argument("--detector", choices=("mediapipe", "simulated"),
                    help="detect keypoints into SEQ/kp2d.json (simulated: synthetic sessions, reads truth/)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--masks", type=Path, help="object masks MASKS/<camera>/<frame:06d>.png (e.g. SESSION/truth/masks)")
+    g.add_argument("--masks", type=Path, help="object masks MASKS/<camera>/<frame:06d>.png (e.g. SESSION/truth/masks; "
+                   "'{session}' as in --rig)")
     g.add_argument("--segment", choices=("classical", "net"), default="classical",
                    help="segment the images into SEQ/masks when --masks is not given")
     p.add_argument("--segment-model", type=Path, help="ONNX network of --segment net")
@@ -82,31 +100,29 @@ def parse_range(spec: str | None) -> tuple[int, int] | None:
 
 
 def _simulated_detector(seed: int):
-    def detect(session_root: Path):
-        from hmdo_geom.synth.keypoints import simulate_session_keypoints
+    from hmdo_geom.scale import _simulated
 
-        if not (Path(session_root) / "truth").is_dir():
-            raise ValueError(f"{session_root}: --detector simulated needs a synthetic session with truth/")
-        return simulate_session_keypoints(session_root, None, seed)
-
-    return detect
+    return _simulated(seed)
 
 
-def cmd_reconstruct(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
+def _per_session(path: Path | None, session: Path) -> Path | None:
+    """``path`` with ``{session}`` replaced by the session folder (None stays None)."""
+    if path is None:
+        return None
+    return Path(str(path).replace("{session}", str(session)))
 
+
+def _options(args: argparse.Namespace, session: Path, *, strict: bool = True):
+    """ReconstructOptions of one session from the command line (strict: missing default keypoints raise here)."""
     from hmdo_geom.deform.solver import DeformOptions
     from hmdo_geom.deform.track import SequenceDeformOptions
     from hmdo_geom.objpose.estimate import PoseSearchOptions
-    from hmdo_geom.pipeline import ReconstructOptions, reconstruct
+    from hmdo_geom.pipeline import ReconstructOptions
 
-    t0 = time.perf_counter()
-    if not args.rig.is_file():
-        raise FileNotFoundError(f"{args.rig}: no such rig file")
-    keypoints = args.keypoints
+    keypoints = _per_session(args.keypoints, session)
     if keypoints is None and args.detector is None:
-        keypoints = args.session / "kp2d.json"
-        if not keypoints.is_file():
+        keypoints = session / "kp2d.json"
+        if strict and not keypoints.is_file():
             raise FileNotFoundError(f"{keypoints}: no keypoints; pass --keypoints or --detector")
     if args.deform_iterations < 1 or args.population < 2 or args.iterations < 1 or args.tracking_population < 2:
         raise ValueError("--population/--tracking-population (>= 2), --iterations/--deform-iterations (>= 1)")
@@ -114,12 +130,46 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
                              tracking_population=args.tracking_population)
     deform = SequenceDeformOptions(deform=DeformOptions(max_iterations=args.deform_iterations),
                                    metrics=not args.no_deform_metrics)
-    opts = ReconstructOptions(keypoints=keypoints, detector=args.detector, masks=args.masks, segment=args.segment,
+    masks = _per_session(args.masks, session)
+    if masks is not None and masks.resolve().parent.name == "truth":
+        log.info("object masks from ground truth (%s), standing in for segmented ones", masks)
+    return ReconstructOptions(keypoints=keypoints, detector=args.detector, masks=masks, segment=args.segment,
                               segment_model=args.segment_model, frames=parse_range(args.frames),
                               noise_px=args.noise_px, hand_model=args.hand_model, pose=pose, deform=deform,
                               overlay_frames=args.overlays, seed=args.seed)
-    if args.masks is not None and args.masks.resolve().parent.name == "truth":
-        log.info("object masks from ground truth (%s), standing in for segmented ones", args.masks)
+
+
+def cmd_reconstruct(args: argparse.Namespace) -> int:
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers: expected at least 1 worker, got {args.workers}")
+    if args.chunk < 1:
+        raise ValueError(f"--chunk: expected at least 1 frame per task, got {args.chunk}")
+    if args.workers is not None or args.scheduler is not None:
+        from hmdo_geom.scale import _distributed
+
+        try:
+            _distributed()
+        except ImportError as exc:  # one line naming the extra
+            raise ValueError(str(exc)) from None
+    if args.out is not None:
+        if len(args.session) > 1:
+            raise ValueError(f"--out: {len(args.session)} sessions given; use --out-root DIR (DIR/<session name>)")
+        return _reconstruct_one(args, args.session[0])
+    return _reconstruct_many(args)
+
+
+def _reconstruct_one(args: argparse.Namespace, session: Path) -> int:
+    from tqdm import tqdm
+
+    from hmdo_geom.pipeline import reconstruct
+
+    t0 = time.perf_counter()
+    rig = _per_session(args.rig, session)
+    if not rig.is_file():
+        raise FileNotFoundError(f"{rig}: no such rig file")
+    opts = _options(args, session)
+    if (args.workers is not None or args.scheduler is not None) and opts.masks is None:
+        _prefetch_masks(args, session, rig, opts)
     bars: dict = {}
 
     def progress(stage: str, done: int, total: int) -> None:
@@ -133,7 +183,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         bars[stage].update(done - bars[stage].n)
 
     try:
-        res = reconstruct(args.session, args.rig, args.template, args.out, opts, progress=progress,
+        res = reconstruct(session, rig, args.template, args.out, opts, progress=progress,
                           detect=_simulated_detector(args.seed) if args.detector == "simulated" else None)
     finally:
         for b in bars.values():
@@ -145,9 +195,66 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     if not args.no_report:
         from hmdo_geom.report import write_report
 
-        rep = write_report(args.out, args.session, args.rig)
+        rep = write_report(args.out, session, rig)
         log.info("wrote %s and %s: %d frames flagged", rep["json"], rep["html"], rep["n_flagged"])
-    log.info("reconstructed %s into %s (%.1f s)", args.session, args.out, time.perf_counter() - t0)
+    log.info("reconstructed %s into %s (%.1f s)", session, args.out, time.perf_counter() - t0)
+    return 0
+
+
+def _prefetch_masks(args: argparse.Namespace, session: Path, rig: Path, opts) -> None:
+    """One session on a cluster: its segmentation as Dask tasks of --chunk frames, after the input checks.
+
+    Skipped when SEQ already has a manifest (a resumed run: the pipeline's masks stage fills what is missing,
+    after it has compared the configuration).
+    """
+    from hmdo_geom.dataset import TemplateLayout
+    from hmdo_geom.pipeline import check_inputs
+    from hmdo_geom.scale import make_client, segment_distributed
+
+    if (args.out / "manifest.json").is_file():
+        return
+    ctx = check_inputs(session, rig, args.template, opts)  # one line before any work, as reconstruct does
+    t0 = time.perf_counter()
+    with make_client(args.workers, args.scheduler) as client:
+        n = segment_distributed(client, session, args.out / "masks", ctx["frames"], method=opts.segment,
+                                model=opts.segment_model, template=TemplateLayout(args.template).mesh,
+                                chunk=args.chunk)
+        if args.workers is not None:
+            client.cluster.close()
+    log.info("segmented %d views on the cluster (%.1f s)", n, time.perf_counter() - t0)
+
+
+def _reconstruct_many(args: argparse.Namespace) -> int:
+    import sys
+
+    from hmdo_geom.scale import SessionJob, reconstruct_many, status_table
+
+    t0 = time.perf_counter()
+    names = [s.name for s in args.session]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"session: several sessions are named {dup[0]!r}; --out-root DIR/<session name> needs "
+                         "distinct names")
+    for s in args.session:
+        if not s.is_dir():
+            log.warning("%s: no such session folder (it will be reported as failed)", s)
+    jobs = [SessionJob(session=s, rig=_per_session(args.rig, s), template=args.template, out=args.out_root / s.name,
+                       options=_options(args, s, strict=False), report=not args.no_report,
+                       simulated_seed=args.seed if args.detector == "simulated" else None,
+                       config={"out_root": str(args.out_root)}) for s in args.session]
+
+    def progress(st, done, total):
+        log.info("[%d/%d] %s: %s", done, total, st.name, f"ok, {st.frames} frames in {st.seconds:.1f} s" if st.ok
+                 else f"FAILED: {st.error}")
+
+    statuses = reconstruct_many(jobs, workers=args.workers, scheduler=args.scheduler, progress=progress)
+    sys.stdout.write(status_table(statuses) + "\n")
+    failed = [s.name for s in statuses if not s.ok]
+    log.info("reconstructed %d of %d sessions into %s (%.1f s)", len(statuses) - len(failed), len(statuses),
+             args.out_root, time.perf_counter() - t0)
+    if failed:
+        log.error("failed sessions: %s", ", ".join(failed))
+        return 1
     return 0
 
 

@@ -1,0 +1,204 @@
+"""Pipeline benchmark: seconds per frame by stage, first frame and after, and Dask scaling from 1 to 2 workers.
+
+Run: ``.venv/bin/python benchmarks/pipeline.py [--work DIR] [--frames 10] [--dask-sessions 2] [--dask-frames 3]``
+(``--skip-stages`` / ``--skip-dask`` run one half).
+
+Stage timings. A squeeze of the tiger doll at the paper's mesh sizes (object template 10,000 vertices from
+``make_doll("tiger", 0, target_vertices=10000)``; the built hand model, ~7,000 vertices, against the paper's
+~6,800), 10 views of the synthetic rig at scale 0.25 (512×384), ``--frames`` frames generated with
+``write_interaction_sequence`` into ``--work`` (kept: a rerun reuses the session, template and hand model, and
+reconstructs into a fresh folder). Inputs, named as such: the **simulated** keypoint detector's ``kp2d.json``
+(in place of MediaPipe) and the **classical** segmenter. The pipeline runs with its defaults (object pose
+500 × 20 on the first frame, 500 × 1 and refinement after; deformation's defaults). Per stage and frame the
+wall and CPU seconds (``time.process_time``, all threads of this process: the figure that depends least on
+the other jobs sharing the machine) are taken between consecutive progress callbacks of
+:func:`hmdo_geom.pipeline.reconstruct` (a stage's first unit includes its set-up). The paper's object-pose
+stage alone took 4.17 s per frame on a GPU; the goal here is ≤ 1 s per frame for the whole pipeline after
+the first frame, on 2 cores.
+
+Dask scaling. ``--dask-sessions`` short sequences (``--dask-frames`` frames each, same rig, doll and template,
+different seeds and interaction forms) reconstructed by :func:`hmdo_geom.scale.reconstruct_many` on a local
+cluster of 1, then 2 one-thread worker processes (fresh output folders each time), with a reduced pose budget
+(``--dask-population``) to keep the run short: throughput in frames per second and the 2-worker / 1-worker
+ratio, wall and the workers' summed CPU seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hmdo_geom.pipeline import STAGES, ReconstructOptions, reconstruct  # noqa: E402
+
+PAPER_POSE_S = 4.17
+FORMS = ("squeeze", "poke", "pinch", "rotate")
+
+
+def build_inputs(work: Path, frames: int, scale: float, form: str, seed: int, name: str) -> dict:
+    """The cached session (``work/name``), template (``work/template``) and hand model (``work/hand.npz``)."""
+    from hmdo_geom.dataset import provenance, read_session, write_template
+    from hmdo_geom.hand.model import HandModel
+    from hmdo_geom.mesh.topology import topology_report
+    from hmdo_geom.synth.dolls import make_doll
+    from hmdo_geom.synth.render import RenderOptions
+    from hmdo_geom.synth.rig import SynthRigOptions, make_rig
+    from hmdo_geom.synth.sequence import InteractionForm, SequenceOptions, write_interaction_sequence
+    from template_builder.graph import GraphOptions, build_deformation_graph
+
+    work.mkdir(parents=True, exist_ok=True)
+    hand_path = work / "hand.npz"
+    if not hand_path.is_file():
+        HandModel.build("right").save(hand_path)
+    model = HandModel.load(hand_path)
+    doll = None
+    if not (work / "template" / "graph.npz").is_file():
+        doll = make_doll("tiger", seed=0, target_vertices=10000)
+        graph = build_deformation_graph(doll, GraphOptions())
+        write_template(work / "template", doll, topology_report(doll).to_dict(), graph=graph.to_npz_dict(),
+                       prov=provenance("benchmarks/pipeline.py: synthetic tiger template, 10k vertices"))
+    session = work / name
+    ok = (session / "manifest.json").is_file() and (session / "kp2d.json").is_file()
+    if ok and read_session(session).n_frames != frames:
+        ok = False
+    if not ok:
+        shutil.rmtree(session, ignore_errors=True)
+        doll = doll if doll is not None else make_doll("tiger", seed=0, target_vertices=10000)
+        rig = make_rig(SynthRigOptions(), seed=0)
+        t0 = time.perf_counter()
+        write_interaction_sequence(session, rig, doll, hand=model, seed=seed,
+                                   options=SequenceOptions(form=InteractionForm(form), n_frames=frames,
+                                                           render=RenderOptions(scale=scale)))
+        print(f"generated {session} ({frames} frames, {time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+    return {"session": session, "rig": session / "truth" / "rig.json", "template": work / "template",
+            "hand_model": hand_path}
+
+
+def stage_table(work: Path, frames: int, scale: float) -> str:
+    inp = build_inputs(work, frames, scale, "squeeze", 0, "squeeze_tiger")
+    from hmdo_geom.mesh.io import load_mesh
+    from hmdo_geom.rig import load_rig
+
+    n_cams = len(load_rig(inp["rig"]).names)
+    out = work / "seq_stages"
+    shutil.rmtree(out, ignore_errors=True)
+    opts = ReconstructOptions(keypoints=inp["session"] / "kp2d.json", hand_model=inp["hand_model"],
+                              segment="classical")
+    marks: list[tuple[str, int, float, float]] = []
+    t_start, c_start = time.perf_counter(), time.process_time()
+
+    def progress(stage, done, total):
+        marks.append((stage, done, time.perf_counter(), time.process_time()))
+
+    reconstruct(inp["session"], inp["rig"], inp["template"], out, opts, progress=progress)
+    wall_total, cpu_total = time.perf_counter() - t_start, time.process_time() - c_start
+    per = defaultdict(lambda: defaultdict(lambda: np.zeros(2)))  # stage -> frame index -> (wall, cpu)
+    prev_w, prev_c = t_start, c_start
+    for stage, done, w, c in marks:
+        k = (done - 1) // n_cams if stage == "masks" else done - 1
+        per[stage][k] += (w - prev_w, c - prev_c)
+        prev_w, prev_c = w, c
+    hand_v = len(load_mesh(out / "hand" / "000000.ply").vertices)
+    obj_v = len(load_mesh(inp["template"] / "template.ply").vertices)
+    lines = [f"### Seconds per frame by stage: {n_cams} views at {scale} scale, hand {hand_v:,} vertices, "
+             f"object {obj_v:,} vertices, {frames} frames", "",
+             "| stage | first frame wall s | first frame CPU s | later frames wall s/frame | later CPU s/frame |"
+             " paper (GPU) s/frame |", "|---|---:|---:|---:|---:|---:|"]
+    first, after = np.zeros(2), np.zeros(2)
+    for stage in STAGES:
+        if stage not in per:
+            lines.append(f"| {stage} | (given) | | | | |")
+            continue
+        fr = per[stage]
+        f0 = fr.get(0, np.zeros(2))
+        rest = [v for k, v in fr.items() if k > 0]
+        later = np.mean(rest, axis=0) if rest else np.full(2, np.nan)
+        first += f0
+        after += later
+        paper = f"{PAPER_POSE_S:.2f}" if stage == "object_pose" else ""
+        lines.append(f"| {stage} | {f0[0]:.2f} | {f0[1]:.2f} | {later[0]:.2f} | {later[1]:.2f} | {paper} |")
+    from hmdo_geom.fileio import read_json
+
+    for stage, path, label in (("object_pose", out / "poses.json", "object_pose: search only (poses.json)"),
+                               ("deform", out / "reports" / "deform.json", "deform: solve only (deform.json)")):
+        secs = {int(r["frame"]): r["seconds"] for r in read_json(path)["frames"] if "seconds" in r}
+        if secs:
+            k0 = min(secs)
+            later_s = [v for k, v in secs.items() if k != k0]
+            lines.append(f"| ↳ {label} | {secs[k0]:.2f} | | {np.mean(later_s) if later_s else float('nan'):.2f} | | "
+                         f"{PAPER_POSE_S if stage == 'object_pose' else ''} |")
+    lines.append(f"| **all stages** | {first[0]:.2f} | {first[1]:.2f} | **{after[0]:.2f}** | **{after[1]:.2f}** | "
+                 f"≥ {PAPER_POSE_S:.2f} |")
+    lines += ["", f"Whole run: {wall_total:.1f} s wall, {cpu_total:.1f} s CPU; goal after the first frame ≤ 1 s "
+              f"per frame on 2 cores: later frames take {after[0]:.2f} s wall ({after[1]:.2f} s CPU) per frame, "
+              f"{PAPER_POSE_S / after[0]:.1f}× the paper's GPU object-pose stage alone."]
+    return "\n".join(lines)
+
+
+def dask_table(work: Path, n_sessions: int, frames: int, scale: float, population: int,
+               worker_counts: tuple[int, ...]) -> str:
+    from hmdo_geom.objpose.estimate import PoseSearchOptions
+    from hmdo_geom.scale import SessionJob, reconstruct_many
+
+    inputs = [build_inputs(work, frames, scale, FORMS[i % len(FORMS)], 10 + i, f"short_{i}") for i in range(n_sessions)]
+    rows, base = [], None
+    for n in worker_counts:
+        out_root = work / f"dask_{n}"
+        shutil.rmtree(out_root, ignore_errors=True)
+        jobs = [SessionJob(session=inp["session"], rig=inp["rig"], template=inp["template"],
+                           out=out_root / inp["session"].name,
+                           options=ReconstructOptions(keypoints=inp["session"] / "kp2d.json",
+                                                      hand_model=inp["hand_model"], segment="classical",
+                                                      pose=PoseSearchOptions(population=population, iterations=10,
+                                                                             tracking_population=population)))
+                for inp in inputs]
+        t0 = time.perf_counter()
+        st = reconstruct_many(jobs, workers=n)
+        wall = time.perf_counter() - t0
+        bad = [s.name + ": " + str(s.error) for s in st if not s.ok]
+        if bad:
+            raise RuntimeError(f"sessions failed: {bad}")
+        n_frames = sum(s.frames for s in st)
+        cpu = sum(s.cpu_seconds for s in st)
+        fps = n_frames / wall
+        base = fps if base is None else base
+        load = os.getloadavg()[0]
+        rows.append(f"| {n} | {len(st)} | {n_frames} | {wall:.1f} | {cpu:.1f} | {fps:.3f} | {fps / base:.2f} | "
+                    f"{load:.1f} / {os.cpu_count()} |")
+    return "\n".join([f"### Dask scaling: {n_sessions} sequences × {frames} frames (10 views, scale {scale}; "
+                      f"pose population {population}), local cluster of one-thread worker processes", "",
+                      "| workers | sequences | frames | wall s (incl. cluster start) | task CPU s | frames/s | "
+                      "throughput ratio | load (1 min) / cores |", "|---:|---:|---:|---:|---:|---:|---:|---:|", *rows])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", type=Path, default=Path("/tmp/hmdo_bench_pipeline"))
+    ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--scale", type=float, default=0.25)
+    ap.add_argument("--dask-sessions", type=int, default=2)
+    ap.add_argument("--dask-frames", type=int, default=3)
+    ap.add_argument("--dask-scale", type=float, default=0.125)
+    ap.add_argument("--dask-population", type=int, default=100)
+    ap.add_argument("--skip-stages", action="store_true")
+    ap.add_argument("--skip-dask", action="store_true")
+    a = ap.parse_args(argv)
+    if not a.skip_stages:
+        print(stage_table(a.work, a.frames, a.scale), flush=True)
+        print()
+    if not a.skip_dask:
+        print(dask_table(a.work, a.dask_sessions, a.dask_frames, a.dask_scale, a.dask_population, (1, 2)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

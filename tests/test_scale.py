@@ -1,0 +1,230 @@
+"""Dask scale-out: two tiny sessions on a two-worker local cluster give exactly a serial run's outputs.
+
+The sessions: 4 cameras at 1/8 of the paper's resolution (256×192), 2 frames of the tiger doll (a squeeze,
+seed 0, and a poke, seed 1), the simulated-detector keypoints; one template for both (the same doll). The
+pose search and deformation run with reduced budgets, as in ``tests/test_pipeline.py``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("distributed")
+
+from hmdo_geom.cli import main  # noqa: E402
+
+N_FRAMES = 2
+VARY = ("provenance", "created_utc", "resumed", "views_written", "views_kept", "started_utc", "out_root")
+
+
+@pytest.fixture(scope="module")
+def case(tmp_path_factory):
+    from hmdo_geom.dataset import provenance, write_template
+    from hmdo_geom.hand.model import HandModel
+    from hmdo_geom.mesh.topology import topology_report
+    from hmdo_geom.synth.dolls import make_doll
+    from hmdo_geom.synth.render import RenderOptions
+    from hmdo_geom.synth.rig import SynthRigOptions, make_rig
+    from hmdo_geom.synth.sequence import InteractionForm, SequenceOptions, write_interaction_sequence
+    from template_builder.graph import GraphOptions, build_deformation_graph
+
+    root = tmp_path_factory.mktemp("scale")
+    model = HandModel.build("right")
+    model.save(root / "hand.npz")
+    rig = make_rig(SynthRigOptions(n_cameras=4), seed=0)
+    doll = make_doll("tiger", seed=0, target_vertices=6000)
+    sessions = []
+    for seed, form in enumerate((InteractionForm.SQUEEZE, InteractionForm.POKE)):
+        s = root / "sessions" / f"tiger_{form.value}"
+        write_interaction_sequence(s, rig, doll, hand=model, seed=seed,
+                                   options=SequenceOptions(form=form, n_frames=N_FRAMES,
+                                                           render=RenderOptions(scale=0.125)))
+        sessions.append(s)
+    graph = build_deformation_graph(doll, GraphOptions(n_nodes=80))
+    write_template(root / "template", doll, topology_report(doll).to_dict(), graph=graph.to_npz_dict(),
+                   prov=provenance("test: synthetic tiger template"))
+    return {"root": root, "sessions": sessions, "template": root / "template", "hand_model": root / "hand.npz"}
+
+
+@pytest.fixture(scope="module")
+def client():
+    from hmdo_geom.scale import make_client
+
+    c = make_client(workers=2)
+    yield c
+    cluster = c.cluster
+    c.close()
+    cluster.close()
+
+
+def _options(case, session: Path):
+    from hmdo_geom.deform.solver import DeformOptions
+    from hmdo_geom.deform.track import SequenceDeformOptions
+    from hmdo_geom.objpose.estimate import PoseSearchOptions
+    from hmdo_geom.pipeline import ReconstructOptions
+
+    return ReconstructOptions(keypoints=session / "kp2d.json", hand_model=case["hand_model"], segment="classical",
+                              pose=PoseSearchOptions(population=40, iterations=3, tracking_population=30),
+                              deform=SequenceDeformOptions(deform=DeformOptions(max_iterations=1), metrics=False),
+                              overlay_frames=1)
+
+
+def _jobs(case, out_root: Path, sessions=None):
+    from hmdo_geom.scale import SessionJob
+
+    sessions = case["sessions"] if sessions is None else sessions
+    return [SessionJob(session=s, rig=s / "truth" / "rig.json", template=case["template"], out=out_root / s.name,
+                       options=_options(case, s)) for s in sessions]
+
+
+@pytest.fixture(scope="module")
+def serial(case):
+    from hmdo_geom.scale import reconstruct_many
+
+    out = case["root"] / "serial"
+    statuses = reconstruct_many(_jobs(case, out))
+    assert all(s.ok for s in statuses), [s.error for s in statuses]
+    return out
+
+
+def _strip(obj):
+    if isinstance(obj, dict):
+        return {k: _strip(v) for k, v in obj.items()
+                if k not in VARY and "seconds" not in k and "timings" not in k and not k.endswith("_ms")}
+    if isinstance(obj, list):
+        return [_strip(v) for v in obj]
+    return obj
+
+
+def _content(path: Path, root: Path):
+    from hmdo_geom.fileio import read_image
+    from hmdo_geom.mesh.io import load_mesh
+
+    if path.suffix == ".ply":
+        m = load_mesh(path)
+        return {"v": m.vertices, "f": m.faces, "c": m.vertex_colors}
+    if path.suffix == ".png":
+        return {"img": read_image(path, unchanged=True)}
+    if path.suffix == ".npz":
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    if path.suffix == ".json":
+        doc = _strip(json.loads(path.read_text().replace(str(root), "SEQ")))
+        if path.name == "segmentation.json":  # its per-view records cover only the views of the last call
+            doc.pop("views", None)
+        return {"json": json.dumps(doc, sort_keys=True)}
+    return {"bytes": path.read_bytes()}
+
+
+def _is_stage_output(rel: Path) -> bool:
+    if str(rel) in ("reports/pipeline.json", "manifest.json", "hand/manifest.json", "report.json", "report.html"):
+        return False
+    return rel.parts[0] != "report" and not (rel.parts[0] == "overlays" and rel.parts[1] != "pose")
+
+
+def _assert_same(a: Path, b: Path) -> int:
+    fa = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and _is_stage_output(p.relative_to(a)))
+    fb = sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file() and _is_stage_output(p.relative_to(b)))
+    assert fa == fb
+    for rel in fa:
+        va, vb = _content(a / rel, a), _content(b / rel, b)
+        assert va.keys() == vb.keys(), rel
+        for k in va:
+            if isinstance(va[k], np.ndarray) or va[k] is None:
+                np.testing.assert_array_equal(va[k], vb[k], err_msg=str(rel))
+            else:
+                assert va[k] == vb[k], f"{rel}: {k} differs"
+    return len(fa)
+
+
+# ----------------------------------------------------------------------------------------- tests
+def test_two_workers_equal_serial_and_a_failing_session_is_reported(case, serial, client):
+    from hmdo_geom.scale import reconstruct_many, status_table
+
+    out = case["root"] / "dask"
+    missing = case["root"] / "sessions" / "no_such_session"
+    jobs = _jobs(case, out, [case["sessions"][0], missing, case["sessions"][1]])
+    seen = []
+    statuses = reconstruct_many(jobs, client=client, progress=lambda st, d, n: seen.append((st.name, d, n)))
+    assert [s.name for s in statuses] == ["tiger_squeeze", "no_such_session", "tiger_poke"]
+    assert [s.ok for s in statuses] == [True, False, True]
+    bad = statuses[1]
+    assert "no_such_session" in bad.error and "\n" not in bad.error and bad.frames == 0
+    for s in (statuses[0], statuses[2]):
+        assert s.frames == N_FRAMES and s.worker is not None and s.worker.startswith("tcp://")
+        assert s.stages["deform"]["computed"] == N_FRAMES
+    assert sorted(d for _, d, _ in seen) == [1, 2, 3]
+    for s in case["sessions"]:
+        assert _assert_same(serial / s.name, out / s.name) > 10
+    table = status_table(statuses)
+    assert "| no_such_session | FAILED |" in table and table.count("| ok |") == 2
+    # a rerun resumes: every frame of every stage kept, nothing recomputed
+    again = reconstruct_many(jobs[::2], client=client)
+    assert all(s.ok and s.stages["deform"]["computed"] == 0 and s.stages["object_pose"]["computed"] == 0
+               for s in again)
+
+
+def test_segmentation_in_chunks_equals_one_process(case, client, tmp_path):
+    from hmdo_geom.dataset import TemplateLayout
+    from hmdo_geom.fileio import read_image
+    from hmdo_geom.scale import segment_distributed
+    from hmdo_geom.segment.session import segment_session
+
+    s = case["sessions"][0]
+    tpl = TemplateLayout(case["template"]).mesh
+    n = segment_distributed(client, s, tmp_path / "dask", range(N_FRAMES), template=tpl, chunk=1)
+    segment_session(s, out=tmp_path / "one", frames=list(range(N_FRAMES)), template=tpl)
+    pngs = sorted(p.relative_to(tmp_path / "one") for p in (tmp_path / "one").rglob("*.png"))
+    assert n == len(pngs) == 4 * N_FRAMES
+    for rel in pngs:
+        np.testing.assert_array_equal(read_image(tmp_path / "dask" / rel, unchanged=True),
+                                      read_image(tmp_path / "one" / rel, unchanged=True))
+        assert read_image(tmp_path / "one" / rel, unchanged=True).any()  # not trivially equal: the doll is seen
+
+
+def test_cli_many_sessions(case, serial, tmp_path, capsys):
+    """``--out-root`` in-process (no cluster), `{session}` paths, a missing session: exit 1, the others done."""
+    sessions = [str(s) for s in case["sessions"]]
+    argv = ["-q", "reconstruct", *sessions, str(tmp_path / "nope"), "--rig", "{session}/truth/rig.json",
+            "--template", str(case["template"]), "--out-root", str(tmp_path / "seqs"), "--hand-model",
+            str(case["hand_model"]), "--population", "40", "--iterations", "3", "--tracking-population", "30",
+            "--deform-iterations", "1", "--no-deform-metrics", "--overlays", "1", "--no-report"]
+    assert main(argv) == 1
+    out = capsys.readouterr().out
+    assert "| nope | FAILED |" in out and out.count("| ok |") == 2
+    for s in case["sessions"]:
+        assert _assert_same(serial / s.name, tmp_path / "seqs" / s.name) > 10
+
+
+def test_cli_rejects_bad_scale_arguments(case, tmp_path, capsys):
+    base = ["reconstruct", *map(str, case["sessions"]), "--rig", "{session}/truth/rig.json", "--template",
+            str(case["template"])]
+    assert main(base + ["--out", str(tmp_path / "seq")]) == 2
+    assert "--out-root" in capsys.readouterr().err
+    assert main(base + ["--out-root", str(tmp_path / "r"), "--workers", "0"]) == 2
+    assert "--workers" in capsys.readouterr().err
+    dup = [str(case["sessions"][0])] * 2
+    assert main(["reconstruct", *dup, "--rig", "x.json", "--template", str(case["template"]), "--out-root",
+                 str(tmp_path / "r")]) == 2
+    assert "tiger_squeeze" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists() and not (tmp_path / "seq").exists()
+
+
+def test_cli_one_session_segments_on_an_existing_cluster(case, serial, client, tmp_path):
+    """``--scheduler ADDRESS`` with one session: its masks as Dask tasks, then the same sequence as serially."""
+    s = case["sessions"][1]
+    out = tmp_path / "seq"
+    argv = ["-q", "reconstruct", str(s), "--rig", str(s / "truth" / "rig.json"), "--template", str(case["template"]),
+            "--out", str(out), "--scheduler", client.scheduler.address, "--chunk", "1", "--hand-model",
+            str(case["hand_model"]), "--population", "40", "--iterations", "3", "--tracking-population", "30",
+            "--deform-iterations", "1", "--no-deform-metrics", "--overlays", "1", "--no-report"]
+    assert main(argv) == 0
+    from hmdo_geom.fileio import read_json
+
+    masks = read_json(out / "reports" / "pipeline.json")["runs"][-1]["stages"]["masks"]
+    assert masks["computed"] == 0 and masks["kept"] == N_FRAMES  # every view came from the cluster's tasks
+    assert _assert_same(serial / s.name, out) > 10
