@@ -126,7 +126,8 @@ def table2(problems: list[Problem], frames: list[int], grid: list[tuple[int, int
                 masks = pb.masks(k) if masks_fn is None else masks_fn(pb, k)
                 c0 = time.process_time()
                 res = estimate_pose(pb.cams, masks, pb.template, options=o, seed=seed + k, renderer=pb.renderer)
-                rows.append(pb.score(res, k) | {"cpu": time.process_time() - c0})
+                cpu = time.process_time() - c0  # before scoring, which is not part of the search
+                rows.append(pb.score(res, k) | {"cpu": cpu})
         flip = "+flip" if method == "ga+refine" else ""
         label = f"size={pop}, iter={iters}, {'U' if init == 'uniform' else 'O'}, {method}{flip}"
         out.append((label, _mean(rows), PAPER_T2.get((pop, iters, init)) if method == "ga" else None))
@@ -149,8 +150,9 @@ def table4(problems: list[Problem], n_frames: int, settings: list[tuple[int, int
                 c0 = time.process_time()
                 res = estimate_pose(pb.cams, masks, pb.template, hand_mesh=hand, previous=prev,
                                     options=first if prev is None else o, seed=seed + k, renderer=pb.renderer)
+                cpu = time.process_time() - c0  # before scoring, which is not part of the search
                 if prev is not None:  # scored with the true hand occluding whenever there is one
-                    rows.append(pb.score(res, k, pb.hand(k)) | {"cpu": time.process_time() - c0})
+                    rows.append(pb.score(res, k, pb.hand(k)) | {"cpu": cpu})
                 prev = res.pose if np.isfinite(res.t).all() else None
         label = f"size={pop}, iter={iters}, U, {method}"
         out.append((label, _mean(rows), PAPER_T4.get((pop, iters)) if method == "ga" else None))

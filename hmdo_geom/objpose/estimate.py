@@ -1,17 +1,19 @@
 """One frame's object pose from multi-view masks: :func:`estimate_pose` (paper §4.2, Eq. 5–6).
 
 The search runs coarse to fine: the genetic search (or CMA-ES) scores silhouettes on pixel rays at
-``coarse_scale`` then ``search_scale`` of the masks' resolution, an optional Nelder–Mead refinement
-at ``refine_scale``, and the reported ``miou`` is measured at the masks' own resolution (scale 1).
+``coarse_scale`` (then ``search_scale``) of the resolution of a ``level_width``-pixel-wide mask, an
+optional Nelder–Mead refinement at ``refine_scale``, and the reported ``miou`` is measured at the
+masks' own resolution (scale 1), exactly (every pixel of the posed template's projected box).
 Only each view's region of interest is cast: the mask's bounding box grown by ``roi_margin``, united
 with the previous pose's projection.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
 import numpy as np
@@ -34,6 +36,9 @@ class SearchMethod(StrEnum):
     GA_REFINE = "ga+refine"  #: the genetic search, then Nelder–Mead at ``refine_scale``
 
 
+_SCALES = ("coarse_scale", "search_scale", "tracking_scale", "refine_scale", "tracking_refine_scale")
+
+
 class InitDistribution(StrEnum):
     UNIFORM = "uniform"  #: U in Table 2
     NORMAL = "normal"    #: O in Table 2
@@ -49,8 +54,12 @@ class PoseSearchOptions:
     tracking_population, tracking_iterations : the same for frames with a previous pose
     method : SearchMethod
     init : InitDistribution of the first generation on a first frame
-    coarse_scale, search_scale, refine_scale : ray resolutions relative to the masks
+    coarse_scale, search_scale, refine_scale : ray resolutions relative to the masks (see ``level_width``)
+    tracking_refine_scale : resolution of the refinement on frames with a previous pose
     tracking_scale : resolution of the search on frames with a previous pose
+    level_width : the scales are fractions of a mask this many pixels wide (512: the benchmark's 512×384 views),
+        so the search casts about as many rays whatever the masks' resolution (each scale × level_width / W,
+        at most 1, for masks W pixels wide); None: fractions of the masks' own width
     coarse_fraction : share of the first-frame generations scored at ``coarse_scale``
     roi_margin, tracking_roi_margin : ROI growth, fraction of the mask box's larger side, on first and later
         frames (later frames also include the previous pose's projection)
@@ -70,6 +79,8 @@ class PoseSearchOptions:
         of the template's principal axes and keep the best (a doll's front and back silhouettes are close:
         the flipped pose is the search's typical local optimum, Fig. 10 of the paper)
     flip_population, flip_iterations : the local searches of the flip check
+    flip_coarse_fraction : share of their generations scored at ``coarse_scale`` (the rest at ``search_scale``);
+        the winner is always picked at the finest resolution
     min_miou : a best pose whose mIoU stays below this is returned as failed (its R, t kept, ``reason`` set)
     """
 
@@ -81,9 +92,11 @@ class PoseSearchOptions:
     init: InitDistribution = InitDistribution.UNIFORM
     coarse_scale: float = 0.0625
     search_scale: float = 0.125
-    tracking_scale: float = 0.0625
+    tracking_scale: float = 0.04167
     refine_scale: float = 0.25
-    coarse_fraction: float = 0.6
+    tracking_refine_scale: float = 0.125
+    level_width: int | None = 512
+    coarse_fraction: float = 1.0
     roi_margin: float = 0.25
     tracking_roi_margin: float = 0.1
     translation_box: float | None = None
@@ -105,6 +118,7 @@ class PoseSearchOptions:
     flip_check: bool = True
     flip_population: int = 100
     flip_iterations: int = 10
+    flip_coarse_fraction: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", SearchMethod(self.method))
@@ -115,7 +129,9 @@ class PoseSearchOptions:
         for name in ("iterations", "tracking_iterations", "refine_evaluations", "tracking_refine_evaluations"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)}")
-        for name in ("coarse_scale", "search_scale", "tracking_scale", "refine_scale"):
+        if self.level_width is not None and self.level_width < 1:
+            raise ValueError(f"level_width: expected a positive pixel width or None, got {self.level_width}")
+        for name in _SCALES:
             if not 0 < getattr(self, name) <= 1:
                 raise ValueError(f"{name}: expected 0 < scale <= 1, got {getattr(self, name)}")
 
@@ -284,7 +300,8 @@ def _flip_check(problem: PoseProblem, best: np.ndarray, loss, final_loss, pick_l
         init[:, :3] = compose_rotvec(step[:, :3], np.broadcast_to(x0[:3], (P, 3)))
         init[:, 3:] = x0[3:] + step[:, 3:]
         st = genetic_search([loss, final_loss], init, iterations=o.flip_iterations, mutation=widths / 2, shrink=0.75,
-                            rng=rng, n_elite=1, temperature=o.temperature, switch_at=o.flip_iterations // 2)
+                            rng=rng, n_elite=1, temperature=o.temperature,
+                            switch_at=int(round(o.flip_coarse_fraction * o.flip_iterations)))
         results.append(st.best)
     scores = pick_loss(np.stack(results))
     i = int(np.argmin(scores))
@@ -307,6 +324,25 @@ def _check_inputs(cameras, masks, template) -> np.ndarray:
     return masks.astype(bool)
 
 
+_BLAS: list = []
+
+
+def _single_threaded_blas():
+    """A context limiting BLAS to one thread (``threadpoolctl``, when installed; otherwise no change).
+
+    The search's BLAS products are small (rays × 3 × 3): OpenBLAS threads spin-waiting next to Embree's
+    threads doubled the CPU time of a tracking frame on 2 cores without making it faster.
+    """
+    if not _BLAS:
+        try:
+            from threadpoolctl import ThreadpoolController
+
+            _BLAS.append(ThreadpoolController())
+        except ImportError:
+            _BLAS.append(None)
+    return contextlib.nullcontext() if _BLAS[0] is None else _BLAS[0].limit(limits=1, user_api="blas")
+
+
 def estimate_pose(cameras: list[Camera], masks: np.ndarray, template: TriMesh, *, hand_mesh: TriMesh | None = None,
                   previous: Pose | None = None, options: PoseSearchOptions | None = None, seed: int = 0,
                   renderer: SilhouetteRenderer | None = None) -> PoseResult:
@@ -327,10 +363,19 @@ def estimate_pose(cameras: list[Camera], masks: np.ndarray, template: TriMesh, *
     -------
     PoseResult; ``reason`` says why when no estimate could be made (too few mask pixels).
     """
+    with _single_threaded_blas():
+        return _estimate_pose(cameras, masks, template, hand_mesh=hand_mesh, previous=previous, options=options,
+                              seed=seed, renderer=renderer)
+
+
+def _estimate_pose(cameras, masks, template, *, hand_mesh, previous, options, seed, renderer) -> PoseResult:
     t0 = time.perf_counter()
     o = options or PoseSearchOptions()
     cameras = list(cameras)
     masks = _check_inputs(cameras, masks, template)
+    if o.level_width is not None:  # search levels in pixels of a level_width-wide mask
+        k = o.level_width / masks.shape[2]
+        o = replace(o, **{n: min(1.0, getattr(o, n) * k) for n in _SCALES})
     rng = np.random.default_rng(seed)
     renderer = renderer or SilhouetteRenderer(template)
     n0 = renderer.n_evaluations
@@ -340,7 +385,7 @@ def estimate_pose(cameras: list[Camera], masks: np.ndarray, template: TriMesh, *
                        f"({int(used.sum())} of {len(cameras)})", len(cameras), t0)
     prev_box = [None] * len(cameras)
     if previous is not None:
-        pts = template.vertices[:: max(1, template.n_vertices // 400)] @ previous.R.T + previous.t
+        pts = renderer.hull_vertices @ previous.R.T + previous.t
         prev_box = [project_bbox(c, pts) for c in cameras]
     margin = o.roi_margin if previous is None else o.tracking_roi_margin
     rois = [mask_roi(m, margin=margin, extra=b) if u else None
@@ -384,9 +429,9 @@ def estimate_pose(cameras: list[Camera], masks: np.ndarray, template: TriMesh, *
         if o.method is SearchMethod.GA_REFINE and budget > 0:
             from hmdo_geom.objpose.refine import refine_nelder_mead
 
-            best = refine_nelder_mead(problem, best, scale=o.refine_scale, max_evaluations=budget,
+            last_scale = o.refine_scale if prev_x is None else o.tracking_refine_scale
+            best = refine_nelder_mead(problem, best, scale=last_scale, max_evaluations=budget,
                                       step_rotation=np.deg2rad(2.0), step_translation=0.004)
-            last_scale = o.refine_scale
     fitness = float(problem.mean_iou(best, last_scale)[0])
     R, t = problem.pose_arrays(best)
     R, t = R[0], t[0]
@@ -408,15 +453,17 @@ def pose_ious(renderer: SilhouetteRenderer, cameras: list[Camera], masks: np.nda
     """
     V = len(cameras)
     views = np.ones(V, bool) if views is None else np.asarray(views, bool)
-    pts = renderer.template.vertices @ np.asarray(R).T + np.asarray(t)
-    rois = [mask_roi(masks[i], margin=0.0, min_margin_px=1, extra=project_bbox(cameras[i], pts, margin_px=2))
-            if views[i] else None for i in range(V)]
+    pts = renderer.hull_vertices @ np.asarray(R).T + np.asarray(t)
+    # rays outside the posed template's projected box cannot hit it, so the box alone is an exact ROI: the mask's
+    # pixels outside it still count in the union through the frame's whole-mask target area
+    rois = [project_bbox(cameras[i], pts, margin_px=2) if views[i] else None for i in range(V)]
     frame = renderer.prepare(cameras, masks, scale=1.0, rois=rois, hand_mesh=hand_mesh)
     out = np.full(V, np.nan)
     if frame.n_rays:
         vals = renderer.iou(frame, np.asarray(R)[None], np.asarray(t)[None])[0]
         renderer.n_evaluations -= 1  # a measurement, not a search evaluation
         out[frame.views] = vals
+    out[views & np.array([r is None for r in rois])] = 0.0  # the template projects outside this view's image
     return out
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -59,10 +59,10 @@ def mask_roi(mask: np.ndarray, *, margin: float = 0.25, min_margin_px: int = 4,
     (x0, y0, x1, y1) int box clipped to the image, or None when the mask is empty and no extra box is given.
     """
     h, w = mask.shape
-    ys, xs = np.nonzero(mask)
+    bx, by, bw, bh = cv2.boundingRect(np.ascontiguousarray(mask, dtype=np.uint8))  # 10x faster than np.nonzero
     boxes = []
-    if len(xs):
-        x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+    if bw > 0 and bh > 0:
+        x0, x1, y0, y1 = bx, bx + bw, by, by + bh
         m = max(min_margin_px, int(np.ceil(margin * max(x1 - x0, y1 - y0))))
         boxes.append((x0 - m, y0 - m, x1 + m, y1 + m))
     if extra is not None:
@@ -114,10 +114,23 @@ class FrameTarget:
     target_area: np.ndarray
     rois: list[Box | None]
     sizes_wh: list[tuple[int, int]]
+    _weights: np.ndarray | None = field(default=None, init=False, repr=False)
 
     @property
     def n_rays(self) -> int:
         return len(self.target)
+
+    def view_weights(self) -> np.ndarray:
+        """(N, 2V) float32: column j holds ``target`` on view block j's rays, column V + j ones there (cached)."""
+        w = self._weights
+        if w is None:
+            V, N = len(self.starts), self.n_rays
+            block = np.repeat(np.arange(V), np.diff(np.r_[self.starts, N]))
+            w = np.zeros((N, 2 * V), np.float32)
+            w[np.arange(N), block] = self.target
+            w[np.arange(N), V + block] = 1.0
+            self._weights = w
+        return w
 
 
 class SilhouetteRenderer:
@@ -127,24 +140,48 @@ class SilhouetteRenderer:
     ----------
     template : TriMesh, object frame, metres
     nthreads : int, Embree threads (0: all)
-    max_rays_per_call : int, rays per Embree call (bounds memory: 24 bytes a ray)
+    max_rays_per_call : int, rays per Embree call (bounds memory: 24 bytes a ray; the ray buffer is kept
+        and reused between calls, so a moderate size avoids re-faulting tens of MB per population)
+
+    Not thread-safe (one ray buffer per renderer): use one renderer per thread.
     """
 
-    def __init__(self, template: TriMesh, *, nthreads: int = 0, max_rays_per_call: int = 4_000_000) -> None:
+    def __init__(self, template: TriMesh, *, nthreads: int = 0, max_rays_per_call: int = 1_000_000) -> None:
         if not isinstance(template, TriMesh) or template.n_faces == 0:
             raise ValueError("template: expected a TriMesh with faces")
         self.template = template
         self._scene = build_scene([template], nthreads=nthreads)
         self._nthreads = int(nthreads)
-        self._hand_cache: tuple[int, o3d.t.geometry.RaycastingScene] | None = None
+        self._hand_cache: tuple[TriMesh, o3d.t.geometry.RaycastingScene] | None = None
         self.max_rays_per_call = int(max_rays_per_call)
         self._grids: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         #: Candidate poses evaluated so far (each pose counts once, whatever the number of views).
         self.n_evaluations = 0
+        self._hull: np.ndarray | None = None
+        self._buffer = np.empty(0, np.float32)
+
+    @property
+    def hull_vertices(self) -> np.ndarray:
+        """(K, 3) float64 vertices of the template's convex hull, object frame (computed once).
+
+        A pinhole projection's pixel box of the template is the box of these points' projections (a
+        linear-fractional map takes its extremes over a polytope at vertices; with lens distortion nearly so,
+        which the ROIs' pixel margins cover), so ROIs project K ≪ N points.
+        """
+        if self._hull is None:
+            from scipy.spatial import ConvexHull, QhullError
+
+            v = self.template.vertices
+            try:
+                self._hull = v[ConvexHull(v).vertices]
+            except (QhullError, ValueError):  # flat or degenerate template: all vertices
+                self._hull = v
+        return self._hull
 
     def _hand_scene(self, hand: TriMesh) -> o3d.t.geometry.RaycastingScene:
-        if self._hand_cache is None or self._hand_cache[0] != id(hand):
-            self._hand_cache = (id(hand), build_scene([hand], nthreads=self._nthreads))
+        # keyed by the mesh object itself (not id(): a freed mesh's id is reused by the next frame's hand)
+        if self._hand_cache is None or self._hand_cache[0] is not hand:
+            self._hand_cache = (hand, build_scene([hand], nthreads=self._nthreads))
         return self._hand_cache[1]
 
     def _ray_grid(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
@@ -248,13 +285,20 @@ class SilhouetteRenderer:
         if N == 0:
             return out
         per = max(1, self.max_rays_per_call // N)
-        rays = np.empty((min(per, P), N, 6), dtype=np.float32)
+        size = min(per, P) * N * 6
+        if self._buffer.size < size:
+            self._buffer = np.empty(size, np.float32)
+        rays = self._buffer[:size].reshape(min(per, P), N, 6)
+        bounds = np.r_[frame.starts, N]
+        centres = frame.origins[frame.starts]  # (V, 3): every ray of a view block starts at its camera centre
+        # rows: (Rᵀ x)ᵀ = xᵀ R, batched over candidates; the origins once per (candidate, view), not per ray
+        moved = np.matmul(centres[None] - t[:, None, :], R)  # (P, V, 3)
         for a in range(0, P, per):
             b = min(P, a + per)
             k = b - a
             buf = rays[:k]
-            # rows: (Rᵀ x)ᵀ = xᵀ R, batched over candidates
-            np.matmul(frame.origins[None] - t[a:b, None, :], R[a:b], out=buf[..., :3])
+            for j in range(len(centres)):
+                buf[:, bounds[j]:bounds[j + 1], :3] = moved[a:b, j, None, :]
             np.matmul(frame.directions[None], R[a:b], out=buf[..., 3:])
             res = self._scene.test_occlusions(o3d.core.Tensor.from_numpy(buf.reshape(k * N, 6)),
                                               tnear=0.0, tfar=1.0, nthreads=self._nthreads)
@@ -274,8 +318,11 @@ class SilhouetteRenderer:
         if frame.n_rays == 0:
             return np.zeros((P, 0))
         hf = hits.astype(np.float32)
-        inter = np.add.reduceat(hf * frame.target[None], frame.starts, axis=1).astype(np.float64)
-        area = np.add.reduceat(hf, frame.starts, axis=1).astype(np.float64)
+        if P <= 4:  # a pose or a few (refinement, measurement): no (N, 2V) weight matrix for a one-off frame
+            inter = np.add.reduceat(hf * frame.target[None], frame.starts, axis=1).astype(np.float64)
+            area = np.add.reduceat(hf, frame.starts, axis=1).astype(np.float64)
+        else:  # a population: per-view sums of target and of ones over the hit rays as one (P, N) x (N, 2V) product
+            inter, area = np.split((hf @ frame.view_weights()).astype(np.float64), 2, axis=1)
         union = area + frame.target_area[None] - inter
         return np.where(union > 0, inter / np.maximum(union, 1e-12), 1.0)
 

@@ -13,8 +13,8 @@ from hmdo_geom.objpose.ga import roulette_weights, sample_uniform_rotations, tri
 from hmdo_geom.synth.rig import SynthRigOptions, make_rig
 from hmdo_geom.transforms import rotvec_to_matrix
 
-TINY = dict(coarse_scale=0.25, search_scale=0.5, tracking_scale=0.5, refine_scale=1.0, refine_evaluations=60,
-            tracking_refine_evaluations=60)
+TINY = dict(coarse_scale=0.25, search_scale=0.5, tracking_scale=0.5, refine_scale=1.0, tracking_refine_scale=1.0,
+            refine_evaluations=60, tracking_refine_evaluations=60, level_width=None)
 
 
 def chiral_object() -> TriMesh:
@@ -111,3 +111,18 @@ def test_empty_masks_give_a_result_with_a_reason(scene):
     assert not res.ok and "too few views" in res.reason and np.isnan(res.t).all()
     with pytest.raises(ValueError, match="masks"):
         estimate_pose(cams, np.zeros((2, h, w), bool), doll)
+
+
+def test_level_width_scales_the_levels_to_the_masks_width(scene):
+    cams, doll, R, t = scene
+    masks = _masks(cams, doll, R, t)
+    w = cams[0].size_wh[0]
+    base = dict(TINY, population=30, iterations=2, flip_check=False)
+    a = estimate_pose(cams, masks, doll, options=PoseSearchOptions(**base), seed=2)
+    # the same levels given as fractions of a mask twice as wide: identical search, identical result
+    half = {k: v / 2 if k.endswith("_scale") else v for k, v in base.items()}
+    b = estimate_pose(cams, masks, doll, options=PoseSearchOptions(**(half | {"level_width": 2 * w})), seed=2)
+    np.testing.assert_array_equal(a.R, b.R)
+    np.testing.assert_array_equal(a.t, b.t)
+    with pytest.raises(ValueError, match="level_width"):
+        PoseSearchOptions(level_width=0)

@@ -104,3 +104,16 @@ def test_coarse_level_uses_area_averaged_masks():
     assert 0.9 < iou <= 1.0
     with pytest.raises(ValueError, match="masks"):
         rend.prepare([cam], masks[:, :10], scale=0.5)
+
+
+def test_measured_ious_on_the_projected_box_equal_the_whole_image_ious():
+    from hmdo_geom.objpose.estimate import pose_ious
+
+    obj = box((0.2, 0.12, 0.08))
+    cams = [_camera(eye=(0.0, 0.0, -1.0), name="a"), _camera(eye=(0.8, 0.2, -0.6), name="b")]
+    rend = SilhouetteRenderer(obj)
+    R, t = rotvec_to_matrix(np.array([0.3, -0.1, 0.4])), np.array([0.01, -0.02, 0.0])
+    masks = np.stack(_full(rend, cams, rotvec_to_matrix(np.array([0.25, -0.1, 0.45])), np.array([0.0, -0.02, 0.01])))
+    whole = rend.iou(rend.prepare(cams, masks), R[None], t[None])[0]  # every pixel of both images cast
+    np.testing.assert_allclose(pose_ious(rend, cams, masks, R, t), whole, rtol=1e-6)
+    assert (whole > 0.5).all() and (whole < 0.99).all()

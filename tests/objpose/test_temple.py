@@ -44,7 +44,8 @@ def test_search_recovers_a_known_displacement_against_real_silhouettes(temple):
                   for x in masks])
     # rotation box ±40° about a prior (the temple is nearly symmetric under a half turn seen from above)
     o = PoseSearchOptions(population=100, iterations=10, rotation_prior_rotvec=(0.0, 0.0, 0.0), rotation_box_deg=40,
-                          coarse_scale=0.25, search_scale=0.5, refine_scale=1.0, refine_evaluations=60)
+                          coarse_scale=0.25, search_scale=0.5, refine_scale=1.0, refine_evaluations=60,
+                          level_width=None)
     res = estimate_pose(small, m, template, options=o, seed=0)
     deg = np.degrees(Rotation.from_matrix(res.R.T @ G_R).magnitude())
     mm = 1000 * np.linalg.norm(res.t - G_t)
