@@ -83,10 +83,15 @@ def _jobs(case, out_root: Path, sessions=None):
 
 @pytest.fixture(scope="module")
 def serial(case):
+    """The sessions one after the other on a one-worker cluster: fresh interpreters, as the two workers are.
+
+    (A run inside this test process, after the whole suite has run in it, once differed from a fresh
+    interpreter's in the last bit of some hand-mesh coordinates; that is not what these tests are about.)
+    """
     from hmdo_geom.scale import reconstruct_many
 
     out = case["root"] / "serial"
-    statuses = reconstruct_many(_jobs(case, out))
+    statuses = reconstruct_many(_jobs(case, out), workers=1)
     assert all(s.ok for s in statuses), [s.error for s in statuses]
     return out
 
