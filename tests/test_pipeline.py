@@ -84,6 +84,35 @@ def _strip(obj):
     return obj
 
 
+# Runs in different interpreters (a worker, a fresh CLI process, this test process after the rest of the suite)
+# were seen to differ in the last bit of some hand-mesh coordinates (1e-16 m); everything is compared to
+# 1e-9 relative, far below any quantity a stage reports, and integers and strings exactly.
+RTOL, ATOL = 1e-9, 1e-12
+
+
+def _close(a, b, where: str) -> None:
+    if isinstance(a, dict) and isinstance(b, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            _close(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, list) and isinstance(b, list):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _close(x, y, f"{where}[{i}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert isinstance(b, (int, float)) and isinstance(a, (int, float)), where
+        assert a == b or abs(a - b) <= ATOL + RTOL * abs(b), f"{where}: {a} != {b}"
+    else:
+        assert a == b, f"{where}: {a!r} != {b!r}"
+
+
+def _close_arrays(a, b, where: str) -> None:
+    if a is None or b is None or a.dtype.kind != "f":
+        np.testing.assert_array_equal(a, b, err_msg=where)
+    else:
+        np.testing.assert_allclose(a, b, rtol=RTOL, atol=ATOL, err_msg=where)
+
+
 def _arrays(path: Path, root: Path):
     """The content of an output file as comparable values (arrays of meshes, images, npz; stripped JSON)."""
     from hmdo_geom.fileio import read_image
@@ -101,7 +130,7 @@ def _arrays(path: Path, root: Path):
         doc = _strip(json.loads(path.read_text().replace(str(root), "SEQ")))
         if path.name == "segmentation.json":  # its per-view areas cover only the views of the last run
             doc.pop("views", None)
-        return {"json": json.dumps(doc, sort_keys=True)}
+        return {"json": doc}
     return {"bytes": path.read_bytes()}
 
 
@@ -121,7 +150,9 @@ def _assert_same_outputs(a: Path, b: Path) -> int:
         assert va.keys() == vb.keys(), rel
         for k in va:
             if isinstance(va[k], np.ndarray) or va[k] is None:
-                np.testing.assert_array_equal(va[k], vb[k], err_msg=str(rel))
+                _close_arrays(va[k], vb[k], str(rel))
+            elif k == "json":
+                _close(va[k], vb[k], str(rel))
             else:
                 assert va[k] == vb[k], f"{rel}: {k} differs"
     return len(files_a)
