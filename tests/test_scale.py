@@ -7,7 +7,6 @@ pose search and deformation run with reduced budgets, as in ``tests/test_pipelin
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -18,9 +17,6 @@ pytest.importorskip("distributed")
 from hmdo_geom.cli import main  # noqa: E402
 
 N_FRAMES = 2
-VARY = ("provenance", "created_utc", "resumed", "views_written", "views_kept", "started_utc", "out_root")
-
-
 @pytest.fixture(scope="module")
 def case(tmp_path_factory):
     from hmdo_geom.dataset import provenance, write_template
@@ -96,89 +92,8 @@ def serial(case):
     return out
 
 
-def _strip(obj):
-    if isinstance(obj, dict):
-        return {k: _strip(v) for k, v in obj.items()
-                if k not in VARY and "seconds" not in k and "timings" not in k and not k.endswith("_ms")}
-    if isinstance(obj, list):
-        return [_strip(v) for v in obj]
-    return obj
-
-
-# Runs in different interpreters (a worker, a fresh CLI process, this test process after the rest of the suite)
-# were seen to differ in the last bit of some hand-mesh coordinates (1e-16 m); everything is compared to
-# 1e-9 relative, far below any quantity a stage reports, and integers and strings exactly.
-RTOL, ATOL = 1e-9, 1e-12
-
-
-def _close(a, b, where: str) -> None:
-    if isinstance(a, dict) and isinstance(b, dict):
-        assert a.keys() == b.keys(), where
-        for k in a:
-            _close(a[k], b[k], f"{where}.{k}")
-    elif isinstance(a, list) and isinstance(b, list):
-        assert len(a) == len(b), where
-        for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            _close(x, y, f"{where}[{i}]")
-    elif isinstance(a, float) or isinstance(b, float):
-        assert isinstance(b, (int, float)) and isinstance(a, (int, float)), where
-        assert a == b or abs(a - b) <= ATOL + RTOL * abs(b), f"{where}: {a} != {b}"
-    else:
-        assert a == b, f"{where}: {a!r} != {b!r}"
-
-
-def _close_arrays(a, b, where: str) -> None:
-    if a is None or b is None or a.dtype.kind != "f":
-        np.testing.assert_array_equal(a, b, err_msg=where)
-    else:
-        np.testing.assert_allclose(a, b, rtol=RTOL, atol=ATOL, err_msg=where)
-
-
-def _content(path: Path, root: Path):
-    from hmdo_geom.fileio import read_image
-    from hmdo_geom.mesh.io import load_mesh
-
-    if path.suffix == ".ply":
-        m = load_mesh(path)
-        return {"v": m.vertices, "f": m.faces, "c": m.vertex_colors}
-    if path.suffix == ".png":
-        return {"img": read_image(path, unchanged=True)}
-    if path.suffix == ".npz":
-        with np.load(path) as z:
-            return {k: z[k] for k in z.files}
-    if path.suffix == ".json":
-        doc = _strip(json.loads(path.read_text().replace(str(root), "SEQ")))
-        if path.name == "segmentation.json":  # its per-view records cover only the views of the last call
-            doc.pop("views", None)
-        return {"json": doc}
-    return {"bytes": path.read_bytes()}
-
-
-def _is_stage_output(rel: Path) -> bool:
-    if str(rel) in ("reports/pipeline.json", "manifest.json", "hand/manifest.json", "report.json", "report.html"):
-        return False
-    return rel.parts[0] != "report" and not (rel.parts[0] == "overlays" and rel.parts[1] != "pose")
-
-
-def _assert_same(a: Path, b: Path) -> int:
-    fa = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and _is_stage_output(p.relative_to(a)))
-    fb = sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file() and _is_stage_output(p.relative_to(b)))
-    assert fa == fb
-    for rel in fa:
-        va, vb = _content(a / rel, a), _content(b / rel, b)
-        assert va.keys() == vb.keys(), rel
-        for k in va:
-            if isinstance(va[k], np.ndarray) or va[k] is None:
-                _close_arrays(va[k], vb[k], str(rel))
-            elif k == "json":
-                _close(va[k], vb[k], str(rel))
-            else:
-                assert va[k] == vb[k], f"{rel}: {k} differs"
-    return len(fa)
-
-
 # ----------------------------------------------------------------------------------------- tests
-def test_two_workers_equal_serial_and_a_failing_session_is_reported(case, serial, client):
+def test_two_workers_equal_serial_and_a_failing_session_is_reported(case, serial, client, same_outputs):
     from hmdo_geom.scale import reconstruct_many, status_table
 
     out = case["root"] / "dask"
@@ -195,7 +110,7 @@ def test_two_workers_equal_serial_and_a_failing_session_is_reported(case, serial
         assert s.stages["deform"]["computed"] == N_FRAMES
     assert sorted(d for _, d, _ in seen) == [1, 2, 3]
     for s in case["sessions"]:
-        assert _assert_same(serial / s.name, out / s.name) > 10
+        assert same_outputs(serial / s.name, out / s.name) > 10
     table = status_table(statuses)
     assert "| no_such_session | FAILED |" in table and table.count("| ok |") == 2
     # a rerun resumes: every frame of every stage kept, nothing recomputed
@@ -222,7 +137,7 @@ def test_segmentation_in_chunks_equals_one_process(case, client, tmp_path):
         assert read_image(tmp_path / "one" / rel, unchanged=True).any()  # not trivially equal: the doll is seen
 
 
-def test_cli_many_sessions(case, serial, tmp_path, capsys):
+def test_cli_many_sessions(case, serial, tmp_path, capsys, same_outputs):
     """``--out-root`` in-process (no cluster), `{session}` paths, a missing session: exit 1, the others done."""
     sessions = [str(s) for s in case["sessions"]]
     argv = ["-q", "reconstruct", *sessions, str(tmp_path / "nope"), "--rig", "{session}/truth/rig.json",
@@ -233,7 +148,7 @@ def test_cli_many_sessions(case, serial, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "| nope | FAILED |" in out and out.count("| ok |") == 2
     for s in case["sessions"]:
-        assert _assert_same(serial / s.name, tmp_path / "seqs" / s.name) > 10
+        assert same_outputs(serial / s.name, tmp_path / "seqs" / s.name) > 10
 
 
 def test_cli_rejects_bad_scale_arguments(case, tmp_path, capsys):
@@ -250,7 +165,7 @@ def test_cli_rejects_bad_scale_arguments(case, tmp_path, capsys):
     assert not (tmp_path / "r").exists() and not (tmp_path / "seq").exists()
 
 
-def test_cli_one_session_segments_on_an_existing_cluster(case, serial, client, tmp_path):
+def test_cli_one_session_segments_on_an_existing_cluster(case, serial, client, tmp_path, same_outputs):
     """``--scheduler ADDRESS`` with one session: its masks as Dask tasks, then the same sequence as serially."""
     s = case["sessions"][1]
     out = tmp_path / "seq"
@@ -263,4 +178,4 @@ def test_cli_one_session_segments_on_an_existing_cluster(case, serial, client, t
 
     masks = read_json(out / "reports" / "pipeline.json")["runs"][-1]["stages"]["masks"]
     assert masks["computed"] == 0 and masks["kept"] == N_FRAMES  # every view came from the cluster's tasks
-    assert _assert_same(serial / s.name, out) > 10
+    assert same_outputs(serial / s.name, out) > 10
