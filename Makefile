@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml Makefile
 	@touch $@
 
 demo: setup
-	PATH="$(CURDIR)/$(BIN):$$PATH" tools/demo.sh $(DEMO_OUT)
+	$(BIN)/hmdo demo --out $(DEMO_OUT)
 
 # The tests exercise the optional extras too (mediapipe detector, torch training + ONNX export),
 # so `make test` installs them; `make demo` does not need them.

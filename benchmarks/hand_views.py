@@ -46,6 +46,7 @@ from hmdo_geom.hand.kp2d import Keypoints2D  # noqa: E402
 from hmdo_geom.hand.model import HandModel  # noqa: E402
 from hmdo_geom.hand.track import TrackOptions, read_track, track_hands  # noqa: E402
 from hmdo_geom.hand.triangulate import TriangulationOptions  # noqa: E402
+from hmdo_geom.suite.context import spread_views  # noqa: E402  (also used by the benchmark suite's Table 1)
 
 PAPER_MM = {4: 14.75, 6: 10.66, 8: 7.31, 10: 5.58}
 FLOOR_SIGMA_PX = 6.0  # at 2048×1536
@@ -61,17 +62,6 @@ def _benchmark_module(name: str):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
-
-
-def spread_views(rig, n: int, centre=(0.0, 0.0, 0.15)) -> list[int]:
-    """Indices of ``n`` cameras spread around the workspace: farthest-point sampling of view directions."""
-    d = rig.centers - np.asarray(centre)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    pick = [0]
-    while len(pick) < n:
-        cos = d @ d[pick].T
-        pick.append(int(np.argmin(cos.max(axis=1))))
-    return sorted(pick)
 
 
 def noise_model(rig, box_px: float, data_root: Path | None) -> dict:

@@ -1,6 +1,6 @@
-"""Pipeline benchmark: seconds per frame by stage, first frame and after, and Dask scaling from 1 to 2 workers.
+"""Pipeline benchmark: seconds per frame by stage, first frame and after, and Dask throughput, 1 vs 2 workers.
 
-Run: ``.venv/bin/python benchmarks/pipeline.py [--work DIR] [--frames 10] [--dask-sessions 2] [--dask-frames 3]``
+Run: ``.venv/bin/python benchmarks/pipeline.py [--work DIR] [--frames 10] [--dask-sessions 4] [--dask-frames 3]``
 (``--skip-stages`` / ``--skip-dask`` run one half).
 
 Stage timings. A squeeze of the tiger doll at the paper's mesh sizes (object template 10,000 vertices from
@@ -16,11 +16,13 @@ the other jobs sharing the machine) are taken between consecutive progress callb
 stage alone took 4.17 s per frame on a GPU; the goal here is ≤ 1 s per frame for the whole pipeline after
 the first frame, on 2 cores.
 
-Dask scaling. ``--dask-sessions`` short sequences (``--dask-frames`` frames each, same rig, doll and template,
-different seeds and interaction forms) reconstructed by :func:`hmdo_geom.scale.reconstruct_many` on a local
-cluster of 1, then 2 one-thread worker processes (fresh output folders each time), with a reduced pose budget
-(``--dask-population``) to keep the run short: throughput in frames per second and the 2-worker / 1-worker
-ratio, wall and the workers' summed CPU seconds.
+Dask throughput. ``--dask-sessions`` short sequences (``--dask-frames`` frames each, same rig, doll and
+template, different seeds and interaction forms) reconstructed by :func:`hmdo_geom.scale.reconstruct_many` on
+a local cluster, side by side in one run (fresh output folders each time), with a reduced pose budget
+(``--dask-population``) to keep the run short, for each of :data:`DASK_CONFIGS`: one worker process whose
+libraries use 2 threads, two worker processes of 1 library thread each, and two workers with Dask's own
+defaults (OpenMP/BLAS at 1 thread but Open3D's TBB on every core: oversubscribed). Reported: sessions per
+minute, frames per second, the ratio to the first row, wall and the tasks' summed CPU seconds.
 """
 
 from __future__ import annotations
@@ -144,15 +146,20 @@ def stage_table(work: Path, frames: int, scale: float) -> str:
     return "\n".join(lines)
 
 
+#: (worker processes, library threads per worker) compared by the Dask table; threads 0: Dask's own defaults
+#: (OpenMP/BLAS 1 thread, Open3D's TBB and numba every core: what --workers did before thread limits)
+DASK_CONFIGS = ((1, 2), (2, 1), (2, 0))
+
+
 def dask_table(work: Path, n_sessions: int, frames: int, scale: float, population: int,
-               worker_counts: tuple[int, ...]) -> str:
+               configs: tuple[tuple[int, int], ...] = DASK_CONFIGS) -> str:
     from hmdo_geom.objpose.estimate import PoseSearchOptions
-    from hmdo_geom.scale import SessionJob, reconstruct_many
+    from hmdo_geom.scale import SessionJob, close_client, make_client, reconstruct_many
 
     inputs = [build_inputs(work, frames, scale, FORMS[i % len(FORMS)], 10 + i, f"short_{i}") for i in range(n_sessions)]
     rows, base = [], None
-    for n in worker_counts:
-        out_root = work / f"dask_{n}"
+    for n, threads in configs:
+        out_root = work / f"dask_{n}x{threads}"
         shutil.rmtree(out_root, ignore_errors=True)
         jobs = [SessionJob(session=inp["session"], rig=inp["rig"], template=inp["template"],
                            out=out_root / inp["session"].name,
@@ -162,22 +169,35 @@ def dask_table(work: Path, n_sessions: int, frames: int, scale: float, populatio
                                                                              tracking_population=population)))
                 for inp in inputs]
         t0 = time.perf_counter()
-        st = reconstruct_many(jobs, workers=n)
-        wall = time.perf_counter() - t0
+        client = make_client(workers=n, threads=threads)
+        t_start = time.perf_counter() - t0
+        load0 = os.getloadavg()[0]
+        try:
+            t1 = time.perf_counter()
+            st = reconstruct_many(jobs, client=client)
+            wall = time.perf_counter() - t1
+        finally:
+            close_client(client)
         bad = [s.name + ": " + str(s.error) for s in st if not s.ok]
         if bad:
             raise RuntimeError(f"sessions failed: {bad}")
         n_frames = sum(s.frames for s in st)
         cpu = sum(s.cpu_seconds for s in st)
-        fps = n_frames / wall
-        base = fps if base is None else base
-        load = os.getloadavg()[0]
-        rows.append(f"| {n} | {len(st)} | {n_frames} | {wall:.1f} | {cpu:.1f} | {fps:.3f} | {fps / base:.2f} | "
+        spm = 60.0 * len(st) / wall
+        base = spm if base is None else base
+        load = 0.5 * (load0 + os.getloadavg()[0])
+        label = f"{threads}" if threads else "Dask defaults"
+        rows.append(f"| {n} | {label} | {len(st)} | {n_frames} | {t_start:.1f} | {wall:.1f} | {cpu:.1f} | "
+                    f"{cpu / wall:.2f} | {spm:.2f} | {n_frames / wall:.3f} | **{spm / base:.2f}** | "
                     f"{load:.1f} / {os.cpu_count()} |")
-    return "\n".join([f"### Dask scaling: {n_sessions} sequences × {frames} frames (10 views, scale {scale}; "
-                      f"pose population {population}), local cluster of one-thread worker processes", "",
-                      "| workers | sequences | frames | wall s (incl. cluster start) | task CPU s | frames/s | "
-                      "throughput ratio | load (1 min) / cores |", "|---:|---:|---:|---:|---:|---:|---:|---:|", *rows])
+    return "\n".join([f"### Dask throughput: {n_sessions} sequences × {frames} frames (10 views, scale {scale}; "
+                      f"pose population {population}), local cluster, side by side", "",
+                      "| workers | library threads per worker | sequences | frames | cluster start s | wall s | "
+                      "task CPU s | CPU / wall | sessions/min | frames/s | ratio to the first row | "
+                      "load (1 min) / cores |", "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *rows,
+                      "", "Library threads: OpenMP, BLAS (threadpoolctl), numba and Open3D's TBB "
+                      "(open3d.utility.set_max_threads), set in each worker process at its start "
+                      "(hmdo_geom.scale.make_client(threads=...)). Wall s excludes the cluster start."])
 
 
 def main(argv=None) -> int:
@@ -185,10 +205,12 @@ def main(argv=None) -> int:
     ap.add_argument("--work", type=Path, default=Path("/tmp/hmdo_bench_pipeline"))
     ap.add_argument("--frames", type=int, default=10)
     ap.add_argument("--scale", type=float, default=0.25)
-    ap.add_argument("--dask-sessions", type=int, default=2)
+    ap.add_argument("--dask-sessions", type=int, default=4)
     ap.add_argument("--dask-frames", type=int, default=3)
     ap.add_argument("--dask-scale", type=float, default=0.125)
     ap.add_argument("--dask-population", type=int, default=100)
+    ap.add_argument("--dask-configs", default="1x2,2x1,2x0",
+                    help="WORKERSxTHREADS,... (threads: library threads per worker; 0: Dask's defaults)")
     ap.add_argument("--skip-stages", action="store_true")
     ap.add_argument("--skip-dask", action="store_true")
     a = ap.parse_args(argv)
@@ -196,7 +218,11 @@ def main(argv=None) -> int:
         print(stage_table(a.work, a.frames, a.scale), flush=True)
         print()
     if not a.skip_dask:
-        print(dask_table(a.work, a.dask_sessions, a.dask_frames, a.dask_scale, a.dask_population, (1, 2)), flush=True)
+        try:
+            configs = tuple(tuple(int(x) for x in c.split("x")) for c in a.dask_configs.split(","))
+        except ValueError:
+            ap.error(f"--dask-configs: expected WORKERSxTHREADS,..., got {a.dask_configs!r}")
+        print(dask_table(a.work, a.dask_sessions, a.dask_frames, a.dask_scale, a.dask_population, configs), flush=True)
     return 0
 
 

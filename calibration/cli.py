@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +58,10 @@ def register(groups: argparse._SubParsersAction) -> None:
             p.add_argument("--colmap", type=Path, help="also write a COLMAP text model into this folder")
             p.add_argument("--repeatability", type=int, default=0, metavar="N",
                            help="recalibrate on N random 70 %% subsets of the frames; report each parameter's std")
+            p.add_argument("--world-frame", type=int, metavar="K",
+                           help="frame K shows the board lying flat on the table, face up, centred on the table's "
+                                "centre, columns along x: it defines the world (origin at the board centre, +z up; "
+                                "calibration/world.py). Default: the best-connected camera's frame")
 
     p = add_command(sub, "check", cmd_check, help="check a rig against a board session (rig held fixed): "
                                                   "reprojection per camera/frame, metric lengths",
@@ -168,6 +173,15 @@ def cmd_charuco(args: argparse.Namespace) -> int:
                         bundle_options=bo, initial=initial, rig_name=session.manifest.rig_name)
     if not cal.ok:
         raise ValueError(cal.reason)
+    if args.world_frame is not None:
+        from calibration.world import rig_in_world, world_from_ground_board
+
+        pose = cal.bundle.rig_from_board.get(args.world_frame)
+        if pose is None:
+            raise ValueError(f"{args.session}: --world-frame {args.world_frame}: no camera has a usable board view in "
+                             f"that frame (frames with a board pose: {sorted(cal.bundle.rig_from_board)[:10]}…)")
+        cal = replace(cal, rig=rig_in_world(cal.rig, pose, world_from_ground_board(board)))
+        log.info("world frame: the ground board of frame %d", args.world_frame)
     names = dets.cameras
     report = {**reprojection_report(cal.bundle, names),
               "covisibility": covisibility_report(cal.extrinsics.covisibility, names),

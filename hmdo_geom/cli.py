@@ -30,6 +30,7 @@ COMMAND_GROUPS = (
     "hmdo_geom.deform.cli",
     "hmdo_geom.pipeline_cli",
     "hmdo_geom.archive_cli",
+    "hmdo_geom.demo_cli",
 )
 
 

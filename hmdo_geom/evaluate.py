@@ -183,6 +183,7 @@ def evaluate_sequence(seq: str | os.PathLike, truth_session: str | os.PathLike,
     t_poses = _truth_poses(truth)
     template = _template(seq_root, truth)
     true_rest = load_mesh(truth / "object.ply") if (truth / "object.ply").is_file() else None
+    corr = _correspondence(template, true_rest)
     rows: list[dict] = []
     seq_objects, seq_hands, true_objects, true_hands = [], [], [], []
     kp_pred, kp_true, v_pred, v_true = [], [], [], []
@@ -223,26 +224,24 @@ def evaluate_sequence(seq: str | os.PathLike, truth_session: str | os.PathLike,
         true_world = None
         if tp is not None and t_obj_path.is_file():
             true_world = load_mesh(t_obj_path).transformed(*tp)
-        if obj is not None and true_world is not None and obj.n_vertices == true_world.n_vertices:
+        true_pts, true_rest_pts = _true_points(obj, true_world, true_rest, tp, corr)
+        if true_pts is not None:
             region = None
-            if true_rest is not None and true_rest.n_vertices == true_world.n_vertices:
-                region = metrics.displaced_region(true_rest.transformed(*tp).vertices, true_world.vertices,
-                                                  threshold_mm=o.region_threshold_mm)
-            shape = {"vertex_error_mm": metrics.vertex_error_mm(obj.vertices, true_world.vertices)["mean"]}
+            if true_rest_pts is not None:
+                region = metrics.displaced_region(true_rest_pts, true_pts, threshold_mm=o.region_threshold_mm)
+            shape = {"vertex_error_mm": metrics.vertex_error_mm(obj.vertices, true_pts)["mean"]}
             if region is not None and region.size:
-                shape["contact_vertex_error_mm"] = metrics.vertex_error_mm(obj.vertices, true_world.vertices,
-                                                                           region)["mean"]
+                shape["contact_vertex_error_mm"] = metrics.vertex_error_mm(obj.vertices, true_pts, region)["mean"]
                 shape["n_contact_vertices"] = int(region.size)
             if (seq_obj is not None and world_from_object is not None and template is not None
                     and template.n_vertices == obj.n_vertices):
                 rigid = template.transformed(*world_from_object).vertices
-                shape["rigid_vertex_error_mm"] = metrics.vertex_error_mm(rigid, true_world.vertices)["mean"]
+                shape["rigid_vertex_error_mm"] = metrics.vertex_error_mm(rigid, true_pts)["mean"]
                 if region is not None and region.size:
-                    shape["rigid_contact_vertex_error_mm"] = metrics.vertex_error_mm(
-                        rigid, true_world.vertices, region)["mean"]
+                    shape["rigid_contact_vertex_error_mm"] = metrics.vertex_error_mm(rigid, true_pts, region)["mean"]
             row["shape"] = shape
             v_pred.append((k, obj.vertices))
-            v_true.append((k, true_world.vertices))
+            v_true.append((k, true_pts))
         # -- masks
         hand = _hand_meshes(seq_root / "hand", k)
         if obj is not None and rig is not None:
@@ -268,8 +267,43 @@ def evaluate_sequence(seq: str | os.PathLike, truth_session: str | os.PathLike,
         rows.append(row)
     summary = _summarise(rows, rig, fps, kp_pred, kp_true, v_pred, v_true, seq_objects, seq_hands, true_objects,
                          true_hands, o)
+    if corr is not None:
+        summary["truth_correspondence"] = {
+            "kind": "closest point on the true rest shape (the template's vertices are not the truth's)",
+            "mean_mm": float(corr.distance.mean() * 1e3), "max_mm": float(corr.distance.max() * 1e3)}
     return {"seq": str(seq_root), "truth": str(session), "fps": fps, "available": available,
             "n_frames": len(rows), "summary": summary, "frames": rows}
+
+
+def _correspondence(template, true_rest):
+    """Template vertices on the true rest surface when their vertices differ (a template built from a scan).
+
+    The template and ``truth/object.ply`` share the object frame; each template vertex is attached to the
+    closest point of the true rest shape (triangle + barycentric), and the truth's deformed meshes (same
+    topology as its rest shape) are read there. None when the template is the truth's mesh (same vertex count)
+    or either is missing.
+    """
+    if template is None or true_rest is None or template.n_vertices == true_rest.n_vertices:
+        return None
+    from hmdo_geom.mesh.closest import closest_surface_points
+
+    return closest_surface_points(true_rest, template.vertices)
+
+
+def _true_points(obj, true_world, true_rest, tp, corr):
+    """(true positions of ``obj``'s vertices, the same on the rigidly posed true rest shape), world, metres.
+
+    Vertex for vertex when ``obj`` has the truth's topology, through ``corr`` when it has the template's;
+    (None, None) when neither applies.
+    """
+    if obj is None or true_world is None:
+        return None, None
+    rest_ok = true_rest is not None and true_rest.n_vertices == true_world.n_vertices
+    if obj.n_vertices == true_world.n_vertices and corr is None:
+        return true_world.vertices, (true_rest.transformed(*tp).vertices if rest_ok else None)
+    if corr is not None and rest_ok and obj.n_vertices == len(corr.triangles):
+        return corr.interpolate(true_world), corr.interpolate(true_rest.transformed(*tp))
+    return None, None
 
 
 def _consecutive(pairs: list[tuple[int, np.ndarray]]) -> list[np.ndarray]:
@@ -371,6 +405,11 @@ def markdown_table(result: dict) -> str:
         if v is not None and unit == "%":
             v = 100.0 * v
         lines.append(f"| {label} | {fmt.format(v) if v is not None else '–'} | {unit} |")
+    corr = s.get("truth_correspondence")
+    if corr:
+        lines += ["", f"The template's vertices are not the truth's: true positions are read at each template vertex's "
+                      f"closest point on the true rest shape ({corr['mean_mm']:.2f} mm away on average, "
+                      f"{corr['max_mm']:.2f} mm at most), so vertex errors include the template's own shape error."]
     per_view = s.get("miou_per_view") or {}
     if per_view:
         lines += ["", "| view | mIoU % |", "|---|---:|"]

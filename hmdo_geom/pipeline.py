@@ -51,7 +51,8 @@ from hmdo_geom.fileio import read_json, write_json
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Detector", "STAGES", "ReconstructOptions", "ReconstructResult", "check_inputs", "reconstruct"]
+__all__ = ["Detector", "STAGES", "ReconstructOptions", "ReconstructResult", "check_inputs", "hand_stage",
+           "hand_track_options", "reconstruct"]
 
 #: stage names, in run order (also the keys of ``reports/pipeline.json``)
 STAGES = ("keypoints", "hand", "masks", "object_pose", "deform")
@@ -78,6 +79,8 @@ class ReconstructOptions:
     masks : Path or None, a masks folder ``<camera>/<frame:06d>.png`` (else ``segment`` writes ``SEQ/masks``)
     segment : ``"classical"`` or ``"net"`` (:class:`hmdo_geom.segment.session.SegmentMethod`)
     segment_model : Path or None, the ONNX network of ``segment = "net"``
+    background : Path or None, the empty-studio plates of ``segment``: a folder of ``<camera>.png`` or a capture
+        session of the empty studio (its first frame per camera); None: ``SESSION/background``
     frames : (a, b) or None, frames a ≤ f < b (None: all)
     fps : float or None, Hz (None: the session manifest's)
     noise_px : float, 2D keypoint noise σ, pixels (hand fit weights; RANSAC threshold max(4σ, 1 % diagonal))
@@ -95,6 +98,7 @@ class ReconstructOptions:
     masks: Path | None = None
     segment: str = "classical"
     segment_model: Path | None = None
+    background: Path | None = None
     frames: tuple[int, int] | None = None
     fps: float | None = None
     noise_px: float = 2.0
@@ -234,10 +238,13 @@ def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.Pa
             raise ValueError(f"{options.masks}: frames {lack[:5]} lack a mask in some rig camera "
                              "(expected MASKS/<camera>/<frame:06d>.png)")
     elif options.segment == "classical":
+        from hmdo_geom.segment.session import plate_path
+
+        folder = Path(options.background) if options.background is not None else session.root / "background"
         for c in names:
-            if not any((session.root / "background" / f"{c}{e}").is_file() for e in (".png", ".jpg", ".jpeg")):
-                raise FileNotFoundError(f"{session.root / 'background' / (c + '.png')}: no background plate for "
-                                        f"camera {c!r} (classical segmentation needs one per camera; or pass --masks)")
+            if plate_path(session.root, c, options.background) is None:
+                raise FileNotFoundError(f"{folder / (c + '.png')}: no background plate for camera {c!r} (classical "
+                                        "segmentation needs one per camera: --background DIR, or pass --masks)")
     elif options.segment == "net":
         if options.segment_model is None:
             raise ValueError("segment_model: --segment net needs an ONNX model (--segment-model net.onnx)")
@@ -355,11 +362,45 @@ def _keypoints_stage(ctx: dict, layout: SequenceLayout, options: ReconstructOpti
     return kp, path, len(ctx["frames"])
 
 
-def _hand_stage(ctx, layout, options, kp, kp_path, prov, progress) -> tuple[dict, int]:
+def hand_track_options(options: ReconstructOptions, rig):
+    """The hand tracker's options of a reconstruction (``hmdo reconstruct``'s hand stage), for a rig.
+
+    RANSAC over views with an inlier threshold of max(4 σ, 1 % of the smallest image diagonal) and the fit's
+    detection weights from ``options.noise_px`` and ``options.min_confidence``; the evaluation suite re-tracks
+    with the same options on camera subsets.
+
+    Returns
+    -------
+    hmdo_geom.hand.track.TrackOptions
+    """
     from hmdo_geom.hand.fit import FitOptions
-    from hmdo_geom.hand.model import HandModel
-    from hmdo_geom.hand.track import TrackOptions, track_hands
+    from hmdo_geom.hand.track import TrackOptions
     from hmdo_geom.hand.triangulate import TriangulationOptions
+
+    diag = min(float(np.hypot(*c.size_wh)) for c in rig)
+    return TrackOptions(triangulation=TriangulationOptions(min_confidence=options.min_confidence, ransac=True,
+                                                           inlier_threshold_px=max(4.0 * options.noise_px,
+                                                                                   0.01 * diag)),
+                        fit=FitOptions(min_confidence=options.min_confidence, sigma_px=options.noise_px))
+
+
+def hand_stage(ctx: dict, layout: SequenceLayout, options: ReconstructOptions, kp, kp_path, prov: dict,
+               progress: Progress | None) -> tuple[dict, int]:
+    """The hand stage of :func:`reconstruct`: every hand of ``kp`` tracked into ``layout`` (resuming).
+
+    Parameters
+    ----------
+    ctx : dict with ``rig`` (Rig), ``frames`` (list of int) and ``fps`` (Hz)
+    layout : SequenceLayout of SEQ; kp : Keypoints2D in the rig's camera order; kp_path : its file (messages)
+    options : ReconstructOptions (hand model, noise, confidence); prov : provenance of the run
+    progress : Progress or None
+
+    Returns
+    -------
+    ({"hands": per-side track results, "frames": frames × hands}, frames computed now)
+    """
+    from hmdo_geom.hand.model import HandModel
+    from hmdo_geom.hand.track import track_hands
 
     rig = ctx["rig"]
     frames = [int(f) for f in kp.frames if int(f) in set(ctx["frames"])]
@@ -367,11 +408,7 @@ def _hand_stage(ctx, layout, options, kp, kp_path, prov, progress) -> tuple[dict
         raise ValueError(f"{kp_path}: frames: no keypoints in the selected frames")
     if not kp.hands:
         raise ValueError(f"{kp_path}: hands: no hand detected in any frame")
-    diag = min(float(np.hypot(*c.size_wh)) for c in rig)
-    opts = TrackOptions(triangulation=TriangulationOptions(min_confidence=options.min_confidence, ransac=True,
-                                                           inlier_threshold_px=max(4.0 * options.noise_px,
-                                                                                   0.01 * diag)),
-                        fit=FitOptions(min_confidence=options.min_confidence, sigma_px=options.noise_px))
+    opts = hand_track_options(options, rig)
     model = HandModel.load(options.hand_model) if options.hand_model is not None else None
     res = track_hands(list(rig), kp, layout.root, model=model, frames=frames, fps=ctx["fps"], options=opts,
                       provenance=prov, progress=None if progress is None else (lambda d, n: progress("hand", d, n)))
@@ -387,7 +424,8 @@ def _masks_stage(ctx, layout, options, progress) -> tuple[Path, int, dict | None
 
     out = layout.root / "masks"
     rep = segment_session(ctx["session"].root, method=options.segment, out=out, model=options.segment_model,
-                          frames=ctx["frames"], template=TemplateLayout(Path(ctx["template_dir"])).mesh,
+                          frames=ctx["frames"], background_dir=options.background,
+                          template=TemplateLayout(Path(ctx["template_dir"])).mesh,
                           progress=None if progress is None else (lambda d, n: progress("masks", d, n)))
     n_cams = max(len(ctx["rig"].names), 1)
     return out, int(np.ceil(rep["views_written"] / n_cams)), rep
@@ -499,7 +537,7 @@ def reconstruct(session_root: str | os.PathLike, rig, template_dir: str | os.Pat
                      given=options.keypoints is not None)
 
         t0 = time.perf_counter()
-        reports["hand"], n = _hand_stage(ctx, layout, options, kp, kp_path, prov, progress)
+        reports["hand"], n = hand_stage(ctx, layout, options, kp, kp_path, prov, progress)
         timer.record("hand", time.perf_counter() - t0, reports["hand"]["frames"], n,
                      mean_fit_seconds=_stage_mean(layout.root / "reports" / "hand.json", "timings_ms", "fit", 1e-3))
 

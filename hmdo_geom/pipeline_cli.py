@@ -18,8 +18,11 @@ log = logging.getLogger("hmdo.pipeline")
 RECONSTRUCT_EXAMPLE = ("hmdo reconstruct session/ --rig session/truth/rig.json --template template/ --out seq/ "
                        "--keypoints session/kp2d.json --segment classical\n"
                        "  hmdo reconstruct s1/ s2/ s3/ --rig '{session}/truth/rig.json' --template template/ "
-                       "--out-root seqs/ --workers 2")
-EVALUATE_EXAMPLE = "hmdo evaluate seq/ --truth session/ --json seq/evaluation.json"
+                       "--out-root seqs/ --workers 2\n"
+                       "  hmdo reconstruct s1/ --rig s1/truth/rig.json --template template/ --out seq/ "
+                       "--detector mediapipe --workers 2 --chunk 4")
+EVALUATE_EXAMPLE = ("hmdo evaluate seq/ --truth session/ --json seq/evaluation.json\n"
+                    "  hmdo evaluate --suite seqs/ --tables 1,2,3,4 --first-frame 100x20U,500x20O --tracking 500x3")
 
 
 def register(groups: argparse._SubParsersAction) -> None:
@@ -39,14 +42,18 @@ def register(groups: argparse._SubParsersAction) -> None:
     g.add_argument("--out", type=Path, help="sequence folder SEQ (complete frames are kept)")
     g.add_argument("--out-root", type=Path, help="many sessions: write DIR/<session name> per session")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=int,
-                   help="run the sessions (one session: its segmentation, in frame chunks) as Dask tasks on a "
-                        "local cluster of N one-thread worker processes (extra: pip install 'hmdo-geom[scale]')")
+    g.add_argument("--workers", type=int, nargs="?", const=-1, metavar="N",
+                   help="run the sessions (one session: its mediapipe detection and segmentation, in frame chunks) "
+                        "as Dask tasks on a local cluster of N worker processes (no N: one per core, the faster "
+                        "choice measured on 2 cores, see hmdo_geom/scale.py; extra: pip install 'hmdo-geom[scale]')")
     g.add_argument("--scheduler", metavar="ADDRESS",
                    help="the same on an existing Dask cluster (tcp://host:8786: `dask scheduler` + `dask worker`, "
                         "dask-jobqueue SLURMCluster or dask-kubernetes KubeCluster; shared paths; see "
                         "hmdo_geom/scale.py)")
-    p.add_argument("--chunk", type=int, default=4, help="frames per segmentation task (one session with --workers)")
+    p.add_argument("--threads", type=int,
+                   help="library threads (OpenMP, BLAS, numba, Open3D) per local worker; unset: cores / workers")
+    p.add_argument("--chunk", type=int, default=4,
+                   help="frames per detection / segmentation task (one session with --workers or --scheduler)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--keypoints", type=Path, help="kp2d.json of the session (default: SESSION/kp2d.json if present; "
                    "'{session}' as in --rig)")
@@ -58,6 +65,9 @@ def register(groups: argparse._SubParsersAction) -> None:
     g.add_argument("--segment", choices=("classical", "net"), default="classical",
                    help="segment the images into SEQ/masks when --masks is not given")
     p.add_argument("--segment-model", type=Path, help="ONNX network of --segment net")
+    p.add_argument("--background", type=Path,
+                   help="empty-studio plates: a folder of <camera>.png or a capture session of the empty studio "
+                        "(its first frame per camera; default SESSION/background; '{session}' as in --rig)")
     p.add_argument("--frames", help="frame range a:b (b excluded; either may be omitted)")
     p.add_argument("--hand-model", type=Path, help="hand model .npz (HandModel.save); default the open hand model")
     p.add_argument("--noise-px", type=float, default=2.0, help="2D keypoint noise σ, pixels")
@@ -72,12 +82,30 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
 
     p = add_command(groups, "evaluate", cmd_evaluate,
-                    help="every accuracy metric of a reconstructed sequence against a synthetic session's truth/",
-                    example=EVALUATE_EXAMPLE)
-    p.add_argument("seq", type=Path, help="reconstructed sequence folder SEQ")
-    p.add_argument("--truth", required=True, type=Path, help="synthetic session folder (with truth/)")
-    p.add_argument("--json", type=Path, help="write the metrics here (default SEQ/evaluation.json)")
+                    help="every accuracy metric of a reconstructed sequence against a synthetic session's truth/ "
+                         "(--suite: the paper's Tables 1-4 over many sequences)", example=EVALUATE_EXAMPLE)
+    p.add_argument("seq", type=Path, nargs="?", help="reconstructed sequence folder SEQ (not with --suite)")
+    p.add_argument("--truth", type=Path, help="synthetic session folder (with truth/); required with SEQ")
+    p.add_argument("--json", type=Path, help="write the metrics here (default SEQ/evaluation.json; --suite: "
+                   "ROOT/suite.json)")
     p.add_argument("--voxel-mm", type=float, default=1.0, help="voxel edge of the intersection volume, mm")
+    g = p.add_argument_group("benchmark suite (Tables 1-4 of the pipeline's results beside the paper's)")
+    g.add_argument("--suite", type=Path, metavar="ROOT",
+                   help="every sequence ROOT/<name> made by `hmdo reconstruct S1 S2 ... --out-root ROOT`; writes "
+                        "ROOT/suite.json and ROOT/suite.md")
+    g.add_argument("--truth-root", type=Path, help="sessions TRUTH_ROOT/<name> (otherwise each sequence manifest's "
+                   "session)")
+    g.add_argument("--tables", default="1,2,3,4", help="tables to compute, comma-separated")
+    g.add_argument("--views", default="4,6,8,10", help="Table 1: view counts")
+    g.add_argument("--first-frame", default="", metavar="PxI[U|O],...",
+                   help="Table 2: reruns of the first-frame search, population x iterations and U(niform) or "
+                        "O (normal) first generation, e.g. 100x20U,500x5U")
+    g.add_argument("--tracking", default="", metavar="PxI,...",
+                   help="Table 4: tracking reruns, population x iterations, e.g. 500x3")
+    g.add_argument("--resolve-full", action="store_true",
+                   help="Table 3: re-solve the full model too (otherwise its row is the pipeline's own meshes when "
+                        "it ran with every term)")
+    g.add_argument("--workdir", type=Path, help="keep the re-runs' outputs here (default: a temporary folder)")
 
 
 def parse_range(spec: str | None) -> tuple[int, int] | None:
@@ -134,14 +162,17 @@ def _options(args: argparse.Namespace, session: Path, *, strict: bool = True):
     if masks is not None and masks.resolve().parent.name == "truth":
         log.info("object masks from ground truth (%s), standing in for segmented ones", masks)
     return ReconstructOptions(keypoints=keypoints, detector=args.detector, masks=masks, segment=args.segment,
-                              segment_model=args.segment_model, frames=parse_range(args.frames),
+                              segment_model=args.segment_model, background=_per_session(args.background, session),
+                              frames=parse_range(args.frames),
                               noise_px=args.noise_px, hand_model=args.hand_model, pose=pose, deform=deform,
                               overlay_frames=args.overlays, seed=args.seed)
 
 
 def cmd_reconstruct(args: argparse.Namespace) -> int:
-    if args.workers is not None and args.workers < 1:
+    if args.workers is not None and args.workers < 1 and args.workers != -1:  # -1: --workers without N
         raise ValueError(f"--workers: expected at least 1 worker, got {args.workers}")
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads: expected at least 1 library thread per worker, got {args.threads}")
     if args.chunk < 1:
         raise ValueError(f"--chunk: expected at least 1 frame per task, got {args.chunk}")
     if args.workers is not None or args.scheduler is not None:
@@ -151,6 +182,10 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
             _distributed()
         except ImportError as exc:  # one line naming the extra
             raise ValueError(str(exc)) from None
+        if args.workers == -1:  # --workers without N
+            from hmdo_geom.scale import default_workers
+
+            args.workers = default_workers()
     if args.out is not None:
         if len(args.session) > 1:
             raise ValueError(f"--out: {len(args.session)} sessions given; use --out-root DIR (DIR/<session name>)")
@@ -168,8 +203,8 @@ def _reconstruct_one(args: argparse.Namespace, session: Path) -> int:
     if not rig.is_file():
         raise FileNotFoundError(f"{rig}: no such rig file")
     opts = _options(args, session)
-    if (args.workers is not None or args.scheduler is not None) and opts.masks is None:
-        _prefetch_masks(args, session, rig, opts)
+    if args.workers is not None or args.scheduler is not None:
+        _prefetch_on_cluster(args, session, rig, opts)
     bars: dict = {}
 
     def progress(stage: str, done: int, total: int) -> None:
@@ -201,27 +236,39 @@ def _reconstruct_one(args: argparse.Namespace, session: Path) -> int:
     return 0
 
 
-def _prefetch_masks(args: argparse.Namespace, session: Path, rig: Path, opts) -> None:
-    """One session on a cluster: its segmentation as Dask tasks of --chunk frames, after the input checks.
+def _prefetch_on_cluster(args: argparse.Namespace, session: Path, rig: Path, opts) -> None:
+    """One session on a cluster: its mediapipe detection and segmentation as Dask tasks of --chunk frames.
 
-    Skipped when SEQ already has a manifest (a resumed run: the pipeline's masks stage fills what is missing,
-    after it has compared the configuration).
+    After the input checks (one line before any work, as the pipeline does); writes ``SEQ/kp2d.json``
+    (``--detector mediapipe``) and ``SEQ/masks`` (no ``--masks``), which the pipeline's keypoints and masks
+    stages then keep. The simulated detector stays in the pipeline (one cheap pass). Skipped when SEQ already
+    has a manifest (a resumed run: the pipeline fills what is missing, after it has compared the configuration).
     """
     from hmdo_geom.dataset import TemplateLayout
-    from hmdo_geom.pipeline import check_inputs
-    from hmdo_geom.scale import make_client, segment_distributed
+    from hmdo_geom.pipeline import Detector, check_inputs
+    from hmdo_geom.scale import close_client, make_client, prefetch_session
 
-    if (args.out / "manifest.json").is_file():
+    detect = opts.keypoints is None and opts.detector == Detector.MEDIAPIPE
+    segment = opts.masks is None
+    if (args.out / "manifest.json").is_file() or not (detect or segment):
         return
     ctx = check_inputs(session, rig, args.template, opts)  # one line before any work, as reconstruct does
+    if detect:
+        from hmdo_geom.hand.detect.mediapipe_backend import mediapipe_available
+
+        if args.workers is not None and not mediapipe_available():  # the local workers share this environment
+            raise ValueError("--detector mediapipe needs mediapipe 0.10.14: run `make detect`")
     t0 = time.perf_counter()
-    with make_client(args.workers, args.scheduler) as client:
-        n = segment_distributed(client, session, args.out / "masks", ctx["frames"], method=opts.segment,
-                                model=opts.segment_model, template=TemplateLayout(args.template).mesh,
-                                chunk=args.chunk)
-        if args.workers is not None:
-            client.cluster.close()
-    log.info("segmented %d views on the cluster (%.1f s)", n, time.perf_counter() - t0)
+    client = make_client(args.workers, args.scheduler, threads=args.threads)
+    try:
+        rep = prefetch_session(client, session, args.out, ctx["frames"], detect=detect, segment=segment,
+                               cameras=list(ctx["rig"].names), chunk=args.chunk, method=opts.segment,
+                               model=opts.segment_model, template=TemplateLayout(args.template).mesh,
+                               background=getattr(opts, "background", None))
+    finally:
+        close_client(client, cluster=args.workers is not None)
+    log.info("on the cluster: %d detection and %d segmentation tasks, %d views segmented (%.1f s)",
+             rep["detect_tasks"], rep["segment_tasks"], rep["views_written"], time.perf_counter() - t0)
 
 
 def _reconstruct_many(args: argparse.Namespace) -> int:
@@ -247,7 +294,8 @@ def _reconstruct_many(args: argparse.Namespace) -> int:
         log.info("[%d/%d] %s: %s", done, total, st.name, f"ok, {st.frames} frames in {st.seconds:.1f} s" if st.ok
                  else f"FAILED: {st.error}")
 
-    statuses = reconstruct_many(jobs, workers=args.workers, scheduler=args.scheduler, progress=progress)
+    statuses = reconstruct_many(jobs, workers=args.workers, scheduler=args.scheduler, threads=args.threads,
+                                progress=progress)
     sys.stdout.write(status_table(statuses) + "\n")
     failed = [s.name for s in statuses if not s.ok]
     log.info("reconstructed %d of %d sessions into %s (%.1f s)", len(statuses) - len(failed), len(statuses),
@@ -266,6 +314,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     if not args.voxel_mm > 0:
         raise ValueError(f"--voxel-mm: expected a positive voxel edge, got {args.voxel_mm}")
+    if args.suite is not None:
+        if args.seq is not None or args.truth is not None:
+            raise ValueError("evaluate: give either SEQ --truth SESSION or --suite ROOT, not both")
+        from hmdo_geom.suite.cli import run_suite
+
+        return run_suite(args, EvaluateOptions(voxel_mm=args.voxel_mm))
+    if args.seq is None or args.truth is None:
+        raise ValueError("evaluate: expected SEQ --truth SESSION (one sequence) or --suite ROOT (many)")
     res = evaluate_sequence(args.seq, args.truth, EvaluateOptions(voxel_mm=args.voxel_mm))
     out = args.json if args.json is not None else args.seq / "evaluation.json"
     write_json(out, res)

@@ -69,6 +69,7 @@ def register(groups: argparse._SubParsersAction) -> None:
     src.add_argument("--template", type=Path, help="template folder (template.ply)")
     src.add_argument("--mesh", type=Path, help="any mesh file")
     p.add_argument("--max-faces", type=int, default=25000)
+    p.add_argument("--json", type=Path, help="also write the report to this file")
 
 
 def _load(path: Path):
@@ -176,4 +177,8 @@ def cmd_check(args: argparse.Namespace) -> int:
         out["graph"] = {"nodes": len(g.nodes), "edges": len(g.edges), "k": g.k,
                         "matches_mesh": int(len(g.vertex_nodes)) == chk.report.n_vertices}
     sys.stdout.write(json.dumps(out, indent=2) + "\n")
+    if args.json is not None:
+        from hmdo_geom.fileio import write_json
+
+        write_json(args.json, out)
     return 0 if chk.valid else 1

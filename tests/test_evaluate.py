@@ -157,3 +157,28 @@ def test_evaluate_bad_inputs(truth, tmp_path, capsys):
     assert "no frame" in capsys.readouterr().err
     assert main(["evaluate", str(tmp_path / "empty"), "--truth", str(tmp_path)]) == 2
     assert "truth" in capsys.readouterr().err
+
+
+def test_a_template_with_other_vertices_is_read_through_the_true_surface(truth, tmp_path):
+    """A template built from a scan has its own vertices: the truth is read at their closest true points."""
+    from hmdo_geom.mesh.closest import closest_surface_points
+
+    session, sphere = truth
+    template = icosphere(RADIUS, 2)  # 162 vertices, not the truth's 642
+    save_mesh(tmp_path / "tpl" / "template.ply", template)
+    corr = closest_surface_points(sphere, template.vertices)
+    for shift in (0.0, 0.002):
+        seq = tmp_path / f"seq_{shift}"
+        _seq(seq, sphere, objects=False)
+        write_json(seq / "manifest.json", {"provenance": {"config": {"template_dir": str(tmp_path / "tpl")}}})
+        for k in range(N):  # the truth's deformed surface at the template's vertices, moved by `shift`
+            on_truth = corr.interpolate(_deformed(sphere, k).transformed(*_pose(k)))
+            save_mesh(seq / "object" / f"{k:06d}.ply", template.copy_with(vertices=on_truth + [shift, 0, 0],
+                                                                          vertex_normals=None))
+        res = evaluate_sequence(seq, session)
+        s = res["summary"]
+        assert s["vertex_error_mm"] == pytest.approx(shift * 1e3, abs=1e-6)
+        assert s["contact_vertex_error_mm"] == pytest.approx(shift * 1e3, abs=1e-6)
+        # the coarse sphere's vertices lie on the fine one's circumsphere: within the chord sag (< 0.2 mm)
+        assert 0 <= s["truth_correspondence"]["max_mm"] < 0.2
+        assert "closest point on the true rest shape" in markdown_table(res)

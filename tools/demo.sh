@@ -1,17 +1,13 @@
 #!/usr/bin/env bash
-# The demo, as a chain of `hmdo` subcommands through explicit files (what `make demo` runs):
-#   1. the paper's 10-camera rig        -> OUT/rig.json
-#   2. a procedural zodiac doll          -> OUT/tiger.ply (watertight, genus 0)
-#   3. a rendered synthetic session      -> OUT/session/ (images, plates, truth, timestamps)
-#      with a contact sheet and a report -> OUT/session/contact_sheet.png, report.md
-# Rerunning resumes: complete frames are kept.
+# The demo (what `make demo` runs): the whole workflow on the synthetic studio, one `hmdo` command per step —
+# scan → template, board → calibrated rig (world from the ground board), emulated-trigger capture → session,
+# reconstruct → evaluate → export. `hmdo demo --print` writes the exact chain of commands as a script.
+#   usage: tools/demo.sh [OUT] [extra hmdo demo options, e.g. --doll rabbit --form poke]
+# Rerunning resumes: complete steps and frames are kept.
 set -euo pipefail
 out=${1:-demo_out}
-kind=${DEMO_KIND:-tiger}
-frames=${DEMO_FRAMES:-5}
-mkdir -p "$out"
-hmdo synth rig --out "$out/rig.json"
-[ -f "$out/$kind.ply" ] || hmdo synth doll --kind "$kind" --out "$out/$kind.ply"
-hmdo synth render --rig "$out/rig.json" --doll "$out/$kind.ply" --frames "$frames" --out "$out/session"
-echo
-echo "demo done: look at $out/session/contact_sheet.png and read $out/session/report.md"
+shift || true
+HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+HMDO="${HMDO:-$HERE/.venv/bin/hmdo}"
+command -v "$HMDO" >/dev/null 2>&1 || HMDO=hmdo
+exec "$HMDO" demo --out "$out" "$@"

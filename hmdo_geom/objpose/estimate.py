@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
@@ -162,6 +163,7 @@ class PoseResult:
     seconds : wall time
     reason : "" on success, otherwise why the estimate failed (R, t NaN when no search could run; the best
         pose found when the search did not reach ``min_miou``)
+    extra_ious : list of (V,) float64, the per-view IoUs of the poses ``also_measure`` returned, in its order
     """
 
     R: np.ndarray
@@ -174,6 +176,7 @@ class PoseResult:
     seconds: float
     reason: str = ""
     history: list[float] = field(default_factory=list)
+    extra_ious: list = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -345,7 +348,8 @@ def _single_threaded_blas():
 
 def estimate_pose(cameras: list[Camera], masks: np.ndarray, template: TriMesh, *, hand_mesh: TriMesh | None = None,
                   previous: Pose | None = None, options: PoseSearchOptions | None = None, seed: int = 0,
-                  renderer: SilhouetteRenderer | None = None) -> PoseResult:
+                  renderer: SilhouetteRenderer | None = None,
+                  also_measure: Callable[[np.ndarray, np.ndarray], list[Pose]] | None = None) -> PoseResult:
     """Object pose of one frame from multi-view masks (Eq. 5), occluded by the hand (Eq. 6).
 
     Parameters
@@ -358,6 +362,8 @@ def estimate_pose(cameras: list[Camera], masks: np.ndarray, template: TriMesh, *
     options : PoseSearchOptions
     seed : int, the search's only randomness
     renderer : SilhouetteRenderer of ``template``, optional (reuse its BVH across frames)
+    also_measure : callable(R, t) -> list of Pose, optional: poses derived from the estimate (e.g. a smoothed
+        one) whose per-view IoUs are measured in the same pass as the estimate's (``PoseResult.extra_ious``)
 
     Returns
     -------
@@ -365,10 +371,11 @@ def estimate_pose(cameras: list[Camera], masks: np.ndarray, template: TriMesh, *
     """
     with _single_threaded_blas():
         return _estimate_pose(cameras, masks, template, hand_mesh=hand_mesh, previous=previous, options=options,
-                              seed=seed, renderer=renderer)
+                              seed=seed, renderer=renderer, also_measure=also_measure)
 
 
-def _estimate_pose(cameras, masks, template, *, hand_mesh, previous, options, seed, renderer) -> PoseResult:
+def _estimate_pose(cameras, masks, template, *, hand_mesh, previous, options, seed, renderer,
+                   also_measure=None) -> PoseResult:
     t0 = time.perf_counter()
     o = options or PoseSearchOptions()
     cameras = list(cameras)
@@ -435,36 +442,54 @@ def _estimate_pose(cameras, masks, template, *, hand_mesh, previous, options, se
     fitness = float(problem.mean_iou(best, last_scale)[0])
     R, t = problem.pose_arrays(best)
     R, t = R[0], t[0]
-    ious = pose_ious(renderer, cameras, masks, R, t, hand_mesh=hand_mesh, views=used)
+    extra = list(also_measure(R, t)) if also_measure is not None else []
+    all_ious = pose_ious(renderer, cameras, masks, np.stack([R] + [p.R for p in extra]),
+                         np.stack([t] + [p.t for p in extra]), hand_mesh=hand_mesh, views=used)
+    ious = all_ious[0]
     miou = float(np.nanmean(ious))
     reason = "" if miou >= o.min_miou else f"search did not converge: best mIoU {miou:.3f} < min_miou {o.min_miou}"
     return PoseResult(R=R, t=t, rotvec=Rotation.from_matrix(R).as_rotvec(), fitness=fitness, miou=miou, ious=ious,
                       n_evaluations=renderer.n_evaluations - n0, seconds=time.perf_counter() - t0, reason=reason,
-                      history=history)
+                      history=history, extra_ious=list(all_ious[1:]))
 
 
 def pose_ious(renderer: SilhouetteRenderer, cameras: list[Camera], masks: np.ndarray, R: np.ndarray, t: np.ndarray,
               *, hand_mesh: TriMesh | None = None, views: np.ndarray | None = None) -> np.ndarray:
     """Per-view IoU (masks' resolution, exact) of the posed template's hand-occluded silhouette with ``masks``.
 
+    Parameters
+    ----------
+    R : (3, 3) or (P, 3, 3) float64, t : (3,) or (P, 3) metres: one pose or P poses measured in one pass
+        (the frame's rays and hand depths are prepared once)
+
     Returns
     -------
-    (V,) float64; NaN for views not in ``views`` (a bool mask, default all).
+    (V,) float64, or (P, V) for P poses; NaN for views not in ``views`` (a bool mask, default all).
     """
+    R, t = np.asarray(R, np.float64), np.asarray(t, np.float64)
+    single = R.ndim == 2
+    R, t = R.reshape(-1, 3, 3), t.reshape(-1, 3)
     V = len(cameras)
     views = np.ones(V, bool) if views is None else np.asarray(views, bool)
-    pts = renderer.hull_vertices @ np.asarray(R).T + np.asarray(t)
-    # rays outside the posed template's projected box cannot hit it, so the box alone is an exact ROI: the mask's
-    # pixels outside it still count in the union through the frame's whole-mask target area
-    rois = [project_bbox(cameras[i], pts, margin_px=2) if views[i] else None for i in range(V)]
+    # rays outside the posed template's projected box cannot hit it, so the box alone is an exact ROI (the union
+    # of the poses' boxes for several): the mask's pixels outside it still count in the union through the
+    # frame's whole-mask target area
+    boxes = [[project_bbox(cameras[i], renderer.hull_vertices @ Rp.T + tp, margin_px=2) if views[i] else None
+              for i in range(V)] for Rp, tp in zip(R, t, strict=True)]
+    rois = []
+    for i in range(V):
+        bs = [b[i] for b in boxes if b[i] is not None]
+        rois.append(None if not bs else (min(b[0] for b in bs), min(b[1] for b in bs), max(b[2] for b in bs),
+                                         max(b[3] for b in bs)))
     frame = renderer.prepare(cameras, masks, scale=1.0, rois=rois, hand_mesh=hand_mesh)
-    out = np.full(V, np.nan)
+    out = np.full((len(R), V), np.nan)
     if frame.n_rays:
-        vals = renderer.iou(frame, np.asarray(R)[None], np.asarray(t)[None])[0]
-        renderer.n_evaluations -= 1  # a measurement, not a search evaluation
-        out[frame.views] = vals
-    out[views & np.array([r is None for r in rois])] = 0.0  # the template projects outside this view's image
-    return out
+        vals = renderer.iou(frame, R, t)
+        renderer.n_evaluations -= len(R)  # measurements, not search evaluations
+        out[:, frame.views] = vals
+    for p, b in enumerate(boxes):  # the template projects outside this view's image
+        out[p, views & np.array([r is None for r in b])] = 0.0
+    return out[0] if single else out
 
 
 def pose_miou(cameras: list[Camera], masks: np.ndarray, template: TriMesh, R: np.ndarray, t: np.ndarray, *,

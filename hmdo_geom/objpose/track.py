@@ -25,7 +25,7 @@ from hmdo_geom.dataset import SequenceLayout, provenance, read_session
 from hmdo_geom.fileio import read_image, read_json, write_json, write_png
 from hmdo_geom.mesh.io import load_mesh
 from hmdo_geom.mesh.trimesh import TriMesh
-from hmdo_geom.objpose.estimate import Pose, PoseSearchOptions, estimate_pose, pose_ious
+from hmdo_geom.objpose.estimate import Pose, PoseSearchOptions, estimate_pose
 from hmdo_geom.objpose.silhouette import SilhouetteRenderer
 from hmdo_geom.rig import Rig
 
@@ -182,16 +182,22 @@ def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_di
                 hand = load_mesh(hp)
             else:
                 logger.warning("%s: no hand mesh for frame %d; no hand occlusion", hp, k)
+        hist = list(history)
+
+        def smoothed(R, t, hist=hist):
+            raw = Pose(R=R, t=t)
+            sm = smooth_pose(raw, hist, smoothing)
+            return [] if sm is raw else [sm]
+
         res = estimate_pose(cams, masks, template, hand_mesh=hand, previous=previous, options=o, seed=seed + k,
-                            renderer=renderer)
+                            renderer=renderer, also_measure=smoothed)
         rec = {"frame": k, "complete": True, "ok": res.ok, "reason": res.reason, "initial": previous is None,
                "n_evaluations": res.n_evaluations, "seconds": res.seconds, "fitness": res.fitness,
                "hand": hand is not None}
         if res.ok:
             raw = res.pose
             sm = smooth_pose(raw, history, smoothing)
-            used = np.isfinite(res.ious)
-            miou_sm = float(np.nanmean(pose_ious(renderer, cams, masks, sm.R, sm.t, hand_mesh=hand, views=used)))
+            miou_sm = float(np.nanmean(res.extra_ious[0])) if res.extra_ious else res.miou
             if sm is not raw and miou_sm < res.miou - smoothing_tolerance:
                 sm, miou_sm = raw, res.miou
             rec.update({"R": sm.R, "t": sm.t, "rotvec": sm.rotvec, "miou": miou_sm, "R_raw": raw.R, "t_raw": raw.t,

@@ -155,17 +155,42 @@ def foreground_mask(image: np.ndarray, background: np.ndarray, options: Classica
     o = options or ClassicalOptions()
     image, background = _check_pair(image, background)
     img = image.astype(np.float32)
-    bg = background.astype(np.float32)
     if o.blur_sigma > 0:
         img = cv2.GaussianBlur(img, (0, 0), o.blur_sigma)
-        bg = cv2.GaussianBlur(bg, (0, 0), o.blur_sigma)
-    diff = np.linalg.norm(img - bg, axis=2)
-    rho = np.einsum("hwc,hwc->hw", img, bg) / np.maximum(np.einsum("hwc,hwc->hw", bg, bg), 1.0)
-    scaled = rho[..., None] * bg
-    distortion = np.linalg.norm(img - scaled, axis=2)
-    tolerated = o.distortion_floor + o.distortion_frac * np.linalg.norm(scaled, axis=2)
-    explained = (rho >= o.shadow_ratio_min) & (rho <= o.highlight_ratio_max) & (distortion <= tolerated)
-    return ~((diff <= o.diff_threshold) | explained)
+    bg, bb = _plate_terms(background, o.blur_sigma)
+    # the same tests as on the norms, on squares (every side is >= 0): no square roots per pixel
+    d = img - bg
+    diff2 = np.einsum("hwc,hwc->hw", d, d)
+    ib = np.einsum("hwc,hwc->hw", img, bg)
+    rho = ib / np.maximum(bb, 1.0)
+    # |img − ρ bg|² = |img|² − 2ρ img·bg + ρ² |bg|²
+    distortion2 = np.maximum(np.einsum("hwc,hwc->hw", img, img) - 2.0 * rho * ib + rho * rho * bb, 0.0)
+    tolerated = o.distortion_floor + o.distortion_frac * np.abs(rho) * np.sqrt(bb)
+    explained = (rho >= o.shadow_ratio_min) & (rho <= o.highlight_ratio_max) & (distortion2 <= tolerated * tolerated)
+    return ~((diff2 <= o.diff_threshold ** 2) | explained)
+
+
+_PLATES: dict = {}
+
+
+def _plate_terms(background: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, 3) float32 blurred plate and (H, W) its squared norm, cached: a camera's plate is the same for
+    every frame of a session, so it is blurred once (keyed by its bytes' hash and the blur)."""
+    import hashlib
+
+    import cv2
+
+    key = (hashlib.blake2b(background.tobytes(), digest_size=16).digest(), background.shape, float(sigma))
+    hit = _PLATES.get(key)
+    if hit is None:
+        bg = background.astype(np.float32)
+        if sigma > 0:
+            bg = cv2.GaussianBlur(bg, (0, 0), sigma)
+        hit = (bg, np.einsum("hwc,hwc->hw", bg, bg))
+        if len(_PLATES) > 64:
+            _PLATES.clear()
+        _PLATES[key] = hit
+    return hit
 
 
 def _fill_small_holes(mask: np.ndarray, max_area: float) -> np.ndarray:
@@ -225,20 +250,39 @@ def skin_mask(image: np.ndarray, options: ClassicalOptions | None = None, *, wit
     The YCrCb box is tested first; when ``options.object_colors`` is given, a box pixel stays skin only if
     its rg chromaticity is nearer (by ``skin_margin``) to a reference skin colour than to every object colour.
     """
-    import cv2
-
     o = options or ClassicalOptions()
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise ValueError(f"image: expected (H, W, 3) uint8 RGB, got {image.shape} {image.dtype}")
+    if within is None:
+        return _skin(image, o, None)
+    # every step is local (3×3 blur, openings, the rim's dilation) and ends inside ``within``: work on its
+    # bounding box plus a margin wider than their reach, which gives the same mask, and paste it back
+    within = np.asarray(within, bool)
+    if within.shape != image.shape[:2]:
+        raise ValueError(f"within: expected shape {image.shape[:2]}, got {within.shape}")
+    rows, cols = np.flatnonzero(within.any(axis=1)), np.flatnonzero(within.any(axis=0))
+    out = np.zeros(within.shape, bool)
+    if not rows.size:
+        return out
+    m = 4 + 2 * (o.skin_open_radius + o.skin_dilate)
+    y0, y1 = max(rows[0] - m, 0), min(rows[-1] + 1 + m, within.shape[0])
+    x0, x1 = max(cols[0] - m, 0), min(cols[-1] + 1 + m, within.shape[1])
+    out[y0:y1, x0:x1] = _skin(np.ascontiguousarray(image[y0:y1, x0:x1]), o, within[y0:y1, x0:x1])
+    return out
+
+
+def _skin(image: np.ndarray, o: ClassicalOptions, within: np.ndarray | None) -> np.ndarray:
+    """:func:`skin_mask` on a whole image (``within`` the same size, or None)."""
+    import cv2
+
     blurred = cv2.GaussianBlur(image, (3, 3), 0)
     y, cr, cb = normalized_ycrcb(blurred, o.skin_ref_luma)
     skin = ((cr >= o.skin_cr[0]) & (cr <= o.skin_cr[1]) & (cb >= o.skin_cb[0]) & (cb <= o.skin_cb[1])
             & (y >= o.skin_min_luma))
     if within is not None:
         skin &= np.asarray(within, bool)
-    obj_rg = None if o.object_colors is None else _unique_rg(np.asarray(o.object_colors),
-                                                             min_frac=o.object_color_support)
+    obj_rg = None if o.object_colors is None else _object_rg(np.asarray(o.object_colors), o.object_color_support)
     if obj_rg is not None and skin.any():
         idx = np.flatnonzero(skin.ravel())
         pix = _rg(blurred.reshape(-1, 3)[idx])
@@ -291,6 +335,22 @@ def _unique_rg(colors: np.ndarray, bins: int = 128, min_frac: float = 0.0) -> np
     q, counts = np.unique(np.round(rg * bins).astype(np.int32), axis=0, return_counts=True)
     keep = counts >= max(1.0, min_frac * len(rg))
     return (q[keep] if keep.any() else q).astype(np.float32) / bins
+
+
+_OBJECT_RG: dict = {}
+
+
+def _object_rg(colors: np.ndarray, min_frac: float) -> np.ndarray:
+    """:func:`_unique_rg` of a template's colours, cached (the same template segments every view)."""
+    import hashlib
+
+    key = (hashlib.blake2b(np.ascontiguousarray(colors).tobytes(), digest_size=16).digest(), colors.shape,
+           float(min_frac))
+    if key not in _OBJECT_RG:
+        if len(_OBJECT_RG) > 16:
+            _OBJECT_RG.clear()
+        _OBJECT_RG[key] = _unique_rg(colors, min_frac=min_frac)
+    return _OBJECT_RG[key]
 
 
 def _nearest(points: np.ndarray, refs: np.ndarray) -> np.ndarray:

@@ -17,6 +17,7 @@ import logging
 import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from enum import StrEnum
 from pathlib import Path
@@ -58,20 +59,34 @@ def parse_frames(spec: str | None, n_frames: int) -> list[int]:
     return list(range(lo, hi))
 
 
+def plate_path(session_root: str | os.PathLike, camera: str, background_dir: str | os.PathLike | None = None
+               ) -> Path | None:
+    """The background plate of ``camera``, or None when there is none.
+
+    ``background_dir`` (default ``SESSION/background``) holds ``<camera>.png`` (or .jpg) plates, or is a capture
+    session of the empty studio recorded through the trigger (``cams/<camera>/<frame>.png``): its first frame
+    per camera is the plate.
+    """
+    from hmdo_geom.dataset import IMAGE_EXTS
+
+    folder = Path(background_dir) if background_dir is not None else Path(session_root) / "background"
+    for ext in IMAGE_EXTS:
+        if (folder / f"{camera}{ext}").is_file():
+            return folder / f"{camera}{ext}"
+    take = sorted(p for p in (folder / "cams" / camera).glob("*") if p.suffix.lower() in IMAGE_EXTS)
+    return take[0] if take else None
+
+
 def load_plates(session_root: Path, cameras: Sequence[str], background_dir: str | os.PathLike | None = None
                 ) -> dict[str, np.ndarray]:
-    """{camera: (H, W, 3) uint8 RGB plate}; a missing plate raises FileNotFoundError naming the file."""
+    """{camera: (H, W, 3) uint8 RGB plate} (:func:`plate_path`); a missing plate raises FileNotFoundError."""
     folder = Path(background_dir) if background_dir is not None else Path(session_root) / "background"
     plates = {}
     for cam in cameras:
-        path = folder / f"{cam}.png"
-        if not path.is_file():
-            alt = [folder / f"{cam}{e}" for e in (".jpg", ".jpeg")]
-            found = [p for p in alt if p.is_file()]
-            if not found:
-                raise FileNotFoundError(f"{path}: no background plate for camera {cam!r} (record an empty-studio "
-                                        "frame per camera, or pass --background DIR)")
-            path = found[0]
+        path = plate_path(session_root, cam, background_dir)
+        if path is None:
+            raise FileNotFoundError(f"{folder / (cam + '.png')}: no background plate for camera {cam!r} (record an "
+                                    "empty-studio frame per camera, or pass --background DIR)")
         plates[cam] = read_image(path)
     return plates
 
@@ -101,7 +116,7 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
                     out: str | os.PathLike, options: ClassicalOptions | None = None,
                     model: str | os.PathLike | None = None, frames: Sequence[int] | str | None = None,
                     background_dir: str | os.PathLike | None = None, template: str | os.PathLike | None = None,
-                    progress: Callable[[int, int], None] | None = None) -> dict:
+                    progress: Callable[[int, int], None] | None = None, workers: int | None = None) -> dict:
     """Write the object masks of every (camera, frame) of a session.
 
     Parameters
@@ -115,6 +130,8 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
     background_dir : folder of ``<camera>.png`` plates (default ``SESSION/background``)
     template : template mesh (or folder); its vertex colours become ``options.object_colors`` when those are unset
     progress : callback ``(done, total)`` after each view
+    workers : threads segmenting the views of a frame at once (classical; default: the CPU count); the
+        masks do not depend on it. The network runs one view at a time (one ``cv2.dnn`` net is not thread-safe)
 
     Returns
     -------
@@ -164,32 +181,40 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
     total = len(cams) * len(frame_list)
     done = kept = written = 0
     seconds: list[float] = []
-    for f in frame_list:
-        for cam in cams:
-            dest = out / cam / f"{f:06d}.png"
-            key = f"{cam}/{f:06d}"
-            if dest.is_file():
-                kept += 1
-            else:
-                image = session.image(cam, f)
-                t0 = time.perf_counter()
-                if net is not None:
-                    mask = net.segment(image, options=o)
+
+    def one_view(cam: str, f: int) -> tuple[np.ndarray, float]:
+        image = session.image(cam, f)
+        t0 = time.perf_counter()
+        if net is not None:
+            mask = net.segment(image, options=o)
+        else:
+            plate = plates[cam]
+            if plate.shape != image.shape:
+                raise ValueError(f"{Path(background_dir or root / 'background') / (cam + '.png')}: plate "
+                                 f"size {plate.shape[1]}×{plate.shape[0]} differs from the camera's image "
+                                 f"size {image.shape[1]}×{image.shape[0]} (frame {f})")
+            mask = segment_classical(image, plate, o)
+        dt = time.perf_counter() - t0
+        write_png(out / cam / f"{f:06d}.png", mask.astype(np.uint8) * 255)
+        return mask, dt
+
+    # the views of a frame are independent: OpenCV and numpy release the GIL, so threads overlap them
+    n_threads = 1 if net is not None else max(1, min(workers or os.cpu_count() or 1, len(cams)))
+    with ThreadPoolExecutor(max_workers=n_threads) as pool:
+        for f in frame_list:
+            todo = [cam for cam in cams if not (out / cam / f"{f:06d}.png").is_file()]
+            results = dict(zip(todo, pool.map(lambda c, f=f: one_view(c, f), todo), strict=True))
+            for cam in cams:
+                if cam in results:
+                    mask, dt = results[cam]
+                    seconds.append(dt)
+                    views[f"{cam}/{f:06d}"] = {"area_px": int(mask.sum()), "seconds": round(dt, 4)}
+                    written += 1
                 else:
-                    plate = plates[cam]
-                    if plate.shape != image.shape:
-                        raise ValueError(f"{Path(background_dir or root / 'background') / (cam + '.png')}: plate "
-                                         f"size {plate.shape[1]}×{plate.shape[0]} differs from the camera's image "
-                                         f"size {image.shape[1]}×{image.shape[0]} (frame {f})")
-                    mask = segment_classical(image, plate, o)
-                dt = time.perf_counter() - t0
-                seconds.append(dt)
-                write_png(dest, mask.astype(np.uint8) * 255)
-                views[key] = {"area_px": int(mask.sum()), "seconds": round(dt, 4)}
-                written += 1
-            done += 1
-            if progress is not None:
-                progress(done, total)
+                    kept += 1
+                done += 1
+                if progress is not None:
+                    progress(done, total)
     empty = sorted(k for k, v in views.items() if v.get("area_px", 1) == 0)
     if empty:
         log.warning("%d view(s) have an empty object mask (e.g. %s)", len(empty), empty[0])

@@ -45,6 +45,9 @@ class BoardSessionOptions:
     face_cameras : each frame the board faces a randomly chosen camera (± max_tilt_deg), else it lies face up
     min_height : float or None, every point of the board (print margin included) stays above this world
         height, metres (0: the table top; None: no limit). Poses that dip below are drawn again
+    ground_frame : frame 0 shows the board lying flat on the table, face up, centred on the world origin,
+        columns along world x (the shot that fixes the world frame: ``hmdo calib charuco --world-frame 0``,
+        :func:`calibration.world.world_from_ground_board`); the other frames as usual
     """
 
     n_frames: int = 20
@@ -60,6 +63,7 @@ class BoardSessionOptions:
     blind_cameras: tuple[str, ...] = ()
     face_cameras: bool = False
     min_height: float | None = 0.0
+    ground_frame: bool = False
 
     @property
     def texture_px_per_square(self) -> int:
@@ -265,6 +269,10 @@ def write_board_session(out: str | Path, rig: Rig, board, *, options: BoardSessi
     poses = board_trajectory(board, o.n_frames, center=center, spread=o.center_spread,
                              max_tilt_deg=o.max_tilt_deg, seed=seed, min_height=o.min_height,
                              face_towards=rig.centers if o.face_cameras else None)
+    if o.ground_frame:
+        from calibration.world import world_from_ground_board
+
+        poses[0] = world_from_ground_board(board)
     save_rig(layout.truth / "rig.json", small)
     save_board(layout.root / "board.json", board)
     write_json(layout.truth / "board_poses.json", {"frame_convention": "world_from_board, metres", "frames": [

@@ -29,6 +29,9 @@ def register_synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--spread", type=float, default=0.20, help="board centres within this radius, metres")
     p.add_argument("--min-height", type=float, default=0.0,
                    help="the whole board stays above this world height (0: the table top), metres")
+    p.add_argument("--ground-frame", action="store_true",
+                   help="frame 0: the board flat on the table, centred on the origin (fixes the world frame: "
+                        "`hmdo calib charuco --world-frame 0`)")
     p.add_argument("--workers", type=int, default=2, help="processes rendering cameras in parallel")
     p.add_argument("--blind", action="append", default=[], metavar="CAMERA",
                    help="a camera that never sees the board (repeatable; exercises a cut-off rig)")
@@ -57,7 +60,7 @@ def cmd_board(args: argparse.Namespace) -> int:
     opts = BoardSessionOptions(n_frames=args.frames, scale=args.scale, supersample=args.supersample,
                                noise_dn=args.noise, max_tilt_deg=args.max_tilt, center_spread=args.spread,
                                blind_cameras=tuple(args.blind), face_cameras=args.face_cameras,
-                               min_height=args.min_height)
+                               min_height=args.min_height, ground_frame=args.ground_frame)
     with tqdm(total=len(rig) * args.frames, desc="render board", unit="image", disable=None) as bar:
         res = write_board_session(args.out, rig, board, options=opts, seed=args.seed, center=tuple(center),
                                   progress=lambda done, total: bar.update(done - bar.n), workers=args.workers)

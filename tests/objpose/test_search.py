@@ -126,3 +126,28 @@ def test_level_width_scales_the_levels_to_the_masks_width(scene):
     np.testing.assert_array_equal(a.t, b.t)
     with pytest.raises(ValueError, match="level_width"):
         PoseSearchOptions(level_width=0)
+
+
+def test_poses_measured_in_one_pass_equal_separate_measurements(scene):
+    """pose_ious of P poses at once (one frame preparation, union ROI) equals P separate calls exactly, and
+    estimate_pose's also_measure reports the derived poses' IoUs."""
+    from hmdo_geom.objpose.estimate import pose_ious
+    from hmdo_geom.objpose.silhouette import SilhouetteRenderer
+
+    cams, doll, R, t = scene
+    masks = _masks(cams, doll, R, t)
+    renderer = SilhouetteRenderer(doll)
+    Rs = np.stack([R, rotvec_to_matrix(np.array([0.0, 0.1, 0.0])) @ R, R])
+    ts = np.stack([t, t + [0.004, 0.0, 0.0], t + [0.3, 0.0, 0.0]])  # the last projects outside some views
+    together = pose_ious(renderer, cams, masks, Rs, ts)
+    assert together.shape == (3, len(cams))
+    for p in range(3):
+        assert np.array_equal(together[p], pose_ious(renderer, cams, masks, Rs[p], ts[p]), equal_nan=True)
+    assert np.allclose(together[0], 1.0, atol=0.02) and together[1].mean() < together[0].mean()
+    o = PoseSearchOptions(tracking_population=60, tracking_iterations=1, **TINY)
+    shifted = []
+    res = estimate_pose(cams, masks, doll, previous=Pose(R=R, t=t), options=o, seed=0,
+                        also_measure=lambda R_, t_: shifted.append(1) or [Pose(R=R_, t=t_ + [0.004, 0, 0])])
+    assert shifted == [1] and len(res.extra_ious) == 1
+    ref = pose_ious(renderer, cams, masks, res.R, res.t + [0.004, 0, 0], views=np.isfinite(res.ious))
+    assert np.array_equal(res.extra_ious[0], ref, equal_nan=True)

@@ -114,3 +114,20 @@ def test_missing_template_is_one_clear_line(session, tmp_path, capsys):
     rc = main(["object", "segment", str(session), "--template", str(tmp_path / "absent.ply"),
                "--out", str(tmp_path / "m")])
     assert rc == 2 and "absent.ply" in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_threads_do_not_change_the_masks_and_plates_from_a_captured_take(session, tmp_path):
+    """Views segmented in threads equal one-at-a-time; an empty-studio take (cams/<cam>/<frame>.png, as
+    `hmdo capture record` writes it) serves as the plates folder."""
+    a = segment_session(session, out=tmp_path / "one", workers=1)
+    take = tmp_path / "plates_take"
+    for p in (session / "background").glob("*.png"):
+        write_png(take / "cams" / p.stem / "000000.png", read_image(p))
+    b = segment_session(session, out=tmp_path / "two", workers=2, background_dir=take)
+    assert a["views_written"] == b["views_written"] == 4
+    for key in a["views"]:
+        cam, frame = key.split("/")
+        ma = read_image(tmp_path / "one" / cam / f"{frame}.png", unchanged=True)
+        mb = read_image(tmp_path / "two" / cam / f"{frame}.png", unchanged=True)
+        assert np.array_equal(ma, mb), key
+        assert a["views"][key]["area_px"] == b["views"][key]["area_px"]

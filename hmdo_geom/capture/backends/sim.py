@@ -3,10 +3,11 @@
 A :class:`SimWorld` renders the whole sequence once when armed (``RigRenderer`` on a procedural doll
 moving with :func:`hmdo_geom.synth.session.object_trajectory`): the stand-in for sensor content, so
 a pulse only hands out a ready image and the timing stays that of the trigger. With ``replay`` set,
-the frames come from ``<replay>/cams/<camera>/*.png|jpg`` (or ``<replay>/<camera>/``) instead,
-cycled when shorter than the capture. Each :class:`SimCamera` stamps a frame with the pulse's edge
-time, as a hardware-triggered camera latches its clock at exposure start: the simulated cameras
-are perfectly synchronous, so the audit's skew is zero and its jitter is the trigger's own.
+the frames come from ``<replay>/cams/<camera>/*.png|jpg`` (or ``<replay>/<camera>/``, or one image
+``<replay>/<camera>.png``: a folder of background plates) instead, cycled when shorter than the capture.
+Each :class:`SimCamera` stamps a frame with the pulse's edge time, as a hardware-triggered camera latches
+its clock at exposure start: the simulated cameras are perfectly synchronous, so the audit's skew is zero
+and its jitter is the trigger's own.
 
 With ``onboard_buffer=True`` a camera keeps its frames in memory during the take and hands them over
 in :meth:`SimCamera.download` afterwards, as the paper's cameras cached theirs.
@@ -109,6 +110,8 @@ class SimWorld:
         for name in self.rig.names:
             folder = base / name
             files = sorted(p for p in folder.glob("*") if p.suffix.lower() in IMAGE_EXTS) if folder.is_dir() else []
+            if not files:  # a folder of one image per camera (background plates: <camera>.png)
+                files = [p for p in (base / f"{name}{e}" for e in sorted(IMAGE_EXTS)) if p.is_file()][:1]
             if not files:
                 raise FileNotFoundError(f"{folder}: no images to replay for camera {name!r}")
             per_cam.append(files)
