@@ -15,18 +15,35 @@ row). Scored on the frames where the rigidly posed template intersects the hand:
 
 * mIoU (%) of the rendered deformed object (hand-occluded) against the true masks, all 10 views (masks
   and renders at half resolution, 256×192, to keep the run short);
-* intersection volume (cm³) of object and hand, 1 mm voxels (Hasson et al. 2019);
+* intersection volume (cm³) of object and hand, 1 mm voxels (Hasson et al. 2019), the mean over three
+  voxel-grid origins; half the spread of a row's mean over them is its discretisation noise (two rows
+  whose difference is within their noise together are called tied; mIoU: within ±0.05 points);
 * vertex error (mm) against the true deformed mesh: **contact region** = true vertices within 2 mm of
-  the hand, and overall;
+  the hand, and overall; beside it, as a diagnostic, the contact region without the vertices on faces
+  the synthetic truth turned over (``metrics.folded_vertices``: the squeeze truth pushes single
+  vertices through thin fingers, folding the surface — up to 8.7× stretched edges — which no smooth
+  deformation model reaches; the goal stays on the first figure);
 * solve seconds per frame, wall and CPU (``time.process_time``, all threads: the figure that does not
   depend on the other jobs sharing the machine).
+
+The deformation graph has 600 nodes by default (``--nodes``, template_builder's default): on
+these 7k-vertex dolls that is ~11 mm node spacing, which a finger dent needs (measured: the ED map fitted
+directly to the true deformation of the tiger squeeze's deepest frame keeps 4.6 mm of contact-region
+error with 300 nodes, 3.9 mm with 600, at the paper's weights).
 
 ``--target-update``, ``--contour-interval`` and ``--cg-tolerance`` set the corresponding
 :class:`~hmdo_geom.deform.solver.DeformOptions` for every row (defaults: the options' defaults).
 
+A "Truth (reference)" row scores the true deformed mesh itself (its intersection with the hand is not
+zero: the synthetic ARAP truth leaves some), and a per-sequence table compares initialisation, full
+model and truth.
+
 Then the speed row: one frame of a 10,000-vertex template (same doll, finer tessellation), full model,
-CPU seconds split into contact detection (ContactDiffuser) and the rest of the solve, least CPU of 3; and one
-contact-deformation map PNG per interaction form under ``--work/maps``.
+CPU seconds split into contact detection (ContactDiffuser) and the rest of the solve, least CPU of 3; the
+per-frame overhead of :func:`~hmdo_geom.deform.track.deform_sequence` outside the solve (contact map npz +
+PLY + PNG, report metrics, state, mesh) for that template over the first sequence's frames, default
+options and ``intersection=True`` side by side; and one contact-deformation map PNG per interaction form
+under ``--work/maps``.
 """
 
 from __future__ import annotations
@@ -48,7 +65,7 @@ from hmdo_geom.deform.solver import DeformOptions, FrameDeformer  # noqa: E402
 from hmdo_geom.fileio import read_image, read_json  # noqa: E402
 from hmdo_geom.mesh.io import load_mesh  # noqa: E402
 from hmdo_geom.mesh.trimesh import TriMesh  # noqa: E402
-from hmdo_geom.metrics import intersection_volume_cm3, mask_iou  # noqa: E402
+from hmdo_geom.metrics import folded_vertices, intersection_volume_cm3, mask_iou  # noqa: E402
 from hmdo_geom.rig import load_rig  # noqa: E402
 from template_builder.graph import GraphOptions, build_deformation_graph  # noqa: E402
 
@@ -60,6 +77,7 @@ ROWS = [
     ("+E_temp", (Term.CONTACT, Term.REG, Term.RIGID, Term.TEMPORAL)),
     ("+E_silh", (Term.CONTACT, Term.REG, Term.RIGID, Term.TEMPORAL, Term.SILHOUETTE)),
 ]
+TRUTH = "Truth (reference)"
 PAPER = {"Initialization": (78.54, 15.10), "E_cont": (83.26, 6.13), "+E_reg": (84.92, 4.05),
          "+E_rigid": (85.44, 3.52), "+E_temp": (85.61, 3.64), "+E_silh": (87.53, 3.27)}
 
@@ -112,16 +130,26 @@ class Sequence:
         return V @ R.T + t
 
 
+GRID_OFFSETS = ((0.0, 0.0, 0.0), (1 / 3, 1 / 3, 1 / 3), (2 / 3, 2 / 3, 2 / 3))
+"""Voxel-grid origins (fractions of a voxel) of the intersection volume: the value is their mean, the
+spread of the row means over them the discretisation noise used to call two rows tied."""
+
+
 def evaluate(seq: Sequence, k: int, V_world: np.ndarray) -> dict:
     mesh = seq.template.copy_with(vertices=V_world, vertex_normals=None)
     hand = seq.hands[k]
     half = np.stack([m[::2, ::2] for m in seq.masks[k]])
     iou = float(np.nanmean(mask_iou(mesh, list(seq.rig), half, occluder=hand)))
-    inter = intersection_volume_cm3(mesh, hand, voxel_mm=1.0)
+    inters = [intersection_volume_cm3(mesh, hand, voxel_mm=1.0, grid_offset=g) for g in GRID_OFFSETS]
     truth_w = seq.world(k, seq.truth[k])
     err = np.linalg.norm(V_world - truth_w, axis=1) * 1000.0
     region = _near_hand(truth_w, hand, 2.0)
-    return {"iou": iou, "inter": inter, "err_contact": float(err[region].mean()) if region.any() else np.nan,
+    unfolded = region.copy()
+    unfolded[folded_vertices(seq.template.vertices, seq.truth[k], seq.template.faces)] = False
+    return {"iou": iou, "inter": float(np.mean(inters)), "inter_grid": inters,
+            "err_contact": float(err[region].mean()) if region.any() else np.nan,
+            "err_contact_unfolded": float(err[unfolded].mean()) if unfolded.any() else np.nan,
+            "n_region": int(region.sum()), "n_folded": int(region.sum() - unfolded.sum()),
             "err_all": float(err.mean())}
 
 
@@ -132,7 +160,10 @@ def run_rows(seq: Sequence, graph_nodes: int, iterations: int, update: str, extr
     scored = [k for k in seq.frames
               if intersection_volume_cm3(seq.template.copy_with(vertices=seq.world(k, seq.template.vertices)),
                                          seq.hands[k], voxel_mm=1.0) > 0]
-    out: dict[str, list[dict]] = {}
+    out: dict[str, list[dict]] = {TRUTH: [{"frame": k, "seconds": 0.0, "cpu": 0.0, "form": seq.form,
+                                           "seq": seq.root.name,
+                                           **evaluate(seq, k, seq.world(k, seq.truth[k])), "V": None}
+                                          for k in seq.frames if k in scored]}
     for name, terms in ROWS:
         rows = []
         previous = None
@@ -150,18 +181,19 @@ def run_rows(seq: Sequence, graph_nodes: int, iterations: int, update: str, extr
                 previous = res
             if k in scored:
                 rows.append({"frame": k, "seconds": secs, "cpu": cpu if terms else 0.0, "form": seq.form,
+                             "seq": seq.root.name,
                              **evaluate(seq, k, V),
                              "V": V if name == "+E_silh" else None})
         out[name] = rows
     return out
 
 
-def speed_row(kind: str, seq: Sequence, iterations: int, seed: int, extra: dict) -> dict:
+def speed_row(kind: str, seq: Sequence, iterations: int, seed: int, extra: dict, nodes: int = 300) -> dict:
     """Seconds per frame for a 10,000-vertex template of the same doll on the sequence's deepest frame."""
     from hmdo_geom.synth.dolls import make_doll
 
     tpl = make_doll(kind, seed=seed, target_vertices=10000)
-    graph = build_deformation_graph(tpl, GraphOptions(n_nodes=300))
+    graph = build_deformation_graph(tpl, GraphOptions(n_nodes=nodes))
     deformer = FrameDeformer(tpl, graph)
     diffuser = ContactDiffuser(tpl)
     k = max(seq.frames, key=lambda f: np.abs(seq.truth[f] - seq.template.vertices).max())
@@ -196,16 +228,53 @@ def speed_row(kind: str, seq: Sequence, iterations: int, seed: int, extra: dict)
             "contact_s": best[3], "contact_calls": best[4], "iterations": best[5]}
 
 
+def overhead_rows(kind: str, seq: Sequence, work: Path, seed: int, nodes: int = 300) -> list[dict]:
+    """Per-frame time of ``deform_sequence`` outside the solve (contact map, metrics, state, mesh) for a
+    10,000-vertex template of the same doll over the sequence's frames: default options, then with the
+    voxelised intersection volumes (``SequenceDeformOptions.intersection``), side by side."""
+    import shutil
+
+    from hmdo_geom.dataset import provenance, write_template
+    from hmdo_geom.deform.track import SequenceDeformOptions, deform_sequence
+    from hmdo_geom.fileio import write_json
+    from hmdo_geom.mesh.topology import topology_report
+    from hmdo_geom.synth.dolls import make_doll
+
+    tpl = make_doll(kind, seed=seed, target_vertices=10000)
+    graph = build_deformation_graph(tpl, GraphOptions(n_nodes=nodes))
+    root = work / "overhead"
+    shutil.rmtree(root, ignore_errors=True)
+    write_template(root / "template", tpl, topology_report(tpl).to_dict(), graph=graph.to_npz_dict(),
+                   prov=provenance("benchmarks/deformation.py"))
+    write_json(root / "poses" / "poses.json", {"frame_of": "world_from_object", "units": "metres", "frames": [
+        {"frame": k, "R": R, "t": t} for k, (R, t) in seq.poses.items()]})
+    out = []
+    for label, opts in (("default (penetration depth only)", SequenceDeformOptions()),
+                        ("intersection=True (voxelised volumes, as before)", SequenceDeformOptions(intersection=True))):
+        rep = deform_sequence(seq.root, seq.root / "truth" / "rig.json", root / "template", root / "poses",
+                              seq.root / "truth", root / f"seq_{len(out)}", options=opts,
+                              masks_dir=seq.root / "truth" / "masks")
+        fr = rep["frames"][1:]  # the first frame also fills the per-camera ray caches (once per process)
+        out.append({"label": label, "n": len(fr), "solve": float(np.mean([f["seconds"] for f in fr])),
+                    "outputs": float(np.mean([f["seconds_outputs"] for f in fr])),
+                    "outputs_cpu": float(np.mean([f["cpu_seconds_outputs"] for f in fr])),
+                    "total": float(np.mean([f["seconds_total"] for f in fr]))})
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=Path("/tmp/hmdo_deform_bench"))
     ap.add_argument("--pairs", default="tiger:squeeze,rabbit:poke,dog:squeeze,pig:poke",
                     help="doll:form pairs (forms: squeeze, poke, pinch, rotate)")
     ap.add_argument("--frames", type=int, default=10)
-    ap.add_argument("--nodes", type=int, default=300, help="deformation-graph nodes")
-    ap.add_argument("--iterations", type=int, default=6)
-    ap.add_argument("--target-update", default="escalate", choices=("escalate", "keep", "integrate", "replace"),
-                    help="DeformOptions.target_update for the ablation rows")
+    ap.add_argument("--nodes", type=int, default=600,
+                    help="deformation-graph nodes (the finger dents need the ~11 mm node spacing of 600 on these "
+                         "dolls; template_builder's default)")
+    ap.add_argument("--iterations", type=int, default=DeformOptions().max_iterations)
+    ap.add_argument("--target-update", default=str(DeformOptions().target_update),
+                    choices=("anchored", "escalate", "keep", "integrate", "replace"),
+                    help="DeformOptions.target_update for the ablation rows (default: the options' default)")
     ap.add_argument("--contour-interval", type=int, help="DeformOptions.contour_interval (default: its default)")
     ap.add_argument("--cg-tolerance", type=float, help="DeformOptions.cg_tolerance (default: its default)")
     ap.add_argument("--sessions", nargs="*", type=Path, help="use these existing sessions instead")
@@ -223,6 +292,7 @@ def main() -> int:
             kind, form = pair.split(":")
             roots.append((make_sequence(args.work, kind, form, args.frames, args.seed + i), kind))
     per_row: dict[str, list[dict]] = {name: [] for name, _ in ROWS}
+    per_row[TRUTH] = []
     maps: dict[str, str] = {}
     seqs = []
     for root, kind in roots:
@@ -249,45 +319,95 @@ def main() -> int:
     print(f"\n## Table 3 — deformation terms ({len(per_row['E_cont'])} scored frames over {len(roots)} sequences: "
           f"{', '.join(r.name for r, _ in roots)}; true poses, true hands, true masks as stand-ins; "
           f"target update {args.target_update!r}, {args.iterations} iterations, {args.nodes} nodes, options {extra})\n")
-    print("| terms | mIoU % | Inter. cm³ | Inter. vs init | vertex err contact mm | vertex err all mm | s/frame "
-          "| CPU s/frame | paper mIoU % | paper Inter. cm³ |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| terms | mIoU % | Inter. cm³ (± grid noise) | Inter. vs init | vertex err contact mm "
+          "| contact, unfolded truth mm "
+          "| vertex err all mm | s/frame | CPU s/frame | paper mIoU % | paper Inter. cm³ |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     init_inter = mean(per_row["Initialization"], "inter")
-    for name, _ in ROWS:
+
+    def grid_noise(rows):
+        """Half the spread of the row's mean intersection over the voxel-grid origins (cm³)."""
+        if not rows:
+            return float("nan")
+        by_grid = np.mean([r["inter_grid"] for r in rows], axis=0)
+        return float(0.5 * (by_grid.max() - by_grid.min()))
+
+    for name in [n for n, _ in ROWS] + [TRUTH]:
         rows = per_row[name]
         inter = mean(rows, "inter")
-        pm, pi = PAPER[name]
-        print(f"| {name} | {100 * mean(rows, 'iou'):.2f} | {inter:.2f} | {100 * (inter / init_inter - 1):+.0f} % "
-              f"| {mean(rows, 'err_contact'):.2f} | {mean(rows, 'err_all'):.2f} | {mean(rows, 'seconds'):.2f} "
+        pm, pi = PAPER.get(name, (float("nan"), float("nan")))
+        print(f"| {name} | {100 * mean(rows, 'iou'):.2f} | {inter:.3f} ± {grid_noise(rows):.3f} "
+              f"| {100 * (inter / init_inter - 1):+.0f} % | {mean(rows, 'err_contact'):.2f} "
+              f"| {mean(rows, 'err_contact_unfolded'):.2f} | {mean(rows, 'err_all'):.2f} | {mean(rows, 'seconds'):.2f} "
               f"| {mean(rows, 'cpu'):.2f} | {pm:.2f} | {pi:.2f} |")
     full = per_row["+E_silh"]
     others = [n for n, _ in ROWS if n != "+E_silh"]
-    best_both = all(mean(full, "iou") >= mean(per_row[n], "iou") and mean(full, "inter") <= mean(per_row[n], "inter")
-                    for n in others)
+    # best, or tied within the noise: mIoU higher (or lower by < 0.05 points), intersection lower (or higher by
+    # less than the two rows' grid noise together)
+    verdict = []
+    for n in others:
+        d_iou = 100 * (mean(full, "iou") - mean(per_row[n], "iou"))
+        d_int = mean(full, "inter") - mean(per_row[n], "inter")
+        tol = grid_noise(full) + grid_noise(per_row[n])
+        # the frames are paired (the same frames in every row): the standard error of the mean difference
+        paired = np.array([a["inter"] - b["inter"] for a, b in zip(full, per_row[n], strict=True)])
+        se = float(paired.std(ddof=1) / np.sqrt(len(paired))) if len(paired) > 1 else float("nan")
+        ok_iou = "better" if d_iou > 0.05 else ("tied" if d_iou >= -0.05 else "worse")
+        ok_int = "better" if d_int < -tol else ("tied" if d_int <= tol else "worse")
+        verdict.append((n, ok_iou, ok_int, d_iou, d_int, tol, se))
+    best_both = all(v[1] != "worse" and v[2] != "worse" for v in verdict)
     cut = 1 - mean(full, "inter") / init_inter
     print(f"\nGoals: intersection cut {100 * cut:.0f} % from initialisation (goal >= 80 %, paper 78 %): "
           f"{'met' if cut >= 0.8 else 'NOT met'}; contact-region vertex error {mean(full, 'err_contact'):.2f} mm "
           f"(goal <= 2 mm): {'met' if mean(full, 'err_contact') <= 2 else 'NOT met'}; full model best on mIoU and "
-          f"intersection together: {'yes' if best_both else 'no'}")
-    print("\n| form | frames | init Inter. cm³ | full Inter. cm³ | init err contact mm | full err contact mm "
-          "| init mIoU % | full mIoU % |")
-    print("|---|---|---|---|---|---|---|---|")
-    for form in sorted({r["form"] for r in full}):
-        a = [r for r in per_row["Initialization"] if r["form"] == form]
-        b = [r for r in full if r["form"] == form]
-        print(f"| {form} | {len(b)} | {mean(a, 'inter'):.2f} | {mean(b, 'inter'):.2f} | {mean(a, 'err_contact'):.2f} "
-              f"| {mean(b, 'err_contact'):.2f} | {100 * mean(a, 'iou'):.2f} | {100 * mean(b, 'iou'):.2f} |")
+          f"intersection together (or tied within noise): {'yes' if best_both else 'no'}")
+    print("Full model against each row (mIoU: tied within ±0.05 points; intersection: tied within the two rows' "
+          "grid noise; paired standard error over the frames beside it): "
+          + "; ".join(f"{n}: mIoU {a} ({di:+.2f}), inter. {b} ({dv:+.3f} vs ±{t:.3f}, SE {se:.3f})"
+                      for n, a, b, di, dv, t, se in verdict))
+    print("Contact region: true vertices within 2 mm of the hand; 'unfolded truth' leaves out those on faces the "
+          "synthetic truth turned over (folds no smooth deformation reaches), a diagnostic beside the goal's "
+          f"figure: {sum(r['n_folded'] for r in full)} of {sum(r['n_region'] for r in full)} region vertices "
+          "over the scored frames.")
+    print("\n| sequence | form | frames | init Inter. cm³ | full Inter. cm³ | truth Inter. cm³ | init err contact mm "
+          "| full err contact mm | full, unfolded truth mm | init mIoU % | full mIoU % | truth mIoU % |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for seq, _ in seqs:
+        name = seq.root.name
+        a = [r for r in per_row["Initialization"] if r["seq"] == name]
+        b = [r for r in full if r["seq"] == name]
+        c = [r for r in per_row[TRUTH] if r["seq"] == name]
+        print(f"| {name} | {seq.form} | {len(b)} | {mean(a, 'inter'):.2f} | {mean(b, 'inter'):.2f} "
+              f"| {mean(c, 'inter'):.2f} | {mean(a, 'err_contact'):.2f} | {mean(b, 'err_contact'):.2f} "
+              f"| {mean(b, 'err_contact_unfolded'):.2f} | {100 * mean(a, 'iou'):.2f} | {100 * mean(b, 'iou'):.2f} "
+              f"| {100 * mean(c, 'iou'):.2f} |")
     seq0, kind0 = seqs[0]
-    print(f"\n## Speed, full model, 10,000-vertex template of {kind0} (300 nodes), deepest frame of "
+    print(f"\n## Speed, full model, 10,000-vertex template of {kind0}, deepest frame of "
           f"{seq0.root.name}, least CPU of 3 (goal <= 0.5 s per frame; 2 cores shared with other jobs: CPU "
           f"seconds are the load-independent figure, wall seconds include waiting for the cores)\n")
-    print("| iterations | vertices | CPU s/frame | wall s/frame | contact detection + diffusion CPU s (calls) "
+    print("| iterations | nodes | vertices | CPU s/frame | wall s/frame | contact detection + diffusion CPU s (calls) "
           "| rest of the solve CPU s |")
+    print("|---|---|---|---|---|---|---|")
+    previous = {"target_update": "escalate", "escalation": 2.0, "max_escalation": 16.0, "contour_interval": 2}
+    runs = [(its, args.nodes, "", extra) for its in sorted({args.iterations, 3}, reverse=True)]
+    if args.nodes != 300:
+        runs.append((args.iterations, 300, "", extra))
+    runs.append((6, 300, ", previous defaults (escalate ×2/×16, contours every 2)", previous))
+    for its, nodes, label, ex in runs:
+        sp = speed_row(kind0, seq0, its, args.seed, ex, nodes=nodes)
+        print(f"| {its} (ran {sp['iterations']}){label} | {nodes} | {sp['n_vertices']} | {sp['cpu']:.2f} "
+              f"| {sp['seconds']:.2f} | {sp['contact_cpu']:.2f} ({sp['contact_calls']}) "
+              f"| {sp['cpu'] - sp['contact_cpu']:.2f} |")
+    print(f"\n## Per-frame overhead of deform_sequence outside the solve, 10,000-vertex {kind0} over the frames of "
+          f"{seq0.root.name} after the first (contact map npz + PLY + PNG, metrics, state, mesh; goal <= ~0.15 s)\n")
+    print("| options | frames | solve wall s/frame | outputs wall s/frame | outputs CPU s/frame | total wall s/frame |")
     print("|---|---|---|---|---|---|")
-    for its in sorted({args.iterations, 3}, reverse=True):
-        sp = speed_row(kind0, seq0, its, args.seed, extra)
-        print(f"| {its} (ran {sp['iterations']}) | {sp['n_vertices']} | {sp['cpu']:.2f} | {sp['seconds']:.2f} "
-              f"| {sp['contact_cpu']:.2f} ({sp['contact_calls']}) | {sp['cpu'] - sp['contact_cpu']:.2f} |")
+    oh = overhead_rows(kind0, seq0, args.work, args.seed, nodes=args.nodes)
+    for r in oh:
+        print(f"| {r['label']} | {r['n']} | {r['solve']:.2f} | {r['outputs']:.3f} | {r['outputs_cpu']:.3f} "
+              f"| {r['total']:.2f} |")
+    ratio = oh[0]["outputs_cpu"] / max(oh[1]["outputs_cpu"], 1e-9)
+    print(f"outputs CPU ratio default / intersection=True: {ratio:.2f}")
     for form, png in maps.items():
         print(f"contact-deformation map ({form}): {png}")
     print(f"\ntotal {time.perf_counter() - t_start:.0f} s")

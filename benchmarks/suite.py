@@ -6,7 +6,7 @@ For every doll × form (``hmdo_geom.synth.dolls.DOLL_KINDS`` × poke, pinch, squ
    ``--scale``, ``--frames`` frames, its simulated-detector ``kp2d.json``, background plates and ``truth/``)
    into ``--cache`` (kept: a rerun reuses complete sessions, templates and sequences);
 2. its template as ``tools/capture_sequence.sh`` makes it: ``hmdo template repair --mesh S/truth/object.ply
-   --out T --no-remesh --graph-nodes 300`` (the doll's true shape and vertex order, a stand-in for a scanned
+   --out T --no-remesh --graph-nodes 600`` (the doll's true shape and vertex order, a stand-in for a scanned
    template);
 3. ``hmdo reconstruct`` of all sessions (``hmdo_geom.scale.reconstruct_many``, serial or ``--workers N``):
    simulated keypoints, classical segmentation, the paper's pose-search budgets, 6 deformation iterations;
@@ -113,7 +113,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="2 dolls (tiger, rabbit) × 2 forms (squeeze, poke) × 3 frames")
     ap.add_argument("--scale", type=float, default=0.25, help="image scale (0.25: 512×384)")
     ap.add_argument("--cameras", type=int, default=10)
-    ap.add_argument("--graph-nodes", type=int, default=300)
+    ap.add_argument("--graph-nodes", type=int, default=600)
     ap.add_argument("--population", type=int, default=500)
     ap.add_argument("--iterations", type=int, default=20)
     ap.add_argument("--tracking-population", type=int, default=500)

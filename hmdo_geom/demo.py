@@ -68,7 +68,7 @@ class DemoOptions:
     board_frames: int = 30
     scan_frames: int = 32
     template_vertices: int = 9000
-    graph_nodes: int = 300
+    graph_nodes: int = 600
     cameras: int = 10
     rate_hz: float = 110.0
     workers: int = 2

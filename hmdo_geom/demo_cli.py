@@ -30,7 +30,7 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--cameras", type=int, default=10, help="cameras of the synthetic studio")
     p.add_argument("--scan-frames", type=int, default=32, help="RGB-D frames of the template scan")
     p.add_argument("--template-vertices", type=int, default=9000, help="vertices of the remeshed template")
-    p.add_argument("--graph-nodes", type=int, default=300, help="deformation-graph nodes")
+    p.add_argument("--graph-nodes", type=int, default=600, help="deformation-graph nodes")
     p.add_argument("--workers", type=int, default=2, help="processes rendering the board")
     p.add_argument("--steps", help="comma-separated step names to run (default: all; see --print)")
     p.add_argument("--print", action="store_true", help="print the hmdo commands as a bash script; run nothing")

@@ -41,6 +41,7 @@ __all__ = [
     "intersection_volume_cm3",
     "penetration_depth_mm",
     "vertex_error_mm",
+    "folded_vertices",
     "displaced_region",
     "joint_error_mm",
     "jitter_acceleration",
@@ -231,7 +232,7 @@ class _Body:
 
 
 def intersection_volume_cm3(object: TriMesh, hand: TriMesh, *, voxel_mm: float = 1.0,  # noqa: A002
-                            block: int = 8, chunk: int = 1 << 20) -> float:
+                            block: int = 8, chunk: int = 1 << 20, grid_offset=(0.0, 0.0, 0.0)) -> float:
     """Volume inside both meshes, by voxelisation (Hasson et al. 2019), in cm³.
 
     Parameters
@@ -248,6 +249,9 @@ def intersection_volume_cm3(object: TriMesh, hand: TriMesh, *, voxel_mm: float =
         result is that of testing every voxel (up to float32 rounding at the surfaces); 1 disables it.
     chunk : int
         Points per query batch (bounds memory).
+    grid_offset : (3,) float in [0, 1), voxels
+        Shift of the grid origin (the grid starts ``offset · voxel`` below the box); the spread of the
+        volume over a few offsets is its discretisation noise (``benchmarks/deformation.py``).
 
     Returns
     -------
@@ -261,6 +265,10 @@ def intersection_volume_cm3(object: TriMesh, hand: TriMesh, *, voxel_mm: float =
     if box is None:
         return 0.0
     s = voxel_mm / 1000.0
+    off = np.asarray(grid_offset, dtype=np.float64).reshape(-1)
+    if off.shape != (3,) or not np.all((off >= 0) & (off < 1)):
+        raise ValueError(f"grid_offset: expected 3 fractions of a voxel in [0, 1), got {grid_offset}")
+    box = np.stack([box[0] - off * s, box[1]])
     k = int(block)
     counts = np.maximum(np.ceil((box[1] - box[0]) / s).astype(np.int64), 1)
     nb = -(-counts // k)  # blocks per axis
@@ -309,17 +317,17 @@ def intersection_volume_cm3(object: TriMesh, hand: TriMesh, *, voxel_mm: float =
 
 
 def _depths_inside(points: np.ndarray, body: TriMesh) -> np.ndarray:
-    """(K,) metres: distance to ``body``'s surface of the points inside it."""
-    import open3d as o3d
-
-    from hmdo_geom.mesh.rays import RayCaster, build_scene
-
-    inside = RayCaster(body).occupancy(points)
+    """(K,) metres: distance to ``body``'s surface of the points inside it (one Embree scene; only the
+    points within the body's bounding box are tested)."""
+    lo, hi = body.vertices.min(axis=0), body.vertices.max(axis=0)  # (TriMesh.bounds also checks the faces)
+    cand = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
+    if cand.size == 0:
+        return np.zeros(0)
+    b = _Body(body)
+    inside, _ = b.query(points[cand], distance=False)
     if not inside.any():
         return np.zeros(0)
-    scene = build_scene([body])
-    q = o3d.core.Tensor.from_numpy(np.ascontiguousarray(points[inside], dtype=np.float32))
-    return scene.compute_distance(q).numpy().astype(np.float64)
+    return b.query(points[cand[inside]], distance=True)[1].astype(np.float64)
 
 
 def penetration_depth_mm(object: TriMesh, hand: TriMesh, *, symmetric: bool = True) -> float:  # noqa: A002
@@ -398,6 +406,32 @@ def displaced_region(rest: np.ndarray, deformed: np.ndarray, *, threshold_mm: fl
     """
     p, t = _check_pair(deformed, rest, "displaced_region")
     return np.flatnonzero(np.linalg.norm(p - t, axis=-1) * 1000.0 > threshold_mm).astype(np.int64)
+
+
+def folded_vertices(rest: np.ndarray, deformed: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Ids of the vertices of faces that a deformation turned over (the surface folded onto itself).
+
+    A face is folded when its normal in ``deformed`` points against its normal in ``rest`` (negative dot
+    product). Used to tell apart, in a synthetic truth, the vertices no smooth deformation model can
+    reach (``benchmarks/deformation.py`` reports the contact error with and without them).
+
+    Parameters
+    ----------
+    rest, deformed : (N, 3) float64, metres, same frame and vertex order
+    faces : (F, 3) int64
+
+    Returns
+    -------
+    ids : (K,) int64, sorted
+    """
+    p, t = _check_pair(deformed, rest, "folded_vertices")
+    F = np.asarray(faces, dtype=np.int64)
+    if F.ndim != 2 or F.shape[1] != 3 or (F.size and (F.min() < 0 or F.max() >= len(p))):
+        raise ValueError(f"faces: expected (F, 3) vertex ids in [0, {len(p)}), got shape {F.shape}")
+    n0 = np.cross(t[F[:, 1]] - t[F[:, 0]], t[F[:, 2]] - t[F[:, 0]])
+    n1 = np.cross(p[F[:, 1]] - p[F[:, 0]], p[F[:, 2]] - p[F[:, 0]])
+    flipped = np.einsum("ij,ij->i", n0, n1) < 0
+    return np.unique(F[flipped].ravel()).astype(np.int64)
 
 
 def joint_error_mm(pred: np.ndarray, truth: np.ndarray) -> dict:

@@ -74,7 +74,8 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--population", type=int, default=500, help="object pose: first-frame population")
     p.add_argument("--iterations", type=int, default=20, help="object pose: first-frame generations")
     p.add_argument("--tracking-population", type=int, default=500, help="object pose: later-frame population")
-    p.add_argument("--deform-iterations", type=int, default=6, help="deformation: outer iterations per frame")
+    p.add_argument("--deform-iterations", type=int,
+                   help="deformation: outer iterations per frame (default: DeformOptions' own, 4)")
     p.add_argument("--no-deform-metrics", action="store_true",
                    help="skip the per-frame intersection volume of the deform report")
     p.add_argument("--overlays", type=int, default=3, help="frames with mask/silhouette overlays of the pose stage")
@@ -152,11 +153,12 @@ def _options(args: argparse.Namespace, session: Path, *, strict: bool = True):
         keypoints = session / "kp2d.json"
         if strict and not keypoints.is_file():
             raise FileNotFoundError(f"{keypoints}: no keypoints; pass --keypoints or --detector")
-    if args.deform_iterations < 1 or args.population < 2 or args.iterations < 1 or args.tracking_population < 2:
+    deform_iterations = DeformOptions().max_iterations if args.deform_iterations is None else args.deform_iterations
+    if deform_iterations < 1 or args.population < 2 or args.iterations < 1 or args.tracking_population < 2:
         raise ValueError("--population/--tracking-population (>= 2), --iterations/--deform-iterations (>= 1)")
     pose = PoseSearchOptions(population=args.population, iterations=args.iterations,
                              tracking_population=args.tracking_population)
-    deform = SequenceDeformOptions(deform=DeformOptions(max_iterations=args.deform_iterations),
+    deform = SequenceDeformOptions(deform=DeformOptions(max_iterations=deform_iterations),
                                    metrics=not args.no_deform_metrics)
     masks = _per_session(args.masks, session)
     if masks is not None and masks.resolve().parent.name == "truth":

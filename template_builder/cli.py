@@ -52,13 +52,13 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--no-remesh", action="store_true", help="keep the repaired connectivity")
     p.add_argument("--volumetric", action="store_true", help="always run the volumetric genus-0 pass")
     p.add_argument("--voxels", type=int, default=128, help="voxels along the longest side (volumetric pass)")
-    p.add_argument("--graph-nodes", type=int, default=300, help="deformation-graph nodes (0: no graph.npz)")
+    p.add_argument("--graph-nodes", type=int, default=600, help="deformation-graph nodes (0: no graph.npz)")
     p.add_argument("--seed", type=int, default=0)
 
     p = add_command(sub, "graph", cmd_graph, help="(re)build graph.npz for a template folder",
-                    example="hmdo template graph --template template --nodes 300")
+                    example="hmdo template graph --template template --nodes 600")
     p.add_argument("--template", required=True, type=Path, help="template folder (template.ply)")
-    p.add_argument("--nodes", type=int, default=300)
+    p.add_argument("--nodes", type=int, default=600)
     p.add_argument("--k", type=int, default=4, help="nodes per vertex")
     p.add_argument("--seed", type=int, default=0)
 

@@ -45,14 +45,15 @@ class GraphOptions:
     Attributes
     ----------
     n_nodes : int
-        Number of graph nodes (a few hundred for a 10k-vertex template).
+        Number of graph nodes (600 for a 10k-vertex template: about 11 mm apart on a doll; with 300 (16 mm)
+        the graph itself cannot follow a finger's dent, benchmarks/deformation.py).
     k : int
         Nodes bound to each vertex.
     seed : int
         Picks the first node (the rest follow deterministically).
     """
 
-    n_nodes: int = 300
+    n_nodes: int = 600
     k: int = 4
     seed: int = 0
 

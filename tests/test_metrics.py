@@ -153,3 +153,33 @@ def test_mask_iou_agrees_with_the_synthetic_renderer():
     assert metrics.mask_iou(doll, rig.cameras, masks).min() < 0.95  # the hand does hide part of it
     shifted = doll.transformed(np.eye(3), np.array([0.01, 0.0, 0.0]))
     assert np.all(metrics.mask_iou(shifted, rig.cameras, masks, occluder=hand) < iou - 0.03)
+
+
+def test_intersection_grid_offset_is_noise_only():
+    """Shifting the voxel grid changes the lens volume by discretisation noise only; bad offsets raise."""
+    R, r, d = 0.03, 0.025, 0.045
+    a, b = icosphere(R, 5), icosphere(r, 5, center=(d, 0.0, 0.0))
+    expect = _lens_volume(R, r, d) * 1e6
+    vols = [metrics.intersection_volume_cm3(a, b, grid_offset=g) for g in ((0, 0, 0), (0.5, 0.5, 0.5), (0.2, 0.7, 0.4))]
+    assert all(v == pytest.approx(expect, rel=0.02) for v in vols)
+    assert len(set(vols)) > 1  # the grid did move
+    for bad in ((1.0, 0, 0), (-0.1, 0, 0), (0.5, 0.5)):
+        with pytest.raises(ValueError, match="grid_offset"):
+            metrics.intersection_volume_cm3(a, b, grid_offset=bad)
+
+
+def test_folded_vertices_finds_turned_over_faces():
+    s = icosphere(0.05, 2)
+    v = s.vertices
+    assert metrics.folded_vertices(v, v * 1.3 + 0.01, s.faces).size == 0  # scaling and moving fold nothing
+    k = int(np.argmax(v[:, 0]))
+    pushed = v.copy()
+    pushed[k] = -0.5 * v[k]  # through the centre to the far side: its fan of faces turns over
+    ids = metrics.folded_vertices(v, pushed, s.faces)
+    fan = np.unique(s.faces[np.any(s.faces == k, axis=1)].ravel())
+    assert k in ids and set(ids) <= set(fan)  # only faces of k can turn; most of its fan does
+    n0 = np.cross(v[s.faces[:, 1]] - v[s.faces[:, 0]], v[s.faces[:, 2]] - v[s.faces[:, 0]])
+    n1 = np.cross(pushed[s.faces[:, 1]] - pushed[s.faces[:, 0]], pushed[s.faces[:, 2]] - pushed[s.faces[:, 0]])
+    np.testing.assert_array_equal(ids, np.unique(s.faces[np.einsum("ij,ij->i", n0, n1) < 0].ravel()))
+    with pytest.raises(ValueError, match="faces"):
+        metrics.folded_vertices(v, pushed, s.faces + len(v))

@@ -17,7 +17,7 @@
 # usage: tools/capture_sequence.sh [OUT] [DOLL] [FORM] [FRAMES]
 #   OUT     output folder (default capture_sequence_out)   DOLL  tiger, rabbit, … (default tiger)
 #   FORM    poke | pinch | squeeze | rotate (default squeeze)   FRAMES  frames (default 12)
-# Environment: SCALE (0.25: 512×384 images), CAMERAS (10), SEED (0), GRAPH_NODES (300).
+# Environment: SCALE (0.25: 512×384 images), CAMERAS (10), SEED (0), GRAPH_NODES (600).
 # Next: tools/reconstruct_sequence.sh OUT/session OUT/session/truth/rig.json OUT/template OUT/seq
 set -euo pipefail
 OUT="${1:-capture_sequence_out}"
@@ -36,6 +36,6 @@ mkdir -p "$OUT"
 "$HMDO" synth sequence --doll "$DOLL" --form "$FORM" --frames "$FRAMES" --rig "$OUT/rig.json" --scale "$SCALE" \
   --seed "$SEED" --out "$OUT/session"
 "$HMDO" template repair --mesh "$OUT/session/truth/object.ply" --out "$OUT/template" --no-remesh \
-  --graph-nodes "${GRAPH_NODES:-300}"
+  --graph-nodes "${GRAPH_NODES:-600}"
 "$HMDO" template check --template "$OUT/template" > "$OUT/template/check.json"
 echo "session: $OUT/session (rig at image scale: $OUT/session/truth/rig.json), template: $OUT/template"

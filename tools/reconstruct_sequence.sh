@@ -17,7 +17,7 @@
 #   TEMPLATE_DIR  template folder (template.ply + graph.npz)   OUT  sequence folder to write
 # Environment: DETECTOR (simulated if SESSION/truth exists, else mediapipe), KEYPOINTS (with DETECTOR=file),
 #   SEGMENT (classical | net), POPULATION (500), ITERATIONS (20), TRACKING_POPULATION (500),
-#   DEFORM_ITERATIONS (6), FRAMES (all; e.g. 0:4).
+#   DEFORM_ITERATIONS (4), FRAMES (all; e.g. 0:4).
 set -euo pipefail
 if [[ $# -ne 4 ]]; then
   sed -n '2,20p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'
@@ -48,7 +48,7 @@ fi
   --hands "$OUT" --out "$OUT" --population "${POPULATION:-500}" --iterations "${ITERATIONS:-20}" \
   --tracking-population "${TRACKING_POPULATION:-500}"
 "$HMDO" object deform "$SESSION" --rig "$RIG" --template "$TEMPLATE" --poses "$OUT/poses.json" --hands "$OUT" \
-  --masks "$OUT/masks" --iterations "${DEFORM_ITERATIONS:-6}" --out "$OUT"
+  --masks "$OUT/masks" --iterations "${DEFORM_ITERATIONS:-4}" --out "$OUT"
 if [[ -d "$SESSION/truth" ]]; then
   "$HMDO" evaluate "$OUT" --truth "$SESSION" --json "$OUT/evaluation.json"
 fi

@@ -5,6 +5,8 @@ Modules
 graph        the embedded-deformation map (Eq. 7) on a template's ``graph.npz``, with its constant
              sparse Jacobian (:class:`~hmdo_geom.deform.graph.EmbeddedDeformation`)
 contact      contact targets: penetrating vertices, ray hits on the hand, geodesic diffusion (Eq. 9–11)
+anchored     the solver's per-iteration re-detection: contact sources that only grow, targets anchored on
+             the rigidly posed template (:class:`~hmdo_geom.deform.anchored.AnchoredContacts`)
 energy       the five terms of Eq. 8 as residual blocks with sparse Jacobians; contour correspondences
 solver       Levenberg–Marquardt per frame (:class:`~hmdo_geom.deform.solver.FrameDeformer`,
              :func:`~hmdo_geom.deform.solver.deform_frame`)

@@ -14,6 +14,7 @@ EXAMPLE = ("hmdo object deform session --rig session/truth/rig.json --template t
 
 def register(groups: argparse._SubParsersAction) -> None:
     from hmdo_geom.cli import add_command, add_group
+    from hmdo_geom.deform.solver import DeformOptions
 
     sub = add_group(groups, "object", help="object segmentation, pose and deformation (§4.2–4.3)",
                     description="Object masks, global pose by genetic search with hand occlusion, and the "
@@ -36,9 +37,13 @@ def register(groups: argparse._SubParsersAction) -> None:
                    help="enabled terms, comma separated (for ablations)")
     p.add_argument("--weights", default="5,5,1,1,2",
                    help="λ1..λ5 of Eq. 8 in the paper's order: contact, silhouette, temporal, rigid, reg")
-    p.add_argument("--iterations", type=int, default=6, help="outer iterations (contacts re-detected in each)")
+    p.add_argument("--iterations", type=int, default=DeformOptions().max_iterations,
+                   help="outer iterations (contacts re-detected in each)")
     p.add_argument("--frames", help="only these frames, e.g. 3-8 or 4,5,9")
-    p.add_argument("--no-metrics", action="store_true", help="skip the per-frame intersection volume")
+    p.add_argument("--no-metrics", action="store_true", help="skip the per-frame penetration depth in the report")
+    p.add_argument("--intersection", action="store_true",
+                   help="also the voxelised hand-object intersection volumes per frame (~0.4 CPU s a 10k-vertex "
+                        "frame)")
 
 
 def _parse_frames(text: str | None) -> tuple | None:
@@ -76,7 +81,8 @@ def cmd_deform(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"{args.masks}: no such masks folder (expected MASKS/<camera>/<frame>.png)")
     weights = EnergyWeights(contact=lam[0], silhouette=lam[1], temporal=lam[2], rigid=lam[3], reg=lam[4])
     opts = SequenceDeformOptions(deform=DeformOptions(weights=weights, terms=terms, max_iterations=args.iterations),
-                                 metrics=not args.no_metrics, frames=_parse_frames(args.frames))
+                                 metrics=not args.no_metrics, intersection=args.intersection,
+                                 frames=_parse_frames(args.frames))
     bar = tqdm(total=None, unit="frame", desc="deform", disable=None)
 
     def progress(done, total):

@@ -29,6 +29,10 @@ Reading of the equations (the paper leaves these open; all are options):
   ``units_mm=False`` both are in metres. The targets are always returned in metres.
 - Penetrating vertices keep their ray hit as target (Eq. 10 applies to "the remaining vertices").
 - ``G`` is the geodesic distance on the **template** (object frame; a rigid pose does not change it).
+- The solver re-detects contacts every iteration; by default it does so through
+  :meth:`ContactDiffuser.anchored` (:mod:`hmdo_geom.deform.anchored`), which keeps Eq. 9–11 on the
+  rigidly posed template and lets the re-detection only add contact sources. :meth:`ContactDiffuser.targets`
+  measures everything on the vertices it is given.
 
 Geodesics. The heat method (Crane et al. 2013) needs one pair of sparse solves per source. Since the
 cut-off bounds the reach of contact i to ``R_i = ln(d_i / cutoff) / λ_c`` (and a geodesic is never
@@ -132,6 +136,10 @@ class ContactOptions:
         Sources solved together (columns of one multi-right-hand-side solve).
     inside_samples : int
         Odd number of ray-parity votes of the inside test.
+    target_margin : float, metres
+        Anchored contacts (:mod:`hmdo_geom.deform.anchored`) place a source's target this far beyond the
+        hand surface, along the way out (the synthetic truth uses 0.2 mm), so that a solve stopping a
+        hair short of it leaves no vertex inside the hand.
     """
 
     lambda_c: float = 0.2
@@ -144,12 +152,15 @@ class ContactOptions:
     region_margin: float = 0.15
     batch: int = 256
     inside_samples: int = 3
+    target_margin: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("lambda_c", "cutoff", "max_depth"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"ContactOptions.{name}: expected a positive number, got {value}")
+        if not (np.isfinite(self.target_margin) and self.target_margin >= 0):
+            raise ValueError(f"ContactOptions.target_margin: expected >= 0 metres, got {self.target_margin}")
         if not (np.isfinite(self.region_margin) and self.region_margin >= 0):
             raise ValueError(f"ContactOptions.region_margin: expected >= 0, got {self.region_margin}")
         if self.batch < 1:
@@ -363,6 +374,13 @@ class ContactDiffuser:
             self._hand = _HandQuery(hand, self.options)
             self._geo = None
         return self._hand
+
+    def anchored(self, reference: np.ndarray, hand: TriMesh):
+        """Contact sources of one frame anchored on the rigidly posed ``reference`` (N, 3) world frame
+        (:class:`~hmdo_geom.deform.anchored.AnchoredContacts`; call its ``update`` per re-detection)."""
+        from hmdo_geom.deform.anchored import AnchoredContacts
+
+        return AnchoredContacts(self, reference, hand)
 
     # -- geodesics ---------------------------------------------------------------------------
 

@@ -105,8 +105,13 @@ def colorbar(height: int, vrange: tuple[float, float], colormap: str = "turbo", 
 
 
 def render_magnitude(mesh: TriMesh, values: np.ndarray, camera: Camera, vrange: tuple[float, float],
-                     colormap: str = "turbo") -> np.ndarray:
+                     colormap: str = "turbo", *, caster=None) -> np.ndarray:
     """Ray-cast ``mesh`` in ``camera``, coloured by per-vertex ``values`` (interpolated), Lambert-shaded.
+
+    A picture, not a measurement: the mesh is seen through the camera's **pinhole** (``K``, ``R``, ``t``,
+    lens distortion left out), so the rays come straight from ``K⁻¹`` (no per-pixel undistortion, no
+    cache to fill for each new camera), and only the pixels around the mesh's projected vertices are
+    cast (the rest stays white).
 
     Parameters
     ----------
@@ -114,28 +119,52 @@ def render_magnitude(mesh: TriMesh, values: np.ndarray, camera: Camera, vrange: 
     values : (N,) float per vertex
     camera : Camera
     vrange : (lo, hi) colour range
+    caster : hmdo_geom.mesh.rays.RayCaster of ``mesh``, optional (reuse one BVH for several views)
 
     Returns
     -------
     image : (H, W, 3) uint8 RGB, white background
     """
     from hmdo_geom.mesh.rays import RayCaster
-    from hmdo_geom.metrics import camera_rays
+    from hmdo_geom.metrics import _roi
 
     w, h = camera.size_wh
-    d = camera_rays(camera)
-    dirs = (d / np.linalg.norm(d, axis=1, keepdims=True)) @ camera.R.astype(np.float32)
-    hits = RayCaster(mesh).cast(camera.center[None], dirs)
-    img = np.full((h * w, 3), 255, np.uint8)
+    img = np.full((h, w, 3), 255, np.uint8)
+    pinhole = Camera(name=camera.name, size_wh=camera.size_wh, K=camera.K, dist=np.zeros(5), R=camera.R,
+                     t=camera.t)
+    roi = _roi([mesh], pinhole)
+    rows, cols = roi if roi is not None else (slice(0, h), slice(0, w))
+    if rows.stop <= rows.start or cols.stop <= cols.start:
+        return img
+    vv, uu = np.mgrid[rows, cols]
+    pix = np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)], axis=1).astype(np.float64)
+    d = (pix @ np.linalg.inv(camera.K).T).astype(np.float32)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    Rc = camera.R.astype(np.float32)
+    dirs = d[:, :1] * Rc[0] + d[:, 1:2] * Rc[1] + d[:, 2:] * Rc[2]  # rows of (Rᵀ d)ᵀ
+    hits = (caster or RayCaster(mesh)).cast(camera.center[None], dirs)
     ok = hits.hit
+    sub = np.full((len(dirs), 3), 255, np.uint8)
     if ok.any():
         wts = hits.barycentric_weights()[ok]
         tri = mesh.faces[hits.triangle_id[ok]]
         val = (np.asarray(values, dtype=np.float64)[tri] * wts).sum(axis=1)
-        rgb = colorize(val, vrange, colormap).astype(np.float64)
+        rgb = colorize(val, vrange, colormap).astype(np.float32)
         shade = 0.35 + 0.65 * np.abs((hits.normals[ok] * dirs[ok]).sum(axis=1))
-        img[ok] = np.clip(rgb * shade[:, None], 0, 255).astype(np.uint8)
-    return img.reshape(h, w, 3)
+        sub[ok] = np.clip(rgb * shade[:, None], 0, 255).astype(np.uint8)
+    img[rows, cols] = sub.reshape(rows.stop - rows.start, cols.stop - cols.start, 3)
+    return img
+
+
+def _vertex_normals(mesh: TriMesh) -> np.ndarray:
+    """(N, 3) area-weighted unit vertex normals (bincount: a few times faster than ``np.add.at``)."""
+    tri = mesh.vertices[mesh.faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    f = mesh.faces.ravel()
+    n = mesh.n_vertices
+    vn = np.stack([np.bincount(f, weights=np.repeat(fn[:, c], 3), minlength=n) for c in range(3)], axis=1)
+    norm = np.linalg.norm(vn, axis=1, keepdims=True)
+    return vn / np.where(norm > 0, norm, 1.0)
 
 
 def contact_views(mesh: TriMesh, magnitude_mm: np.ndarray, *, n_views: int = 2, size_wh: tuple[int, int] = (480, 400),
@@ -149,8 +178,8 @@ def contact_views(mesh: TriMesh, magnitude_mm: np.ndarray, *, n_views: int = 2, 
     is seen from +x.
     """
     mag = np.asarray(magnitude_mm, dtype=np.float64)
-    normals = mesh.compute_vertex_normals()
-    lo, hi = mesh.bounds()
+    normals = _vertex_normals(mesh)
+    lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
     if mag.size and mag.max() > 0:
         wgt = np.where(mag >= 0.5 * mag.max(), mag, 0.0)
         focus = (mesh.vertices * wgt[:, None]).sum(axis=0) / wgt.sum()
@@ -275,7 +304,10 @@ def write_contact_map(out_seq_layout_or_dir: SequenceLayout | str | os.PathLike,
             cams.append(c.scaled(max_view_width / c.size_wh[0]) if c.size_wh[0] > max_view_width else c)
     else:
         cams = contact_views(mesh, mag, n_views=n_views, size_wh=view_size_wh)
-    panels = [render_magnitude(mesh, mag, c, vrange, colormap) for c in cams]
+    from hmdo_geom.mesh.rays import RayCaster
+
+    caster = RayCaster(mesh)  # one BVH for every view
+    panels = [render_magnitude(mesh, mag, c, vrange, colormap, caster=caster) for c in cams]
     _title(panels[0], f"frame {frame}  max {float(mag.max()) if n else 0.0:.2f} mm")
     height = max(p.shape[0] for p in panels)
     panels = [np.pad(p, ((0, height - p.shape[0]), (0, 0), (0, 0)), constant_values=255) for p in panels]

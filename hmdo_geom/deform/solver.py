@@ -2,7 +2,7 @@
 
 Per iteration, as the paper does: the contact targets are re-detected on the current deformed mesh
 (a :class:`~hmdo_geom.deform.contact.ContactDiffuser`), the silhouette correspondences re-found (every
-``DeformOptions.contour_interval`` iterations, default 2), one damped Gauss–Newton step
+``DeformOptions.contour_interval`` iterations, default 3), one damped Gauss–Newton step
 ``(Σ λ JᵀJ + μ D) δ = −Σ λ Jᵀr`` solved and the mesh updated (the paper used Ceres). The linear terms
 (contact over all vertices, temporal, regularisation) have a constant ``JᵀJ`` per template, built once
 per :class:`FrameDeformer`; it acts on each output coordinate through the same 4M unknowns, so one
@@ -14,19 +14,28 @@ the vertices differ by < 0.03 mm from 1e-7's on the benchmark's 10k-vertex frame
 avoided on purpose: with Open3D's worker threads alive, OpenBLAS calls on vectors of this size were
 measured ~1000× slower on the project's shared 2-core machine.
 
-Contact targets are re-detected every iteration. A penetrating vertex takes the first hit on the hand,
-its surroundings the geodesic diffusion of Eq. 10, both measured on the current mesh (the diffuser
-reuses its geodesics within the frame; :meth:`FrameDeformer.deform` clears them at the start of each
-frame, so a frame's result never depends on earlier calls). The regulariser holds a penetrating vertex
-short of its target, so a vertex still inside the hand at a re-detection has its contact weight doubled
-(up to ×16: a penalty continuation, ``DeformOptions.target_update``), which drives it onto the hand
-surface without moving its target past it. A vertex never reached keeps its rigidly posed position as
-its target (Eq. 9 sums over every vertex). A hand that does not penetrate the rigidly posed template
-leaves it undeformed exactly: the solve is skipped and the identity returned.
+Contact targets are re-detected every iteration and **anchored** on the rigidly posed template
+(``TargetUpdate.ANCHORED``, :mod:`hmdo_geom.deform.anchored`): a re-detection adds the vertices found
+inside the hand to the contact sources; every target is Eq. 9–11 measured on the posed template, so
+the targets do not move with the solution (measured on the current mesh they wound up and drifted:
+on the synthetic squeeze the contact region ended 10 mm from the truth after 6 iterations and 12.5 mm
+after 20, against 3.7 mm anchored). The regulariser holds a penetrating vertex short of its target, so
+a vertex still inside the hand at a re-detection has its contact weight multiplied by 4 (up to ×64: a
+penalty continuation, ``DeformOptions.escalation``), which drives it onto the hand surface without
+moving its target past it. A vertex never reached keeps its rigidly posed position as its target
+(Eq. 9 sums over every vertex). A hand that does not penetrate the rigidly posed template leaves it
+undeformed exactly: the solve is skipped and the identity returned. The diffuser reuses its
+geodesics within the frame; :meth:`FrameDeformer.deform` clears them at the start of each frame, so a
+frame's result never depends on earlier calls.
 
 Cost (benchmarks/deformation.py, 10,127-vertex tiger, 300 nodes, deepest squeeze frame, 6 iterations):
 0.83 → 0.50 CPU s per frame with the changes above (contour rows, Cholesky preconditioner, batched
 visibility rays, reused geodesics, CG at 1e-3, contours every 2 iterations), measured side by side.
+The anchored targets with the ×4 / ×64 escalation need more CG steps (+9 %); finding the contours every
+3 iterations instead of 2 pays for it (same mIoU on the benchmark): 0.485 against 0.484 CPU s for the
+previous defaults, side by side. Stationary targets converge in fewer iterations (4 by default), which
+leaves room for a 600-node graph (0.45 CPU s; 300 nodes: 0.33 s), whose finer node spacing the finger
+dents need (contact-region error 3.0 / 0.84 mm against 3.6 / 1.24 mm with 300 nodes).
 """
 
 from __future__ import annotations
@@ -64,6 +73,7 @@ __all__ = ["TargetUpdate", "DeformOptions", "DeformResult", "FrameDeformer", "de
 class TargetUpdate(StrEnum):
     """How contact targets re-detected on the current mesh update the previous ones (see DeformOptions)."""
 
+    ANCHORED = "anchored"
     ESCALATE = "escalate"
     KEEP = "keep"
     INTEGRATE = "integrate"
@@ -78,7 +88,9 @@ class DeformOptions:
     ----------
     weights : EnergyWeights, λ1…λ5 of Eq. 8 (contact, silhouette, temporal, rigid, reg)
     terms : tuple of Term, the enabled terms (the ablation switches them off)
-    max_iterations : int, outer iterations (each: re-detect contacts and contours, one LM step)
+    max_iterations : int, outer iterations (each: re-detect contacts and contours, one LM step); 4: the
+        anchored targets stay put, and the benchmark's contact error at 4 equals that at 6 (3.60 / 1.24
+        against 3.57 / 1.24 mm on squeeze / poke, 300 nodes)
     length_unit : float, metres per residual unit of the position terms (1e-3: millimetres)
     rigid_scale : float or None, the length (residual units) multiplying E_rigid's residuals; None: the
         graph's mean node spacing
@@ -86,17 +98,22 @@ class DeformOptions:
         position), as Eq. 9 writes it; False: only over vertices the diffuser ever reached
     damping : float, initial LM damping μ (relative to diag(JᵀJ))
     step_tolerance : float, metres, stop when no vertex moved more than this in an iteration
-    target_update : TargetUpdate, how contacts re-detected on the current mesh update the solve. The
-        regulariser holds a penetrating vertex short of its target; re-issuing the same target (``replace``)
-        stalls there. ``escalate`` (default) replaces the targets and multiplies the contact weight of each
-        vertex still inside the hand by ``escalation`` (up to ``max_escalation``), a penalty continuation
-        that drives it onto the hand surface without moving the target past it. ``keep`` escalates the same
-        way but keeps each vertex's first target (found on the rigidly posed or warm-started mesh, as the
-        synthetic truth's collision constraints persist); only vertices without one take new targets.
-        ``integrate`` adds what is
+    target_update : TargetUpdate, how contacts re-detected on the current mesh update the solve.
+        ``anchored`` (default; :mod:`hmdo_geom.deform.anchored`): the targets are Eq. 9–11 on the rigidly
+        posed template; a re-detection only adds the vertices found inside the hand to the contact
+        sources, so the targets stay put and the solve converges onto them; the contact weight of a
+        vertex still inside the hand escalates as with ``escalate``. It needs a ContactDiffuser (a
+        stand-in with only ``targets`` falls back to ``escalate``). The other modes re-detect on the
+        current mesh: the regulariser holds a penetrating vertex short of its target; re-issuing the
+        same target (``replace``) stalls there. ``escalate`` replaces the targets and multiplies the
+        contact weight of each vertex still inside the hand by ``escalation`` (up to ``max_escalation``),
+        a penalty continuation that drives it onto the hand surface without moving the target past it.
+        ``keep`` escalates the same way but keeps each vertex's first target (found on the rigidly posed
+        or warm-started mesh); only vertices without one take new targets. ``integrate`` adds what is
         still missing to the target (``target += gain · (v_target(current) − v_current)``, integral
         action); it winds up (overshoots) where two fingers squeeze a thin part from both sides
-    escalation : float, weight factor per re-detection for vertices still inside the hand (``escalate``)
+    escalation : float, weight factor per re-detection for vertices still inside the hand (``anchored``,
+        ``escalate``, ``keep``)
     max_escalation : float, cap of that factor
     integral_gain : float, the gain of the ``integrate`` update
     contour_interval : int, re-find the silhouette correspondences every this many iterations (1: every
@@ -111,17 +128,17 @@ class DeformOptions:
 
     weights: EnergyWeights = field(default_factory=EnergyWeights)
     terms: tuple = TERM_ORDER
-    max_iterations: int = 6
+    max_iterations: int = 4
     length_unit: float = 1e-3
     rigid_scale: float | None = None
     contact_all_vertices: bool = True
     damping: float = 1e-4
     step_tolerance: float = 5e-5
-    target_update: str = "escalate"
-    escalation: float = 2.0
-    max_escalation: float = 16.0
+    target_update: str = "anchored"
+    escalation: float = 4.0
+    max_escalation: float = 64.0
     integral_gain: float = 0.5
-    contour_interval: int = 2
+    contour_interval: int = 3
     cg_tolerance: float = 1e-3
     warm_start: bool = True
     silhouette: SilhouetteOptions = field(default_factory=SilhouetteOptions)
@@ -339,8 +356,16 @@ class FrameDeformer:
                 return finish(x, rest.copy(), "no contact", 0, {}, {})
             x = np.asarray(previous.params, dtype=np.float64).copy()
             V = m.apply_linear(x)
+        mode = o.target_update
+        anchored = None
+        if mode == TargetUpdate.ANCHORED:
+            if hasattr(diffuser, "anchored"):
+                anchored = diffuser.anchored(rest @ R.T + t, hand)
+            else:
+                log.debug("deform: the diffuser has no anchored contacts; target_update 'escalate' instead")
+                mode = TargetUpdate.ESCALATE
         for it in range(1, o.max_iterations + 1):
-            ct = diffuser.targets(V @ R.T + t, hand)
+            ct = anchored.update(V @ R.T + t) if anchored is not None else diffuser.targets(V @ R.T + t, hand)
             pen = np.asarray(ct.penetrating, dtype=np.int64)
             if it == 1:
                 if not warm:
@@ -351,14 +376,14 @@ class FrameDeformer:
             aff = np.union1d(pen, np.asarray(ct.affected, dtype=np.int64))
             if len(aff):
                 new = (np.asarray(ct.targets, dtype=np.float64)[aff] - t) @ R
-                if it > 1 and o.target_update == TargetUpdate.INTEGRATE:  # push on by what is missing
+                if it > 1 and mode == TargetUpdate.INTEGRATE:  # push on by what is missing
                     targets[aff] += o.integral_gain * (new - V[aff])
-                elif it > 1 and o.target_update == TargetUpdate.KEEP:  # only vertices without a target yet
+                elif it > 1 and mode == TargetUpdate.KEEP:  # only vertices without a target yet
                     fresh = ~reached[aff]
                     targets[aff[fresh]] = new[fresh]
                 else:
                     targets[aff] = new
-                if it > 1 and o.target_update in (TargetUpdate.ESCALATE, TargetUpdate.KEEP) and len(pen):
+                if it > 1 and mode in (TargetUpdate.ANCHORED, TargetUpdate.ESCALATE, TargetUpdate.KEEP) and len(pen):
                     boost[pen] = np.minimum(boost[pen] * o.escalation, o.max_escalation)
                 reached[aff] = True
             if contours is not None and (it - 1) % o.contour_interval == 0:

@@ -10,8 +10,10 @@ Outputs under ``OUT`` (:class:`~hmdo_geom.dataset.SequenceLayout`):
 * ``object/<frame:06d>.ply`` — the deformed object, template topology, world frame;
 * ``contact/<frame:06d>.npz|.ply|.png`` — the contact-deformation map (displacement from the rigidly
   posed template, mm), by :func:`hmdo_geom.deform.contact_map.write_contact_map`;
-* ``reports/deform.json`` — per frame: energies per term, iterations, seconds, reason, contact counts,
-  intersection volume and penetration depth before and after; the configuration and provenance;
+* ``reports/deform.json`` — per frame: energies per term, iterations, seconds (the solve; ``seconds_outputs``
+  and ``cpu_seconds_outputs``: everything after it but the report), reason, contact counts, the
+  penetration depth after the deformation (``metrics``) and, with ``intersection``, the intersection
+  volume and penetration depth before and after; the configuration and provenance;
 * ``deform/<frame:06d>.npz`` — the solver state the next frame starts from: the ED parameters
   ``params`` (M, 12), the object-frame vertices ``vertices_object`` (N, 3) (E_temp's ``v̂_last``) and
   ``n_iterations`` (:func:`save_state` / :func:`load_state`; written before the mesh).
@@ -52,8 +54,13 @@ class SequenceDeformOptions:
     ----------
     deform : DeformOptions
     contact : hmdo_geom.deform.contact.ContactOptions or None (defaults)
-    metrics : bool, per-frame intersection volume and penetration depth in the report (a voxelisation
-        per frame: about as long as the solve)
+    metrics : bool, the per-frame penetration depth after the deformation in the report
+        (``metrics.penetration_mm``, read by the quality flags of :mod:`hmdo_geom.report`; ~0.05 s per
+        10k-vertex frame)
+    intersection : bool, also the voxelised intersection volumes and the penetration depth of the rigidly
+        posed template (``intersection_cm3``, ``intersection_cm3_rigid``, ``penetration_mm_rigid``);
+        off by default: ~0.4 CPU s per 10k-vertex frame, about the solve's own time (``hmdo evaluate``
+        and ``benchmarks/deformation.py`` measure them against the truth anyway)
     voxel_mm : float, voxel edge of the intersection volume
     frames : tuple of int or None, only these frames (default every frame of poses.json)
     """
@@ -61,6 +68,7 @@ class SequenceDeformOptions:
     deform: DeformOptions = field(default_factory=DeformOptions)
     contact: object = None
     metrics: bool = True
+    intersection: bool = False
     voxel_mm: float = 1.0
     frames: tuple | None = None
 
@@ -220,7 +228,7 @@ def _options_dict(o: SequenceDeformOptions) -> dict:
     d = asdict(o.deform)
     d["terms"] = [str(t) for t in o.deform.terms]
     return {"deform": d, "contact": asdict(o.contact) if o.contact is not None else None, "metrics": o.metrics,
-            "voxel_mm": o.voxel_mm}
+            "intersection": o.intersection, "voxel_mm": o.voxel_mm}
 
 
 def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out, *,
@@ -296,21 +304,25 @@ def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out,
         t0 = time.perf_counter()
         res: DeformResult = deformer.deform((R, t), hand, cameras=list(rig), masks=masks, previous=previous,
                                             diffuser=diffuser)
+        t1, c1 = time.perf_counter(), time.process_time()
         rigid = template.vertices @ R.T + t
         deformed = template.copy_with(vertices=res.vertices, vertex_normals=None)
         cmap = write_contact_map(layout, k, template, rigid, res.vertices, cameras=list(rig))
         rec = {"frame": k, **res.summary(), "contact_map": {kk: cmap[kk] for kk in ("max_mm", "mean_mm",
                                                                                      "n_displaced")}}
-        if o.metrics and hand is not None:
-            rest_posed = template.copy_with(vertices=rigid, vertex_normals=None)
-            rec["metrics"] = {
-                "intersection_cm3_rigid": intersection_volume_cm3(rest_posed, hand, voxel_mm=o.voxel_mm),
-                "intersection_cm3": intersection_volume_cm3(deformed, hand, voxel_mm=o.voxel_mm),
-                "penetration_mm_rigid": penetration_depth_mm(rest_posed, hand),
-                "penetration_mm": penetration_depth_mm(deformed, hand)}
+        if (o.metrics or o.intersection) and hand is not None:
+            rec["metrics"] = {"penetration_mm": penetration_depth_mm(deformed, hand)}
+            if o.intersection:
+                rest_posed = template.copy_with(vertices=rigid, vertex_normals=None)
+                rec["metrics"].update({
+                    "intersection_cm3_rigid": intersection_volume_cm3(rest_posed, hand, voxel_mm=o.voxel_mm),
+                    "intersection_cm3": intersection_volume_cm3(deformed, hand, voxel_mm=o.voxel_mm),
+                    "penetration_mm_rigid": penetration_depth_mm(rest_posed, hand)})
         save_state(layout.root, k, res)
         save_mesh(layout.object(k), deformed)  # last: marks the frame complete (with the report record)
         rec["seconds_total"] = time.perf_counter() - t0
+        rec["seconds_outputs"] = time.perf_counter() - t1  # contact map, metrics, state and mesh (not the report)
+        rec["cpu_seconds_outputs"] = time.process_time() - c1
         records[k] = rec
         report["frames"] = [records[f] for f in sorted(records)]
         write_json(report_path, report)

@@ -97,3 +97,27 @@ def test_no_deformation_and_bad_input(tmp_path, dented):
         write_contact_map(tmp_path, 1, sphere, rigid, rigid, colormap="rainbowish")
     with pytest.raises(ValueError, match="frame"):
         write_contact_map(tmp_path, -1, sphere, rigid, rigid)
+
+
+def test_render_casts_only_around_the_mesh_and_matches_a_full_cast(dented):
+    """The rendering casts rays around the projected mesh only; every pixel equals a cast of the whole image."""
+    from hmdo_geom.deform.contact_map import render_magnitude
+    from hmdo_geom.mesh.rays import RayCaster
+    from hmdo_geom.metrics import camera_rays
+
+    sphere, rigid, deformed = dented
+    mesh = sphere.copy_with(vertices=deformed)
+    mag = np.linalg.norm(deformed - rigid, axis=1) * 1000
+    R, t = look_at(np.array([0.3, 0.05, 0.02]), np.zeros(3))
+    cam = Camera(name="c", K=np.array([[300.0, 0, 80], [0, 300, 60], [0, 0, 1]]), dist=np.zeros(5),
+                 size_wh=(160, 120), R=R, t=t)
+    img = render_magnitude(mesh, mag, cam, (0.0, 5.0))
+    # the lens distortion is left out of the picture (a pinhole rendering)
+    bent = dataclasses.replace(cam, dist=np.array([-0.3, 0.1, 0.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(render_magnitude(mesh, mag, bent, (0.0, 5.0)), img)
+    d = camera_rays(cam)
+    dirs = (d / np.linalg.norm(d, axis=1, keepdims=True)) @ cam.R.astype(np.float32)
+    hit = RayCaster(mesh).cast(cam.center[None], dirs).hit.reshape(120, 160)
+    assert 0.05 < hit.mean() < 0.9  # the sphere fills part of the view
+    np.testing.assert_array_equal(np.any(img != 255, axis=2), hit)
+    assert np.all(img[~hit] == 255)

@@ -80,13 +80,15 @@ def _args(root, out, **over):
 def test_deform_writes_meshes_maps_and_report(case, capsys):
     root, sphere = case
     out = root / "out"
-    assert main(_args(root, out)) == 0
+    assert main(_args(root, out) + ["--intersection"]) == 0
     rep = json.loads((out / "reports" / "deform.json").read_text())
     assert [f["frame"] for f in rep["frames"]] == [0, 1, 2]
     by = {f["frame"]: f for f in rep["frames"]}
     assert by[0]["reason"] == "no contact" and by[2]["reason"] == "no hand"
     assert by[1]["n_penetrating"] > 0 and by[1]["n_contour"] > 0
     assert by[1]["metrics"]["intersection_cm3"] < 0.3 * by[1]["metrics"]["intersection_cm3_rigid"]
+    assert by[1]["metrics"]["penetration_mm"] < by[1]["metrics"]["penetration_mm_rigid"]
+    assert by[1]["seconds_outputs"] > 0 and by[1]["cpu_seconds_outputs"] >= 0
     for k in (0, 2):  # untouched frames: exactly the rigidly posed template
         R, t = _pose(k)
         np.testing.assert_allclose(load_mesh(out / "object" / f"{k:06d}.ply").vertices, sphere.vertices @ R.T + t,
@@ -104,6 +106,12 @@ def test_deform_writes_meshes_maps_and_report(case, capsys):
     stamp = (out / "object" / "000001.ply").stat().st_mtime_ns
     assert main(_args(root, out)) == 0
     assert (out / "object" / "000001.ply").stat().st_mtime_ns == stamp
+    # by default the report carries the cheap penetration depth only (no voxelised volumes)
+    cheap = root / "out_cheap"
+    assert main(_args(root, cheap, **{"--frames": "1"})) == 0
+    rec = json.loads((cheap / "reports" / "deform.json").read_text())["frames"][0]
+    assert set(rec["metrics"]) == {"penetration_mm"}
+    assert 0 <= rec["metrics"]["penetration_mm"] < by[1]["metrics"]["penetration_mm_rigid"]  # frame 1 on its own
 
 
 def _fails(argv, capsys, *needles):

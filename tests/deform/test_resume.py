@@ -89,7 +89,9 @@ def test_interrupted_run_resumes_identically(case, tmp_path, stop_after):
     state_path(cold, stop_after - 1).unlink()
     _run(case, cold)
     diff = np.abs(_outputs(cold, stop_after)[2] - _outputs(whole, stop_after)[2]).max()
-    assert diff > 1e-6
+    # anchored targets make the solution depend little on the warm start (measured 1.5e-7 and above), but
+    # 100× more than the 1e-9 the resumed run is held to
+    assert diff > 1e-7
 
 
 def test_state_round_trip_and_mismatch(case, tmp_path):
