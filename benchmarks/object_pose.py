@@ -10,6 +10,9 @@ stronger alternatives (GA + Nelder–Mead, CMA-ES), the classical segmenter's ma
 ``segment_classical``), an interaction sequence with hand occlusion (ground-truth hands standing in
 for tracked ones), and real silhouettes (Middlebury templeSparseRing).
 
+Table 4 and the interaction rows also print a "tracking frame s" line: the default later-frame population (250 × 1)
+against the paper's 500 × 1, wall and CPU seconds per tracking frame measured side by side in the same run.
+
 Run: ``.venv/bin/python benchmarks/object_pose.py`` (full grid) or ``--quick``; pin cores with
 ``taskset -c 0,1`` for the 2-core goals.
 """
@@ -39,6 +42,7 @@ PAPER_T2 = {(100, 20, "uniform"): (83.33, 17.72), (300, 20, "uniform"): (84.72, 
             (500, 5, "uniform"): (58.36, 20.72), (500, 10, "uniform"): (82.98, 43.27),
             (500, 30, "uniform"): (86.79, 120.18), (500, 20, "normal"): (84.74, 84.47)}
 PAPER_T4 = {(500, 1): (84.63, 4.17), (500, 3): (84.82, 12.53)}
+D_POP = PoseSearchOptions().tracking_population  # the default later-frame population (250; the paper's 500)
 TEMPLE_BOX = (np.array([-0.073568, 0.021728, -0.012445]), np.array([0.028855, 0.181892, 0.062736]))
 
 
@@ -136,7 +140,7 @@ def table2(problems: list[Problem], frames: list[int], grid: list[tuple[int, int
 
 
 def table4(problems: list[Problem], n_frames: int, settings: list[tuple[int, int, str]], seed: int,
-           hands: bool = False, masks_fn=None) -> list[tuple[str, dict, tuple | None]]:
+           hands: bool = False, masks_fn=None, suffix: str = "") -> list[tuple[str, dict, tuple | None]]:
     out = []
     first = PoseSearchOptions()
     for pop, iters, method in settings:
@@ -154,10 +158,21 @@ def table4(problems: list[Problem], n_frames: int, settings: list[tuple[int, int
                 if prev is not None:  # scored with the true hand occluding whenever there is one
                     rows.append(pb.score(res, k, pb.hand(k)) | {"cpu": cpu})
                 prev = res.pose if np.isfinite(res.t).all() else None
-        label = f"size={pop}, iter={iters}, U, {method}"
+        label = f"size={pop}, iter={iters}, U, {method}{suffix}"
         out.append((label, _mean(rows), PAPER_T4.get((pop, iters)) if method == "ga" else None))
         print(_row(*out[-1]), flush=True)
     return out
+
+
+def speed_ratio(rows: list[tuple[str, dict, tuple | None]], what: str, suffix: str = "") -> None:
+    """Print the tracking-frame seconds of the default (D_POP × 1) against the paper's 500 × 1, same run."""
+    by = {label: m for label, m, _ in rows}
+    new, old = by.get(f"size={D_POP}, iter=1, U, ga+refine{suffix}"), by.get(f"size=500, iter=1, U, ga+refine{suffix}")
+    if new and old:
+        print(f"\ntracking frame s ({what}, measured side by side in this run): 500×1 {old['seconds']:.3f} wall / "
+              f"{old['cpu']:.3f} CPU → default {D_POP}×1 {new['seconds']:.3f} wall / {new['cpu']:.3f} CPU "
+              f"(×{old['seconds'] / new['seconds']:.2f} wall, ×{old['cpu'] / new['cpu']:.2f} CPU); mIoU "
+              f"{100 * old['miou']:.2f}% → {100 * new['miou']:.2f}%\n", flush=True)
 
 
 def classical_masks_fn():
@@ -254,12 +269,13 @@ def main() -> None:
     results["table2"] = table2(problems, init_frames, grid, args.seed)
     print("\n## Table 4: non-initial frames (frame 0 by the default first-frame search, then tracking), true masks\n")
     print(HEADER)
-    settings = [(500, 1, "ga"), (500, 3, "ga"), (500, 1, "ga+refine"), (500, 3, "ga+refine")]
+    settings = [(500, 1, "ga"), (500, 3, "ga"), (D_POP, 1, "ga+refine"), (500, 1, "ga+refine"), (500, 3, "ga+refine")]
     if args.quick:
-        settings = [(500, 1, "ga"), (500, 1, "ga+refine")]
+        settings = [(500, 1, "ga"), (D_POP, 1, "ga+refine"), (500, 1, "ga+refine")]
     if args.defaults_only:
-        settings = [(500, 1, "ga+refine"), (500, 3, "ga+refine")]
+        settings = [(D_POP, 1, "ga+refine"), (500, 1, "ga+refine"), (500, 3, "ga+refine")]
     results["table4"] = table4(problems, args.frames, settings, args.seed)
+    speed_ratio(results["table4"], "rigid sessions")
     if not args.no_classical:
         fn, mod = classical_masks_fn()
         if fn is not None:
@@ -267,7 +283,8 @@ def main() -> None:
             print(HEADER)
             results["classical_t2"] = table2(problems, init_frames, [(500, 20, "uniform", "ga+refine")], args.seed,
                                              masks_fn=fn)
-            results["classical_t4"] = table4(problems, args.frames, [(500, 1, "ga+refine")], args.seed, masks_fn=fn)
+            results["classical_t4"] = table4(problems, args.frames, [(D_POP, 1, "ga+refine")], args.seed,
+                                             masks_fn=fn)
             print(f"\n## Segmentation mIoU: classical masks used above vs true masks, rigid sessions: "
                   f"{100 * np.mean(fn.ious):.2f}% over {len(fn.ious)} views\n")
             results["segmentation_rigid_miou"] = [("classical, rigid sessions", {"miou": float(np.mean(fn.ious))},
@@ -288,10 +305,10 @@ def main() -> None:
         print(f"\n## Interaction sequence {args.interaction.name} (deformed doll, hand occluding; "
               f"ground-truth hands stand in for tracked ones), {n} frames, non-initial rows\n")
         print(HEADER)
-        a = table4([pb], n, [(500, 1, "ga+refine")], args.seed, hands=True)
-        b = table4([pb], n, [(500, 1, "ga+refine")], args.seed, hands=False)
-        results["interaction"] = [(a[0][0] + " +hand occlusion", a[0][1], None),
-                                  (b[0][0] + " no hand", b[0][1], None)]
+        a = table4([pb], n, [(D_POP, 1, "ga+refine"), (500, 1, "ga+refine")], args.seed, hands=True, suffix=" +hand")
+        b = table4([pb], n, [(D_POP, 1, "ga+refine")], args.seed, hands=False, suffix=" no hand")
+        speed_ratio(a, "interaction, hand occlusion", suffix=" +hand")
+        results["interaction"] = a + b
     if not args.no_temple:
         print("\n## Real silhouettes: templeSparseRing visual hull displaced by known poses (2 poses)\n")
         print(HEADER)

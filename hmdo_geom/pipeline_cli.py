@@ -73,7 +73,9 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--noise-px", type=float, default=2.0, help="2D keypoint noise σ, pixels")
     p.add_argument("--population", type=int, default=500, help="object pose: first-frame population")
     p.add_argument("--iterations", type=int, default=20, help="object pose: first-frame generations")
-    p.add_argument("--tracking-population", type=int, default=500, help="object pose: later-frame population")
+    p.add_argument("--tracking-population", type=int,
+                   help="object pose: later-frame population (default: PoseSearchOptions' own, 250; the paper's "
+                        "500 measured no better, benchmarks/object_pose.py)")
     p.add_argument("--deform-iterations", type=int,
                    help="deformation: outer iterations per frame (default: DeformOptions' own, 4)")
     p.add_argument("--no-deform-metrics", action="store_true",
@@ -154,10 +156,12 @@ def _options(args: argparse.Namespace, session: Path, *, strict: bool = True):
         if strict and not keypoints.is_file():
             raise FileNotFoundError(f"{keypoints}: no keypoints; pass --keypoints or --detector")
     deform_iterations = DeformOptions().max_iterations if args.deform_iterations is None else args.deform_iterations
-    if deform_iterations < 1 or args.population < 2 or args.iterations < 1 or args.tracking_population < 2:
+    tracking_population = (PoseSearchOptions().tracking_population if args.tracking_population is None
+                           else args.tracking_population)
+    if deform_iterations < 1 or args.population < 2 or args.iterations < 1 or tracking_population < 2:
         raise ValueError("--population/--tracking-population (>= 2), --iterations/--deform-iterations (>= 1)")
     pose = PoseSearchOptions(population=args.population, iterations=args.iterations,
-                             tracking_population=args.tracking_population)
+                             tracking_population=tracking_population)
     deform = SequenceDeformOptions(deform=DeformOptions(max_iterations=deform_iterations),
                                    metrics=not args.no_deform_metrics)
     masks = _per_session(args.masks, session)

@@ -16,7 +16,7 @@
 #   SESSION       capture session folder               RIG  rig.json at the images' scale
 #   TEMPLATE_DIR  template folder (template.ply + graph.npz)   OUT  sequence folder to write
 # Environment: DETECTOR (simulated if SESSION/truth exists, else mediapipe), KEYPOINTS (with DETECTOR=file),
-#   SEGMENT (classical | net), POPULATION (500), ITERATIONS (20), TRACKING_POPULATION (500),
+#   SEGMENT (classical | net), POPULATION (500), ITERATIONS (20), TRACKING_POPULATION (250),
 #   DEFORM_ITERATIONS (4), FRAMES (all; e.g. 0:4).
 set -euo pipefail
 if [[ $# -ne 4 ]]; then
@@ -46,7 +46,7 @@ fi
   --out "$OUT/masks" "${FRAMES_ARG[@]}"
 "$HMDO" object pose "$SESSION" --rig "$RIG" --template "$TEMPLATE/template.ply" --masks "$OUT/masks" \
   --hands "$OUT" --out "$OUT" --population "${POPULATION:-500}" --iterations "${ITERATIONS:-20}" \
-  --tracking-population "${TRACKING_POPULATION:-500}"
+  --tracking-population "${TRACKING_POPULATION:-250}"
 "$HMDO" object deform "$SESSION" --rig "$RIG" --template "$TEMPLATE" --poses "$OUT/poses.json" --hands "$OUT" \
   --masks "$OUT/masks" --iterations "${DEFORM_ITERATIONS:-4}" --out "$OUT"
 if [[ -d "$SESSION/truth" ]]; then

@@ -31,7 +31,8 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="sequence folder SEQ (poses.json, reports/, overlays/)")
     p.add_argument("--population", type=int, default=500, help="first-frame population")
     p.add_argument("--iterations", type=int, default=20, help="first-frame generations")
-    p.add_argument("--tracking-population", type=int, default=500)
+    p.add_argument("--tracking-population", type=int, default=250,
+                   help="later-frame population (default %(default)s; the paper: 500)")
     p.add_argument("--tracking-iterations", type=int, default=1)
     p.add_argument("--method", choices=("ga", "cma", "ga+refine"), default="ga+refine")
     p.add_argument("--init", choices=("uniform", "normal"), default="uniform")

@@ -47,7 +47,12 @@ class InitDistribution(StrEnum):
 
 @dataclass(frozen=True, kw_only=True)
 class PoseSearchOptions:
-    """Parameters of :func:`estimate_pose` (defaults: the paper's 500 × 20 first frame, 500 × 1 later).
+    """Parameters of :func:`estimate_pose` (defaults: the paper's 500 × 20 first frame, 250 × 1 later).
+
+    Later frames search 250 candidates for one generation, not the paper's 500: on the synthetic benchmark
+    (``benchmarks/object_pose.py``, Table 4) the mIoU and pose errors of 250 × 1 + Nelder–Mead are no worse
+    than 500 × 1's, for about 25 % less CPU per tracking frame (half the genetic search's rays); the paper's
+    500 remains a setting.
 
     Attributes
     ----------
@@ -87,7 +92,7 @@ class PoseSearchOptions:
 
     population: int = 500
     iterations: int = 20
-    tracking_population: int = 500
+    tracking_population: int = 250
     tracking_iterations: int = 1
     method: SearchMethod = SearchMethod.GA_REFINE
     init: InitDistribution = InitDistribution.UNIFORM

@@ -75,6 +75,16 @@ def mask_roi(mask: np.ndarray, *, margin: float = 0.25, min_margin_px: int = 4,
     return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
 
 
+def _hull_points(points: np.ndarray) -> np.ndarray:
+    """The vertices of the convex hull of ``points`` (N, 3) (all of them when degenerate): the same pixel box."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        return points[ConvexHull(points).vertices]
+    except (QhullError, ValueError):  # flat or degenerate: all points
+        return points
+
+
 def project_bbox(camera: Camera, points: np.ndarray, *, margin_px: int = 4) -> Box | None:
     """Pixel bounding box of world ``points`` (N, 3) seen by ``camera`` (points behind it ignored)."""
     uv, z = camera.project(points)
@@ -152,7 +162,7 @@ class SilhouetteRenderer:
         self.template = template
         self._scene = build_scene([template], nthreads=nthreads)
         self._nthreads = int(nthreads)
-        self._hand_cache: tuple[TriMesh, o3d.t.geometry.RaycastingScene] | None = None
+        self._hand_cache: tuple[TriMesh, o3d.t.geometry.RaycastingScene, np.ndarray] | None = None
         self.max_rays_per_call = int(max_rays_per_call)
         self._grids: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         #: Candidate poses evaluated so far (each pose counts once, whatever the number of views).
@@ -169,20 +179,15 @@ class SilhouetteRenderer:
         which the ROIs' pixel margins cover), so ROIs project K ≪ N points.
         """
         if self._hull is None:
-            from scipy.spatial import ConvexHull, QhullError
-
-            v = self.template.vertices
-            try:
-                self._hull = v[ConvexHull(v).vertices]
-            except (QhullError, ValueError):  # flat or degenerate template: all vertices
-                self._hull = v
+            self._hull = _hull_points(self.template.vertices)
         return self._hull
 
-    def _hand_scene(self, hand: TriMesh) -> o3d.t.geometry.RaycastingScene:
+    def _hand_scene(self, hand: TriMesh) -> tuple[o3d.t.geometry.RaycastingScene, np.ndarray]:
+        """The hand's BVH and its convex hull's vertices (K, 3) (world), built once per hand mesh."""
         # keyed by the mesh object itself (not id(): a freed mesh's id is reused by the next frame's hand)
         if self._hand_cache is None or self._hand_cache[0] is not hand:
-            self._hand_cache = (hand, build_scene([hand], nthreads=self._nthreads))
-        return self._hand_cache[1]
+            self._hand_cache = (hand, build_scene([hand], nthreads=self._nthreads), _hull_points(hand.vertices))
+        return self._hand_cache[1], self._hand_cache[2]
 
     def _ray_grid(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
         """(3,) centre and (H, W, 3) float32 z-unit directions of every pixel (undistorted once per camera)."""
@@ -243,12 +248,24 @@ class SilhouetteRenderer:
             centre, grid = self._ray_grid(c)
             dirs = grid[y0:y1, x0:x1].reshape(-1, 3)
             origins = np.broadcast_to(centre, dirs.shape)
-            depth = np.full(len(dirs), FAR_DEPTH, dtype=np.float32)
+            depth = np.full((y1 - y0, x1 - x0), FAR_DEPTH, dtype=np.float32)
             if hand_mesh is not None:
-                rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
-                t_hand = self._hand_scene(hand_mesh).cast_rays(o3d.core.Tensor.from_numpy(rays))["t_hit"].numpy()
-                hit = np.isfinite(t_hand)
-                depth[hit] = t_hand[hit]
+                # only the pixels of the hand's projected box can see it: cast those alone (exact; every pixel
+                # when part of the hand is not in front of the camera, whose projection is then unbounded)
+                scene, hull = self._hand_scene(hand_mesh)
+                in_front = bool(np.all(hull @ c.R[2] + c.t[2] > 1e-6))
+                hb = project_bbox(c, hull, margin_px=2) if in_front else (x0, y0, x1, y1)
+                if hb is not None:
+                    hx0, hy0, hx1, hy1 = max(x0, hb[0]), max(y0, hb[1]), min(x1, hb[2]), min(y1, hb[3])
+                    if hx1 > hx0 and hy1 > hy0:
+                        hd = grid[hy0:hy1, hx0:hx1].reshape(-1, 3)
+                        rays = np.empty((len(hd), 6), np.float32)
+                        rays[:, :3] = centre
+                        rays[:, 3:] = hd
+                        t_hand = scene.cast_rays(o3d.core.Tensor.from_numpy(rays))["t_hit"].numpy()
+                        depth[hy0 - y0:hy1 - y0, hx0 - x0:hx1 - x0] = np.where(
+                            np.isfinite(t_hand), t_hand, FAR_DEPTH).reshape(hy1 - hy0, hx1 - hx0)
+            depth = depth.ravel()
             o_parts.append(np.array(origins, dtype=np.float32))
             d_parts.append(dirs * depth[:, None])
             t_parts.append(soft[y0:y1, x0:x1].ravel())

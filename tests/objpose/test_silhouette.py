@@ -117,3 +117,21 @@ def test_measured_ious_on_the_projected_box_equal_the_whole_image_ious():
     whole = rend.iou(rend.prepare(cams, masks), R[None], t[None])[0]  # every pixel of both images cast
     np.testing.assert_allclose(pose_ious(rend, cams, masks, R, t), whole, rtol=1e-6)
     assert (whole > 0.5).all() and (whole < 0.99).all()
+
+
+def test_hand_depths_cast_only_in_the_hand_box_equal_a_cast_of_every_pixel():
+    # a distorted camera, a hand partly outside the object's ROI: the per-pixel depths folded into the ray
+    # directions must equal those of casting the hand on every ROI pixel
+    cam = _camera(eye=(0.05, 0.02, -1.0))
+    cam = Camera(name="c0", size_wh=(W, H), K=cam.K, dist=np.array([-0.12, 0.03, 0.001, -0.002, 0.0]), R=cam.R,
+                 t=cam.t)
+    hand = icosphere(0.06, 3, center=(0.08, -0.03, -0.3))
+    rend = SilhouetteRenderer(box((0.3, 0.3, 0.1)))
+    roi = (20, 15, 170, 140)
+    frame = rend.prepare([cam], None, rois=[roi], hand_mesh=hand)
+    o, d = cam.pixel_rays(normalize=False)
+    d = d.reshape(H, W, 3)[roi[1]:roi[3], roi[0]:roi[2]].reshape(-1, 3)
+    hit = RayCaster(hand).cast(np.broadcast_to(o[0], d.shape), d)
+    depth = np.where(hit.hit, hit.t_hit, 1000.0)
+    assert 200 < hit.hit.sum() < len(d) // 2  # the hand covers part of the ROI, not all of it
+    np.testing.assert_allclose(frame.directions, d * depth[:, None], rtol=1e-5, atol=1e-6)
