@@ -36,6 +36,8 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from hmdo_geom.deform.solver import DeformOptions  # noqa: E402
+from hmdo_geom.objpose.estimate import PoseSearchOptions  # noqa: E402
 from hmdo_geom.suite import SuiteOptions, SuitePair, evaluate_suite  # noqa: E402
 from hmdo_geom.suite.cli import parse_settings  # noqa: E402
 
@@ -116,8 +118,8 @@ def main(argv=None) -> int:
     ap.add_argument("--graph-nodes", type=int, default=600)
     ap.add_argument("--population", type=int, default=500)
     ap.add_argument("--iterations", type=int, default=20)
-    ap.add_argument("--tracking-population", type=int, default=500)
-    ap.add_argument("--deform-iterations", type=int, default=6)
+    ap.add_argument("--tracking-population", type=int, default=PoseSearchOptions().tracking_population)
+    ap.add_argument("--deform-iterations", type=int, default=DeformOptions().max_iterations)
     ap.add_argument("--workers", type=int, help="reconstruct on a local Dask cluster of N workers")
     ap.add_argument("--tables", default="1,2,3,4")
     ap.add_argument("--first-frame", default="", help="Table 2 reruns, e.g. 100x20U,500x5U")

@@ -294,7 +294,7 @@ def summarise(o: DemoOptions) -> dict:
         s["capture"] = {"ok": audit.get("ok"), "frames": audit.get("n_frames"),
                         "cameras": len(audit.get("cameras") or []), "trigger pulses": audit.get("trigger_pulses"),
                         "max skew ms": (audit.get("skew_max_s") or 0.0) * 1e3,
-                        "problems": "; ".join(audit.get("problems") or []) or "none"}
+                        "problems": _problems(audit.get("problems") or [])}
     ev = _read(out / "seq" / "evaluation.json")
     if ev is not None:
         s["reconstruction"] = {k: ev.get(k) for k in ("seq", "truth", "n_frames", "summary")}
@@ -303,6 +303,18 @@ def summarise(o: DemoOptions) -> dict:
         s["timings"] = {st: {k: v for k, v in rec.items() if k in ("seconds", "frames", "seconds_per_frame")}
                         for st, rec in (run.get("latest") or {}).items()}
     return s
+
+
+def _problems(problems: list[str]) -> str:
+    """The audit's problems, one entry per kind (``cam_03: …`` for every camera becomes ``10 cameras: …``)."""
+    if not problems:
+        return "none"
+    kinds: dict[str, list[str]] = {}
+    for p in problems:
+        cam, sep, what = p.partition(": ")
+        kinds.setdefault(what if sep else p, []).append(cam if sep else "")
+    return "; ".join(f"{len(c)} cameras: {w}" if len(c) > 1 else (f"{c[0]}: {w}" if c[0] else w)
+                     for w, c in kinds.items())
 
 
 def _fmt(v, nd: int = 3) -> str:

@@ -69,7 +69,7 @@ def register(groups: argparse._SubParsersAction) -> None:
     src.add_argument("--template", type=Path, help="template folder (template.ply)")
     src.add_argument("--mesh", type=Path, help="any mesh file")
     p.add_argument("--max-faces", type=int, default=25000)
-    p.add_argument("--json", type=Path, help="also write the report to this file")
+    p.add_argument("--json", type=Path, help="write the report to this file (instead of stdout)")
 
 
 def _load(path: Path):
@@ -176,9 +176,12 @@ def cmd_check(args: argparse.Namespace) -> int:
         g = DeformationGraph.from_npz(TemplateLayout(args.template).graph)
         out["graph"] = {"nodes": len(g.nodes), "edges": len(g.edges), "k": g.k,
                         "matches_mesh": int(len(g.vertex_nodes)) == chk.report.n_vertices}
-    sys.stdout.write(json.dumps(out, indent=2) + "\n")
-    if args.json is not None:
+    if args.json is not None:  # the report into the file, a summary line in the log
         from hmdo_geom.fileio import write_json
 
         write_json(args.json, out)
+        log.info("%s: %s (%s); wrote %s", path, "valid" if chk.valid else "NOT valid",
+                 "; ".join(out.get("problems") or []) or "watertight, genus 0", args.json)
+    else:
+        sys.stdout.write(json.dumps(out, indent=2) + "\n")
     return 0 if chk.valid else 1
