@@ -9,7 +9,7 @@ from pathlib import Path
 
 log = logging.getLogger("hmdo.demo")
 
-EXAMPLE = ("hmdo demo --out demo_out                 # everything, ~5 min on 2 cores\n"
+EXAMPLE = ("hmdo demo --out demo_out                 # everything, 3–6 min on 2 cores\n"
            "  hmdo demo --out demo_out --print > demo.sh   # the same chain as a shell script\n"
            "  hmdo demo --out demo_out --steps reconstruct,evaluate")
 
