@@ -216,7 +216,9 @@ def run_demo(options: DemoOptions, *, run: Callable[[list[str]], int], only: set
 
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
-    config = {k: str(v) if isinstance(v, Path) else v for k, v in asdict(options).items() if k != "out"}
+    # what the outputs depend on (the output folder and the rendering processes do not)
+    config = {k: str(v) if isinstance(v, Path) else v for k, v in asdict(options).items()
+              if k not in ("out", "workers")}
     cfg_path = out / "demo_options.json"
     if cfg_path.is_file() and read_json(cfg_path) != config:
         old = read_json(cfg_path)
@@ -252,6 +254,8 @@ def run_demo(options: DemoOptions, *, run: Callable[[list[str]], int], only: set
     total = time.perf_counter() - t_all
     from hmdo_geom.fileio import atomic_write_text
 
+    record = {**{k: v for k, v in before.items() if k not in record}, **record}  # --steps: keep the others
+    record = {st.name: record[st.name] for st in steps if st.name in record}
     write_json(Path(options.out) / "demo.json", {"steps": record, "summary": summary, "seconds": round(total, 1)})
     atomic_write_text(Path(options.out) / "demo.md", summary_markdown(summary, record, total))
     return {"steps": record, "summary": summary, "seconds": total}
