@@ -496,3 +496,11 @@ class Sequence:
 def read_sequence(root: str | os.PathLike) -> Sequence:
     """Open a reconstructed sequence folder (see :class:`Sequence`)."""
     return Sequence(root)
+
+
+def hand_mesh_paths(folder: str | os.PathLike, frame: int) -> list[Path]:
+    """Hand meshes of ``frame`` in a folder of ``<frame:06d>.ply`` (one hand) or ``<frame:06d>_<side>.ply``
+    (several; sorted), as a sequence's ``hand/`` and a synthetic session's ``truth/hand/`` hold them."""
+    folder = Path(folder)
+    one = folder / f"{frame:06d}.ply"
+    return [one] if one.is_file() else sorted(folder.glob(f"{frame:06d}_*.ply"))

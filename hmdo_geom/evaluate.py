@@ -86,19 +86,12 @@ def _truth_poses(truth: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
 
 def _hand_meshes(folder: Path, frame: int):
     """The hand meshes of a frame merged into one body (None when there is none)."""
+    from hmdo_geom.dataset import hand_mesh_paths
     from hmdo_geom.mesh.io import load_mesh
-    from hmdo_geom.mesh.trimesh import TriMesh
+    from hmdo_geom.mesh.trimesh import concatenate
 
-    one = folder / f"{frame:06d}.ply"
-    paths = [one] if one.is_file() else sorted(folder.glob(f"{frame:06d}_*.ply"))
-    meshes = [load_mesh(p) for p in paths]
-    if not meshes:
-        return None
-    if len(meshes) == 1:
-        return meshes[0]
-    offs = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
-    return TriMesh(vertices=np.concatenate([m.vertices for m in meshes]),
-                   faces=np.concatenate([m.faces + o for m, o in zip(meshes, offs, strict=True)]))
+    meshes = [load_mesh(p) for p in hand_mesh_paths(folder, frame)]
+    return concatenate(meshes) if meshes else None
 
 
 def _template(seq_root: Path, truth: Path):

@@ -130,24 +130,17 @@ def read_hand(hands_dir: str | os.PathLike, frame: int) -> TriMesh | None:
 
     Raises ValueError naming the file when a hand mesh is not watertight (the inside test needs it).
     """
+    from hmdo_geom.dataset import hand_mesh_paths
     from hmdo_geom.deform.contact import check_watertight
     from hmdo_geom.mesh.io import load_mesh
+    from hmdo_geom.mesh.trimesh import concatenate
 
-    folder = Path(hands_dir) / "hand"
-    one = folder / f"{frame:06d}.ply"
-    paths = [one] if one.is_file() else sorted(folder.glob(f"{frame:06d}_*.ply"))
     meshes = []
-    for p in paths:
+    for p in hand_mesh_paths(Path(hands_dir) / "hand", frame):
         m = load_mesh(p)
         check_watertight(m, str(p))
         meshes.append(m)
-    if not meshes:
-        return None
-    if len(meshes) == 1:
-        return meshes[0]
-    offs = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
-    return TriMesh(vertices=np.concatenate([m.vertices for m in meshes]),
-                   faces=np.concatenate([m.faces + o for m, o in zip(meshes, offs, strict=True)]))
+    return concatenate(meshes) if meshes else None
 
 
 def read_masks(masks_dir: str | os.PathLike | None, camera_names, frame: int) -> list[np.ndarray | None] | None:

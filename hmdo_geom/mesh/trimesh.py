@@ -98,3 +98,17 @@ class TriMesh:
         """(2, 3) float64 min and max corners of the referenced vertices, metres."""
         used = self.vertices[np.unique(self.faces)] if self.n_faces else self.vertices
         return np.stack([used.min(axis=0), used.max(axis=0)])
+
+
+def concatenate(meshes: list[TriMesh]) -> TriMesh:
+    """One mesh holding ``meshes`` in order (vertices stacked, faces re-indexed; colours and normals dropped).
+
+    A single mesh is returned as it is.
+    """
+    if not meshes:
+        raise ValueError("concatenate: expected at least one mesh")
+    if len(meshes) == 1:
+        return meshes[0]
+    offs = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
+    return TriMesh(vertices=np.concatenate([m.vertices for m in meshes]),
+                   faces=np.concatenate([m.faces + o for m, o in zip(meshes, offs, strict=True)]))
