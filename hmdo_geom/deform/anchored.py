@@ -144,25 +144,9 @@ class AnchoredContacts:
                                   influence=influence, n_affecting=count)
         depth = np.linalg.norm(hits - ref[src], axis=1)
         scale = opts.unit_scale
-        reach = opts.reach(depth)
-        active = reach > 0
-        strongest = np.zeros(n)
-        push = np.zeros((n, 3))  # Σ I_i u_i (DiffusionDirection.PENETRATION)
         u = (hits - ref[src]) / np.maximum(depth, 1e-300)[:, None]
-        if active.any():
-            s = src[active]
-            d_u = depth[active] * scale
-            geo = dif._cached_system(s, reach[active])
-            for cols, G in geo.columns(s, opts.batch):
-                with np.errstate(over="ignore", invalid="ignore"):
-                    I = d_u[None, cols] * np.exp(-opts.lambda_c * G * scale)
-                ok = I >= opts.cutoff
-                I = np.where(ok, I, 0.0)
-                influence[geo.patch] += I.sum(axis=1)
-                strongest[geo.patch] = np.maximum(strongest[geo.patch], I.max(axis=1))
-                count[geo.patch] += ok.sum(axis=1)
-                if opts.diffusion_direction == DiffusionDirection.PENETRATION:
-                    push[geo.patch] += I @ u[active][cols]
+        influence, strongest, count, push = dif.spread(
+            src, depth, u if opts.diffusion_direction == DiffusionDirection.PENETRATION else None)
         moved = count > 0
         amount = np.zeros(n)
         if opts.reduction == Reduction.MEAN:

@@ -34,27 +34,23 @@ Reading of the equations (the paper leaves these open; all are options):
   rigidly posed template and lets the re-detection only add contact sources. :meth:`ContactDiffuser.targets`
   measures everything on the vertices it is given.
 
-Geodesics. The heat method (Crane et al. 2013) needs one pair of sparse solves per source. Since the
-cut-off bounds the reach of contact i to ``R_i = ln(d_i / cutoff) / λ_c`` (and a geodesic is never
-shorter than the straight line), only template vertices within ``R_i`` (+ a margin) of a source
-matter. :class:`ContactDiffuser` precomputes the template's per-face areas, corner cotangents and
-hat-function gradients once; per call it cuts out the union of those balls, assembles the cotangent
-stiffness and lumped mass of the patch's faces (Neumann boundaries), factorises the two heat-method
-systems (``M + t K`` with ``t = h²``, libigl's default, ``h`` the template's mean edge; and ``K``) with
-Eigen's sparse Cholesky (through ``igl.min_quad_with_fixed``) and solves all sources at once, in column
-batches. Paths shorter than ``R_i`` never leave the ball, so these distances match the
-whole-template heat method except within a few edges of the patch border, which lies beyond every
-``R_i`` (tests compare against :class:`~hmdo_geom.mesh.geodesics.HeatGeodesicSolver`: within 0.25 mm
-on a 10k-vertex, 0.1 m sphere). Patches that touch several components are handled per component.
-Between calls for the same hand object (the solver's iterations within a frame) the last patch's
-factorisations and every source's distances are kept, and reused while the patch a call needs lies
-within it; a patch is built with 25 % more reach than needed (and joined with the last one), so the
-contacts that shift and shrink as the mesh is pushed out stay within it. :meth:`ContactDiffuser.clear_cache`
-(called by the solver at the start of each frame) forgets them.
+Geodesics. The heat method (Crane et al. 2013) needs one pair of sparse solves per source. ``G`` lives on
+the template, so a source's distances do not depend on the frame: :class:`ContactDiffuser` factorises the
+two heat-method systems of the **whole template** once (``M + t K`` with ``t = h²``, libigl's default,
+``h`` the template's mean edge, and ``K``; Eigen's sparse Cholesky through ``igl.min_quad_with_fixed``) and
+keeps every source's distance field, truncated at the largest reach a contact can use
+(:attr:`ContactOptions.geodesic_radius`; the cut-off bounds the reach of contact i to
+``R_i = ln(d_i / cutoff) / λ_c``), for every later iteration and frame (:class:`~hmdo_geom.deform.
+patch_geodesics.GeodesicMemo`, least recently used first out past :attr:`ContactOptions.geodesic_cache_mb`).
+A field is always solved alone by the same operations, and the truncation drops only entries beyond the
+reach asked for, so a memoised field equals a fresh one bit for bit and the targets never depend on the
+calls before (a resumed sequence gives the same outputs). Components of the template are separate: a
+contact never influences another component.
 
-Cost (2-core machine shared with other jobs, load ≈ 6): a squeeze frame of the synthetic tiger (7,115
-vertices, 72 penetrating vertices up to 35 mm deep, a 1,559-vertex patch) ≈ 0.06 s per call, of which
-the two factorisations and multi-column solves are about two thirds.
+Cost (2-core machine shared with other jobs): ~2 ms per new source on a 10,127-vertex template (two
+back-substitutions, two sparse products); the pipeline benchmark's squeeze has ~700 penetrating vertices
+per frame, of which ~50 per frame after the first are new. Before (a patch around the frame's sources,
+factorised per frame, its fields dropped at each frame): ~0.8 s per frame on that sequence.
 """
 
 from __future__ import annotations
@@ -68,7 +64,7 @@ import numpy as np
 import open3d as o3d
 import scipy.sparse as sp
 
-from hmdo_geom.deform.patch_geodesics import PatchSystem, TemplateGeometry, face_terms
+from hmdo_geom.deform.patch_geodesics import GeodesicMemo, PatchSystem, TemplateGeometry, face_terms
 from hmdo_geom.mesh.rays import RayCaster
 from hmdo_geom.mesh.trimesh import TriMesh
 
@@ -129,11 +125,13 @@ class ContactOptions:
         ``PENETRATION`` directions: along the influence-weighted mean direction).
     max_depth : float, metres
         A ray hit farther than this from its vertex is replaced by the closest hand point.
-    region_margin : float
-        Extra radius of the geodesic patch, as a fraction of the largest reach ``R_i`` (at least 3 mean
-        template edges are always added).
-    batch : int
-        Sources solved together (columns of one multi-right-hand-side solve).
+    geodesic_radius : float or None, metres
+        Distance up to which each source's geodesic field is kept (a contact needing more has its field
+        solved again and kept that far). None: the reach of a contact ``2 · max_depth`` deep (42.6 mm
+        at the defaults), more than any ray target gives.
+    geodesic_cache_mb : float
+        Memory budget of the kept geodesic fields (~6 kB per source at the defaults on a 10k-vertex
+        template; least recently used first out). Values never depend on it, only the time.
     inside_samples : int
         Odd number of ray-parity votes of the inside test.
     target_margin : float, metres
@@ -149,8 +147,8 @@ class ContactOptions:
     diffusion_direction: DiffusionDirection = DiffusionDirection.VERTEX_NORMAL
     reduction: Reduction = Reduction.MEAN
     max_depth: float = 0.05
-    region_margin: float = 0.15
-    batch: int = 256
+    geodesic_radius: float | None = None
+    geodesic_cache_mb: float = 256.0
     inside_samples: int = 3
     target_margin: float = 0.0
 
@@ -161,10 +159,11 @@ class ContactOptions:
                 raise ValueError(f"ContactOptions.{name}: expected a positive number, got {value}")
         if not (np.isfinite(self.target_margin) and self.target_margin >= 0):
             raise ValueError(f"ContactOptions.target_margin: expected >= 0 metres, got {self.target_margin}")
-        if not (np.isfinite(self.region_margin) and self.region_margin >= 0):
-            raise ValueError(f"ContactOptions.region_margin: expected >= 0, got {self.region_margin}")
-        if self.batch < 1:
-            raise ValueError(f"ContactOptions.batch: expected >= 1, got {self.batch}")
+        if self.geodesic_radius is not None and not (np.isfinite(self.geodesic_radius) and self.geodesic_radius > 0):
+            raise ValueError(f"ContactOptions.geodesic_radius: expected None or a positive distance in metres, got "
+                             f"{self.geodesic_radius}")
+        if not (np.isfinite(self.geodesic_cache_mb) and self.geodesic_cache_mb >= 0):
+            raise ValueError(f"ContactOptions.geodesic_cache_mb: expected >= 0, got {self.geodesic_cache_mb}")
         if self.inside_samples < 1 or self.inside_samples % 2 != 1:
             raise ValueError(f"ContactOptions.inside_samples: expected an odd integer >= 1, got {self.inside_samples}")
         object.__setattr__(self, "ray_direction", RayDirection(self.ray_direction))
@@ -326,9 +325,11 @@ class ContactDiffuser:
 
     Notes
     -----
-    Setup computes the template's per-face areas, cotangents and gradients (milliseconds). The hand's
-    BVH is rebuilt only when a different hand object is passed, so repeated calls within one frame
-    (the solver re-detecting contacts every iteration) reuse it.
+    Setup computes the template's per-face areas, cotangents and gradients (milliseconds); the first call
+    with a contact factorises the whole template's heat-method systems (~0.1 s at 10k vertices), and each
+    source's geodesic field is kept for every later call (see the module doc). The hand's BVH is rebuilt
+    only when a different hand object is passed, so repeated calls within one frame (the solver
+    re-detecting contacts every iteration) reuse it.
     """
 
     def __init__(self, template: TriMesh, options: ContactOptions | None = None) -> None:
@@ -356,7 +357,7 @@ class ContactDiffuser:
         self._incidence = sp.csr_matrix((np.ones(F.size), (F.ravel(), np.repeat(np.arange(len(F)), 3))),
                                         shape=(template.n_vertices, len(F)))
         self._hand: _HandQuery | None = None
-        self._geo: PatchSystem | None = None
+        self._memo: GeodesicMemo | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -372,7 +373,6 @@ class ContactDiffuser:
     def _hand_query(self, hand: TriMesh) -> _HandQuery:
         if self._hand is None or self._hand.hand is not hand:
             self._hand = _HandQuery(hand, self.options)
-            self._geo = None
         return self._hand
 
     def anchored(self, reference: np.ndarray, hand: TriMesh):
@@ -384,22 +384,20 @@ class ContactDiffuser:
 
     # -- geodesics ---------------------------------------------------------------------------
 
-    def _patch(self, sources: np.ndarray, radius: np.ndarray) -> np.ndarray:
-        """Sorted template vertex ids within ``radius`` (metres, per source) of any source."""
-        r = np.broadcast_to(np.asarray(radius, dtype=np.float64), sources.shape)
-        ps = self._V[sources]
-        lo, hi = (ps - r[:, None]).min(axis=0), (ps + r[:, None]).max(axis=0)
-        cand = np.flatnonzero(np.all((self._V >= lo) & (self._V <= hi), axis=1))
-        keep = np.zeros(len(cand), dtype=bool)
-        p2 = (ps * ps).sum(axis=1)
-        for i in range(0, len(cand), 8192):
-            q = self._V[cand[i:i + 8192]]
-            d2 = (q * q).sum(axis=1)[:, None] + p2[None, :] - 2.0 * (q @ ps.T)
-            keep[i:i + 8192] = (d2 <= (r**2)[None, :]).any(axis=1)
-        return np.union1d(cand[keep], sources)
+    @property
+    def geodesics(self) -> GeodesicMemo:
+        """The memoised whole-template geodesic fields (built, factorised, on first use)."""
+        if self._memo is None:
+            o = self.options
+            radius = o.geodesic_radius
+            if radius is None:
+                radius = float(o.reach(np.array([2.0 * o.max_depth]))[0])
+            self._memo = GeodesicMemo(PatchSystem(self._geometry), radius=max(radius, 3.0 * self._h),
+                                      max_bytes=int(o.geodesic_cache_mb * 2**20))
+        return self._memo
 
     def geodesic_columns(self, sources: np.ndarray, reach: np.ndarray | None = None):
-        """Heat-method geodesic distances from each source over the patch within its reach.
+        """Heat-method geodesic distances on the whole template from each source, within its reach.
 
         Parameters
         ----------
@@ -411,50 +409,78 @@ class ContactDiffuser:
         Returns
         -------
         patch : (P,) int64
-            Template vertex ids of the rows.
+            Template vertex ids of the rows: those within some source's reach (every vertex without reach).
         distance : (P, S) float64, metres
-            ``inf`` for rows in another connected component of the patch than the source.
+            ``inf`` beyond the distance a source's field is kept to, and in other connected components.
         """
         src = np.asarray(sources, dtype=np.int64).ravel()
         if src.size == 0:
             return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
         if src.min() < 0 or src.max() >= self.n_vertices:
             raise ValueError(f"sources: expected vertex ids in [0, {self.n_vertices}), got [{src.min()}, {src.max()}]")
+        system = self.geodesics.system
         if reach is None:
-            patch = np.arange(self.n_vertices)
-        else:
-            patch = self._patch_for(src, np.asarray(reach, dtype=np.float64).ravel())
+            return np.arange(self.n_vertices), np.stack([system.distances(int(v)) for v in src], axis=1)
+        r = np.broadcast_to(np.asarray(reach, dtype=np.float64).ravel(), src.shape)
+        rows, dist, col = self.geodesics.columns(src, r)
+        patch = np.unique(rows[dist <= r[col]])
+        pos = np.searchsorted(patch, rows)
+        found = (pos < len(patch)) & (patch[np.minimum(pos, len(patch) - 1)] == rows)
         out = np.full((len(patch), len(src)), np.inf)
-        for cols, dist in self._solve_patch(patch, src):
-            out[:, cols] = dist
+        out[pos[found], col[found]] = dist[found]
         return patch, out
 
-    def _patch_for(self, src: np.ndarray, reach: np.ndarray) -> np.ndarray:
-        pad = reach.max() * self.options.region_margin + 3.0 * self._h
-        return self._patch(src, reach + pad)
-
-    def _solve_patch(self, patch: np.ndarray, src: np.ndarray):
-        """Heat-method distances over the faces of ``patch`` (Neumann boundary), one column batch at a time.
-
-        Yields ``(cols, distance)``: source positions (s,) and their (P, s) distances, metres, ``inf`` in
-        other connected components of the patch.
-        """
-        yield from PatchSystem(self._geometry, patch).columns(np.asarray(src, dtype=np.int64), self.options.batch)
-
     def clear_cache(self) -> None:
-        """Forget the hand's BVH and the geodesic patch reused between calls (the solver calls it per frame)."""
+        """Forget the hand's BVH (the solver calls it per frame). The geodesic fields are kept: they depend on
+        the template alone (:meth:`clear_geodesics` drops them)."""
         self._hand = None
-        self._geo = None
 
-    def _cached_system(self, src: np.ndarray, reach: np.ndarray) -> PatchSystem:
-        """The patch system of the last call when it covers the patch of ``src`` (its distances are reused),
-        else a new one over a wider patch (reach × 1.25, joined with the last patch), with room for the
-        contacts to shift in the next iterations."""
-        geo = self._geo
-        if geo is None or not geo.covers(self._patch_for(src, reach)):
-            wide = self._patch_for(src, 1.25 * reach)
-            geo = self._geo = PatchSystem(self._geometry, wide if geo is None else np.union1d(wide, geo.patch))
-        return geo
+    def clear_geodesics(self) -> None:
+        """Drop the factorised heat-method systems and every kept geodesic field."""
+        self._memo = None
+
+    def spread(self, sources: np.ndarray, depth: np.ndarray, directions: np.ndarray | None = None):
+        """Eq. 11 with the cut-off, summed per template vertex over the contacts (the core of Eq. 10).
+
+        Parameters
+        ----------
+        sources : (M,) int64, template ids of the contacts (any order; the sums run in this order)
+        depth : (M,) float64, metres, their depths ``d``
+        directions : (M, 3) float64, unit penetration directions, optional (``Σ I u`` only with them)
+
+        Returns
+        -------
+        influence : (N,) ``Σ_i I_i`` over the contacts with ``I_i ≥ cutoff`` (unit of ``d``)
+        strongest : (N,) ``max_i I_i`` over them
+        count : (N,) int64, ``N(v̂)``: how many contacts affect the vertex
+        push : (N, 3) ``Σ_i I_i u_i`` (zeros without ``directions``)
+        """
+        o = self.options
+        n = self.n_vertices
+        scale = o.unit_scale
+        src = np.asarray(sources, dtype=np.int64).ravel()
+        depth = np.asarray(depth, dtype=np.float64).ravel()
+        influence, strongest = np.zeros(n), np.zeros(n)
+        count = np.zeros(n, dtype=np.int64)
+        push = np.zeros((n, 3))
+        reach = o.reach(depth)
+        active = np.flatnonzero(reach > 0)  # d > cutoff: reaches at least its own vertex
+        if active.size == 0:
+            return influence, strongest, count, push
+        # a hair more than the reach: no entry whose rounded I passes the cut-off is left out
+        rows, G, col = self.geodesics.columns(src[active], reach[active] * (1.0 + 1e-6) + 1e-9)
+        with np.errstate(over="ignore", invalid="ignore"):
+            I = (depth[active] * scale)[col] * np.exp(-o.lambda_c * G * scale)
+        ok = I >= o.cutoff
+        rows, col, I = rows[ok], col[ok], I[ok]
+        influence = np.bincount(rows, weights=I, minlength=n)
+        count = np.bincount(rows, minlength=n).astype(np.int64)
+        np.maximum.at(strongest, rows, I)
+        if directions is not None:
+            u = np.asarray(directions, dtype=np.float64)[active][col]
+            for c in range(3):
+                push[:, c] = np.bincount(rows, weights=I * u[:, c], minlength=n)
+        return influence, strongest, count, push
 
     # -- targets -----------------------------------------------------------------------------
 
@@ -500,28 +526,8 @@ class ContactDiffuser:
         u_pen = delta / np.where(depth > 0, depth, 1.0)[:, None]
 
         scale = opts.unit_scale
-        reach = opts.reach(depth)
-        active = reach > 0  # d > cutoff: reaches at least its own vertex
-        influence = np.zeros(n)
-        strongest = np.zeros(n)
-        count = np.zeros(n, dtype=np.int64)
-        push = np.zeros((n, 3))  # Σ I_i u_i (penetration mode)
-        if active.any():
-            src = pen[active]
-            d_u = depth[active] * scale
-            u_act = u_pen[active]
-            geo = self._cached_system(src, reach[active])
-            patch = geo.patch
-            for cols, G in geo.columns(src, opts.batch):  # column batches bound the memory
-                with np.errstate(over="ignore", invalid="ignore"):
-                    I = d_u[None, cols] * np.exp(-opts.lambda_c * G * scale)
-                ok = I >= opts.cutoff
-                I = np.where(ok, I, 0.0)
-                influence[patch] += I.sum(axis=1)
-                strongest[patch] = np.maximum(strongest[patch], I.max(axis=1))
-                count[patch] += ok.sum(axis=1)
-                if opts.diffusion_direction == DiffusionDirection.PENETRATION:
-                    push[patch] += I @ u_act[cols]
+        influence, strongest, count, push = self.spread(
+            pen, depth, u_pen if opts.diffusion_direction == DiffusionDirection.PENETRATION else None)
         targets = v.copy()
         moved = count > 0
         amount = np.zeros(n)  # metres

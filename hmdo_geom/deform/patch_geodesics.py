@@ -1,15 +1,25 @@
-"""Heat-method geodesics (Crane et al. 2013) over a patch of a template, for the contact diffusion (Eq. 11).
+"""Heat-method geodesics (Crane et al. 2013) over a template, one source at a time, memoised (Eq. 11).
 
 :class:`~hmdo_geom.deform.contact.ContactDiffuser` precomputes the template's per-face areas, corner
 cotangents and hat-function gradients once (:func:`face_terms`, held in :class:`TemplateGeometry`);
-a :class:`PatchSystem` assembles the cotangent stiffness and lumped mass of the faces of one patch
-(Neumann boundaries), factorises the two heat-method systems (``M + t K`` with ``t = h²`` and ``K``)
-with Eigen's sparse Cholesky (:class:`SPDSolver`, through ``igl.min_quad_with_fixed``) and solves
-sources in column batches, keeping each source's distances for later calls. Units: metres.
+a :class:`PatchSystem` assembles the cotangent stiffness and lumped mass of the faces of a vertex set
+(the whole template by default; Neumann boundaries on a patch), factorises the two heat-method systems
+(``M + t K`` with ``t = h²`` and ``K``) with Eigen's sparse Cholesky (:class:`SPDSolver`, through
+``igl.min_quad_with_fixed``) and solves one source at a time (:meth:`PatchSystem.distances`: two
+back-substitutions and two sparse products, ~2 ms on a 10k-vertex template).
+
+The contacts of a frame lie on the **template** (rest) surface, so a source's distance field does not
+depend on the frame: :class:`GeodesicMemo` keeps each source's field, truncated at a radius (the
+largest reach any contact can use), for every later iteration and frame, least recently used first out
+past a byte budget. A column is always solved alone, by the same operations, and the truncation only
+leaves out entries beyond the radius asked for, so a memoised field equals a fresh one bit for bit and
+what the memo holds (the history of earlier frames, evictions) never changes a result: a resumed run
+gives the same outputs as an uninterrupted one. Units: metres.
 """
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import igl
@@ -17,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-__all__ = ["TemplateGeometry", "face_terms", "SPDSolver", "PatchSystem"]
+__all__ = ["TemplateGeometry", "face_terms", "SPDSolver", "PatchSystem", "GeodesicMemo"]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -81,21 +91,20 @@ class SPDSolver:
 
 
 class PatchSystem:
-    """The two heat-method systems of one template patch, factorised, with the columns solved so far.
+    """The two heat-method systems of a template (or of one patch of it), factorised.
 
     Built from the template's per-face terms (:class:`TemplateGeometry`) for the faces whose corners all lie in
-    ``patch`` (Neumann boundaries); :meth:`columns` solves sources in batches and keeps each source's
-    distances, so a later call with the same sources (the next solver iteration) costs nothing.
+    ``patch`` (Neumann boundaries; the whole template by default); :meth:`distances` solves one source.
 
     Parameters
     ----------
     geometry : TemplateGeometry
-    patch : (P,) int64, sorted template vertex ids
+    patch : (P,) int64, sorted template vertex ids, optional (default: every vertex)
     """
 
-    def __init__(self, geometry: TemplateGeometry, patch: np.ndarray) -> None:
+    def __init__(self, geometry: TemplateGeometry, patch: np.ndarray | None = None) -> None:
         n = len(geometry.V)
-        self.patch = np.asarray(patch, dtype=np.int64)
+        self.patch = np.arange(n, dtype=np.int64) if patch is None else np.asarray(patch, dtype=np.int64)
         self.in_patch = np.zeros(n, dtype=bool)
         self.in_patch[self.patch] = True
         fsel = np.flatnonzero(self.in_patch[geometry.F].all(axis=1))
@@ -103,7 +112,6 @@ class PatchSystem:
         self.local[self.patch] = np.arange(len(self.patch))
         Fl = self.local[geometry.F[fsel]]
         P, Fn = len(self.patch), len(fsel)
-        self._known: dict[int, np.ndarray] = {}
         self.Fl, self.Fn = Fl, Fn
         if Fn == 0:
             return
@@ -125,44 +133,107 @@ class PatchSystem:
         self.heat = SPDSolver(sp.diags(mass_reg) + geometry.heat_time * K)
         self.poisson = SPDSolver(K + sp.diags(eps * mass + lonely))
         _, self.comp = connected_components(K, directed=False)
-        self.grad = geometry.grad[fsel]  # (Fn, 3 corners, 3 xyz) gradients of the hat functions
-        self.agrad = self.grad * area[:, None, None]
-        self.scatter = sp.csr_matrix((np.ones(3 * Fn), (Fl.ravel(), np.arange(3 * Fn))), shape=(P, 3 * Fn))
+        # face gradient g = G u, (3 Fn,) rows (face, xyz); weak divergence Gᵀ A X scattered to the vertices
+        grad = geometry.grad[fsel]  # (Fn, 3 corners, 3 xyz) gradients of the hat functions
+        g_rows = np.repeat(np.arange(3 * Fn), 3)
+        g_cols = np.repeat(Fl[:, None, :], 3, axis=1).ravel()  # (f, d, k) -> vertex of corner k
+        g_vals = grad.transpose(0, 2, 1).ravel()
+        self._G = sp.csr_matrix((g_vals, (g_rows, g_cols)), shape=(3 * Fn, P))
+        self._D = sp.csr_matrix((g_vals * np.repeat(area, 9), (g_cols, g_rows)), shape=(P, 3 * Fn))
 
     def covers(self, vertex_ids: np.ndarray) -> bool:
         """Whether every vertex of ``vertex_ids`` lies in the patch."""
         return bool(self.in_patch[vertex_ids].all())
 
-    def _solve(self, src_l: np.ndarray) -> np.ndarray:
-        """(P, s) distances from the local source rows ``src_l``, metres (inf in other components)."""
-        P, Fl, grad = len(self.patch), self.Fl, self.grad
-        s = len(src_l)
+    def distances(self, vertex: int) -> np.ndarray:
+        """(P,) float64 metres: heat-method distances from template vertex ``vertex`` over the patch's rows
+        (``inf`` in other connected components). One source alone, always by the same operations, so the
+        result does not depend on what was solved before."""
+        P = len(self.patch)
+        lv = int(self.local[int(vertex)])
+        if lv < 0:
+            raise ValueError(f"vertex: {vertex} is not in the patch of {P} vertices")
         if self.Fn == 0:
-            out = np.full((P, s), np.inf)
-            out[src_l, np.arange(s)] = 0.0
+            out = np.full(P, np.inf)
+            out[lv] = 0.0
             return out
-        B = np.zeros((P, s))
-        B[src_l, np.arange(s)] = 1.0
-        u = self.heat.solve(B)
-        g = np.einsum("fkd,fks->fds", grad, u[Fl])  # (Fn, 3, s) face gradients of u
-        norm = np.sqrt(np.einsum("fds,fds->fs", g, g))
-        X = g / -np.where(norm > 0, norm, 1.0)[:, None, :]
-        # least squares ∇φ ≈ X: K φ = Gᵀ A X (weak divergence), scattered from face corners
-        corner = np.einsum("fkd,fds->fks", self.agrad, X).reshape(3 * self.Fn, s)
-        phi = self.poisson.solve(self.scatter @ corner)
-        phi -= phi[src_l, np.arange(s)][None, :]
+        b = np.zeros((P, 1))
+        b[lv, 0] = 1.0
+        u = self.heat.solve(b)[:, 0]
+        g = (self._G @ u).reshape(self.Fn, 3)
+        norm = np.sqrt((g * g).sum(axis=1))
+        X = g / -np.where(norm > 0, norm, 1.0)[:, None]
+        # least squares ∇φ ≈ X: K φ = Gᵀ A X (weak divergence)
+        phi = self.poisson.solve((self._D @ X.ravel())[:, None])[:, 0]
+        phi -= phi[lv]
         np.maximum(phi, 0.0, out=phi)
-        same = self.comp[:, None] == self.comp[src_l][None, :]
-        return np.where(same, phi, np.inf)
+        return np.where(self.comp == self.comp[lv], phi, np.inf)
 
-    def columns(self, src: np.ndarray, batch: int):
-        """Yield ``(cols, distance)`` per batch of ``batch`` sources: positions in ``src`` and (P, s) metres."""
-        new = np.array([v for v in dict.fromkeys(src.tolist()) if v not in self._known], dtype=np.int64)
-        for lo in range(0, len(new), batch):
-            c = new[lo:lo + batch]
-            D = self._solve(self.local[c])
-            for j, v in enumerate(c.tolist()):
-                self._known[v] = D[:, j]
-        for lo in range(0, len(src), batch):
-            c = np.arange(lo, min(lo + batch, len(src)))
-            yield c, np.stack([self._known[int(v)] for v in src[c]], axis=1)
+
+class GeodesicMemo:
+    """Single-source distance fields of one :class:`PatchSystem`, truncated and memoised (LRU by bytes).
+
+    Parameters
+    ----------
+    system : PatchSystem
+        Usually over the whole template (its fields then depend on nothing but the template).
+    radius : float, metres
+        Each field is kept up to at least this distance (a request for more solves it again and keeps it
+        up to that).
+    max_bytes : int
+        Budget of the kept fields (12 bytes per kept vertex); the least recently used go first.
+    """
+
+    def __init__(self, system: PatchSystem, *, radius: float, max_bytes: int) -> None:
+        if not (np.isfinite(radius) and radius > 0):
+            raise ValueError(f"radius: expected a positive distance in metres, got {radius}")
+        self.system = system
+        self.radius = float(radius)
+        self.max_bytes = int(max_bytes)
+        self._fields: OrderedDict[int, tuple[float, np.ndarray, np.ndarray]] = OrderedDict()
+        self.n_bytes = 0
+        self.n_solved = 0  # fields solved (misses), for diagnostics
+
+    def __len__(self) -> int:
+        return len(self._fields)
+
+    def field(self, vertex: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Rows (K,) int32 template ids and distances (K,) float64 metres of every vertex of ``vertex``'s field
+        within at least ``radius`` (entries up to the kept radius, ascending row order)."""
+        v = int(vertex)
+        hit = self._fields.get(v)
+        if hit is not None and hit[0] >= radius:
+            self._fields.move_to_end(v)
+            return hit[1], hit[2]
+        keep_r = max(self.radius, 1.25 * float(radius))
+        D = self.system.distances(v)
+        sel = np.flatnonzero(D <= keep_r)
+        rows = self.system.patch[sel].astype(np.int32)
+        dist = D[sel]
+        self.n_solved += 1
+        if hit is not None:
+            self.n_bytes -= hit[1].nbytes + hit[2].nbytes
+        self._fields[v] = (keep_r, rows, dist)
+        self._fields.move_to_end(v)
+        self.n_bytes += rows.nbytes + dist.nbytes
+        while self.n_bytes > self.max_bytes and len(self._fields) > 1:
+            _, (_, r, d) = self._fields.popitem(last=False)
+            self.n_bytes -= r.nbytes + d.nbytes
+        return rows, dist
+
+    def columns(self, sources: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The fields of ``sources`` (S,) each within at least ``radius`` (S,) metres, concatenated in source order.
+
+        Returns
+        -------
+        rows : (K,) int64 template ids, distance : (K,) float64 metres, column : (K,) int64 position in ``sources``
+        """
+        src = np.asarray(sources, dtype=np.int64).ravel()
+        r = np.broadcast_to(np.asarray(radius, dtype=np.float64), src.shape)
+        parts = [self.field(int(v), float(rv)) for v, rv in zip(src.tolist(), r.tolist(), strict=True)]
+        if not parts:
+            return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0, dtype=np.int64)
+        rows = np.concatenate([p[0] for p in parts]).astype(np.int64)
+        dist = np.concatenate([p[1] for p in parts])
+        col = np.repeat(np.arange(len(src)), [len(p[0]) for p in parts])
+        return rows, dist, col

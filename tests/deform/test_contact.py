@@ -204,14 +204,20 @@ def test_bad_input_gives_one_clear_error(sphere, diffuser):
         ContactDiffuser(TriMesh(vertices=np.vstack([sphere.vertices, [[1.0, 1, 1]]]), faces=sphere.faces))
 
 
-def test_column_batches_do_not_change_the_result(sphere, diffuser):
+def test_memoised_geodesics_do_not_change_the_result(sphere, diffuser):
+    """Targets from a warmed memo, a fresh diffuser and one whose tiny budget evicts fields are bit-identical."""
     hand = icosphere(0.02, 3, center=(0.06, 0.0, 0.0))
+    diffuser.targets(sphere.vertices, _pressing_box(sphere.vertices[7], 0.004, size=0.02))  # other fields first
     a = diffuser.targets(sphere.vertices, hand)
-    b = ContactDiffuser(sphere, ContactOptions(batch=7)).targets(sphere.vertices, hand)
-    assert len(a.penetrating) > 14
-    np.testing.assert_array_equal(a.affected, b.affected)
-    np.testing.assert_allclose(b.targets, a.targets, atol=1e-12)
-    np.testing.assert_allclose(b.influence, a.influence, rtol=1e-9)
+    b = ContactDiffuser(sphere).targets(sphere.vertices, hand)
+    tiny = ContactDiffuser(sphere, ContactOptions(geodesic_cache_mb=0.01))
+    c = tiny.targets(sphere.vertices, hand)
+    assert len(a.penetrating) > 14 and len(tiny.geodesics) < len(a.penetrating)  # it evicted
+    for other in (b, c):
+        np.testing.assert_array_equal(other.affected, a.affected)
+        np.testing.assert_array_equal(other.targets, a.targets)
+        np.testing.assert_array_equal(other.influence, a.influence)
+        np.testing.assert_array_equal(other.n_affecting, a.n_affecting)
     # the same hand object reuses its BVH; a deformed state is re-detected (fewer contacts once pushed)
     c = diffuser.targets(a.targets, hand)
     assert len(c.penetrating) < len(a.penetrating)
@@ -238,20 +244,29 @@ def test_inward_facing_hand_is_handled(sphere, diffuser):
     np.testing.assert_allclose(b.targets, a.targets, atol=1e-9)
 
 
-def test_repeated_calls_reuse_geodesics_within_the_patch(sphere):
-    """A second call with the same hand (the solver's next iteration) reuses the first call's patch;
-    its distances agree with a fresh diffuser's within the patch-boundary tolerance."""
-    k = int(np.argmax(sphere.vertices[:, 0]))
-    hand = _pressing_box(sphere.vertices[k], 0.004, size=0.02)
+def test_memoised_fields_equal_fresh_ones(sphere):
+    """A kept field is the fresh single-source solve truncated at the kept radius, bit for bit; asking again
+    solves nothing, asking farther solves it again and keeps it farther; the hand cache is cleared alone."""
+    from hmdo_geom.deform.patch_geodesics import PatchSystem
+
     d = ContactDiffuser(sphere)
-    a = d.targets(sphere.vertices, hand)
-    pushed = sphere.vertices + 0.3 * (a.targets - sphere.vertices)  # fewer, shallower contacts
-    geo = d._geo
-    b = d.targets(pushed, hand)
-    assert d._geo is geo and 0 < len(b.penetrating) <= len(a.penetrating)
-    assert b.depth.max() < 0.8 * a.depth.max()
-    fresh = ContactDiffuser(sphere).targets(pushed, hand)
-    np.testing.assert_array_equal(b.penetrating, fresh.penetrating)
-    np.testing.assert_allclose(b.targets, fresh.targets, atol=0.05 * d.mean_edge_length)
+    memo = d.geodesics
+    fresh = PatchSystem(d._geometry)
+    for v in (5, 900, 5, 2100):
+        rows, dist = memo.field(v, 0.01)
+        full = fresh.distances(v)
+        keep = np.flatnonzero(full <= memo.radius)
+        np.testing.assert_array_equal(rows, keep)
+        np.testing.assert_array_equal(dist, full[keep])
+    assert memo.n_solved == 3 and len(memo) == 3
+    rows, dist = memo.field(900, 2.0 * memo.radius)  # farther than kept: solved again, kept farther
+    assert memo.n_solved == 4 and len(rows) > len(keep) and np.isfinite(dist).all()
+    full = fresh.distances(900)
+    np.testing.assert_array_equal(dist, full[rows])
+    np.testing.assert_array_equal(rows, np.flatnonzero(full <= 2.5 * memo.radius))
+    k = int(np.argmax(sphere.vertices[:, 0]))
+    d.targets(sphere.vertices, _pressing_box(sphere.vertices[k], 0.004, size=0.02))
     d.clear_cache()
-    assert d._geo is None
+    assert d._hand is None and d._memo is memo and len(memo) > 4
+    d.clear_geodesics()
+    assert d._memo is None
