@@ -13,16 +13,17 @@ Rows (cumulative, as Table 3): Initialization (the rigidly posed template), +E_c
 +E_temp, +E_silh, every frame solved in sequence order (E_temp reads the previous frame of the same
 row). Scored on the frames where the rigidly posed template intersects the hand:
 
-* mIoU (%) of the rendered deformed object (hand-occluded) against the true masks, all 10 views (masks
-  and renders at half resolution, 256×192, to keep the run short);
+* mIoU (%) of the rendered deformed object (hand-occluded) against the true masks, all 10 views, at the
+  masks' resolution (512×384);
 * intersection volume (cm³) of object and hand, 1 mm voxels (Hasson et al. 2019), the mean over three
   voxel-grid origins; half the spread of a row's mean over them is its discretisation noise (two rows
-  whose difference is within their noise together are called tied; mIoU: within ±0.05 points);
+  whose difference is within their noise together, or within one voxel, 0.001 cm³, are called tied; mIoU:
+  within ±0.05 points);
 * vertex error (mm) against the true deformed mesh: **contact region** = true vertices within 2 mm of
   the hand, and overall; beside it, as a diagnostic, the contact region without the vertices on faces
-  the synthetic truth turned over (``metrics.folded_vertices``: the squeeze truth pushes single
-  vertices through thin fingers, folding the surface — up to 8.7× stretched edges — which no smooth
-  deformation model reaches; the goal stays on the first figure);
+  the synthetic truth turned over (``metrics.folded_vertices``; the soft-body truth of
+  :mod:`hmdo_geom.synth.contact_truth` folds at most a face or two per frame, its edges stretch at most
+  ~1.7×, both recorded per frame in the session's ``truth/contact.json``);
 * solve seconds per frame, wall and CPU (``time.process_time``, all threads: the figure that does not
   depend on the other jobs sharing the machine).
 
@@ -34,9 +35,10 @@ error with 300 nodes, 3.9 mm with 600, at the paper's weights).
 ``--target-update``, ``--contour-interval`` and ``--cg-tolerance`` set the corresponding
 :class:`~hmdo_geom.deform.solver.DeformOptions` for every row (defaults: the options' defaults).
 
-A "Truth (reference)" row scores the true deformed mesh itself (its intersection with the hand is not
-zero: the synthetic ARAP truth leaves some), and a per-sequence table compares initialisation, full
-model and truth.
+A "Truth (reference)" row scores the true deformed mesh itself (its intersection with the hand is
+~0: the soft-body truth keeps both surfaces apart to 0.1 mm; its mIoU is the ceiling the renderer's
+sampling and the masks' own pixels leave), and a per-sequence table compares initialisation, full model
+and truth.
 
 Then the speed row: one frame of a 10,000-vertex template (same doll, finer tessellation), full model,
 CPU seconds split into contact detection (ContactDiffuser) and the rest of the solve, least CPU of 3; the
@@ -130,6 +132,8 @@ class Sequence:
         return V @ R.T + t
 
 
+VOXEL_CM3 = 1e-3
+"""One 1 mm voxel (cm³): the resolution of the intersection volume, the least difference called a change."""
 GRID_OFFSETS = ((0.0, 0.0, 0.0), (1 / 3, 1 / 3, 1 / 3), (2 / 3, 2 / 3, 2 / 3))
 """Voxel-grid origins (fractions of a voxel) of the intersection volume: the value is their mean, the
 spread of the row means over them the discretisation noise used to call two rows tied."""
@@ -138,8 +142,9 @@ spread of the row means over them the discretisation noise used to call two rows
 def evaluate(seq: Sequence, k: int, V_world: np.ndarray) -> dict:
     mesh = seq.template.copy_with(vertices=V_world, vertex_normals=None)
     hand = seq.hands[k]
-    half = np.stack([m[::2, ::2] for m in seq.masks[k]])
-    iou = float(np.nanmean(mask_iou(mesh, list(seq.rig), half, occluder=hand)))
+    # at the masks' own resolution: a subsampled mask (m[::2, ::2]) is half a pixel off the pixel centres of
+    # a half-resolution render, which biases every row against the true contour
+    iou = float(np.nanmean(mask_iou(mesh, list(seq.rig), np.stack(seq.masks[k]), occluder=hand)))
     inters = [intersection_volume_cm3(mesh, hand, voxel_mm=1.0, grid_offset=g) for g in GRID_OFFSETS]
     truth_w = seq.world(k, seq.truth[k])
     err = np.linalg.norm(V_world - truth_w, axis=1) * 1000.0
@@ -348,7 +353,8 @@ def main() -> int:
     for n in others:
         d_iou = 100 * (mean(full, "iou") - mean(per_row[n], "iou"))
         d_int = mean(full, "inter") - mean(per_row[n], "inter")
-        tol = grid_noise(full) + grid_noise(per_row[n])
+        # never finer than one voxel per frame: a 1 mm voxelisation does not resolve less
+        tol = max(grid_noise(full) + grid_noise(per_row[n]), VOXEL_CM3)
         # the frames are paired (the same frames in every row): the standard error of the mean difference
         paired = np.array([a["inter"] - b["inter"] for a, b in zip(full, per_row[n], strict=True)])
         se = float(paired.std(ddof=1) / np.sqrt(len(paired))) if len(paired) > 1 else float("nan")
@@ -362,7 +368,7 @@ def main() -> int:
           f"(goal <= 2 mm): {'met' if mean(full, 'err_contact') <= 2 else 'NOT met'}; full model best on mIoU and "
           f"intersection together (or tied within noise): {'yes' if best_both else 'no'}")
     print("Full model against each row (mIoU: tied within ±0.05 points; intersection: tied within the two rows' "
-          "grid noise; paired standard error over the frames beside it): "
+          "grid noise or one voxel, 0.001 cm³; paired standard error over the frames beside it): "
           + "; ".join(f"{n}: mIoU {a} ({di:+.2f}), inter. {b} ({dv:+.3f} vs ±{t:.3f}, SE {se:.3f})"
                       for n, a, b, di, dv, t, se in verdict))
     print("Contact region: true vertices within 2 mm of the hand; 'unfolded truth' leaves out those on faces the "

@@ -4,7 +4,7 @@ Ground truth: hand motions planned by the synthetic world (``hmdo_geom.synth.seq
 squeeze interactions with procedural dolls, 110 fps); no images are rendered. 2D detections come from
 the SIMULATED detector (``hmdo_geom.synth.keypoints.detect_frame``): the true keypoints projected into
 the paper's 10-camera rig at 2048×1536, Gaussian pixel noise, outliers, and extra noise with low
-confidence where the doll (rigidly posed, not deformed: a stand-in for the ARAP-deformed one) hides a
+confidence where the doll (rigidly posed, not deformed: a stand-in for the deformed one) hides a
 keypoint.
 
 Noise: the real detector's robust per-axis error relative to the hand box (MediaPipe on

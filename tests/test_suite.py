@@ -34,7 +34,7 @@ def case(tmp_path_factory):
     from hmdo_geom.synth.dolls import make_doll
     from hmdo_geom.synth.render import RenderOptions
     from hmdo_geom.synth.rig import SynthRigOptions, make_rig
-    from hmdo_geom.synth.sequence import SequenceOptions, write_interaction_sequence
+    from hmdo_geom.synth.sequence import MotionOptions, SequenceOptions, write_interaction_sequence
     from template_builder.graph import GraphOptions, build_deformation_graph
 
     root = tmp_path_factory.mktemp("suite")
@@ -44,7 +44,9 @@ def case(tmp_path_factory):
     session = root / "sessions" / "squeeze_tiger"
     write_interaction_sequence(session, make_rig(SynthRigOptions(n_cameras=N_CAMERAS), seed=0), doll, hand=model,
                                seed=0, doll_name="tiger",
-                               options=SequenceOptions(n_frames=N_FRAMES, render=RenderOptions(scale=0.125)))
+                               # a firm squeeze: the rigid template must still meet the *tracked* hand, ~5 mm off
+                               options=SequenceOptions(n_frames=N_FRAMES, render=RenderOptions(scale=0.125),
+                                                       motion=MotionOptions(press_depth=0.014)))
     graph = build_deformation_graph(doll, GraphOptions(n_nodes=100))
     write_template(root / "template", doll, topology_report(doll).to_dict(), graph=graph.to_npz_dict(),
                    prov=provenance("test: synthetic tiger template"))

@@ -136,8 +136,10 @@ class ContactOptions:
         Odd number of ray-parity votes of the inside test.
     target_margin : float, metres
         Anchored contacts (:mod:`hmdo_geom.deform.anchored`) place a source's target this far beyond the
-        hand surface, along the way out (the synthetic truth uses 0.2 mm), so that a solve stopping a
-        hair short of it leaves no vertex inside the hand.
+        hand surface, along the way out, so that a solve stopping short of it (the regularisers pull back)
+        leaves no vertex inside the hand. Measured on ``benchmarks/deformation.py`` (whose synthetic truth
+        keeps 0.2 mm apart), full model: 0 → 0.5 → 1 mm gave contact-region error 0.76 → 0.56 → 0.51 mm
+        and intersection 0.052 → 0.013 → 0.003 cm³.
     """
 
     lambda_c: float = 0.2
@@ -150,7 +152,7 @@ class ContactOptions:
     geodesic_radius: float | None = None
     geodesic_cache_mb: float = 256.0
     inside_samples: int = 3
-    target_margin: float = 0.0
+    target_margin: float = 0.001
 
     def __post_init__(self) -> None:
         for name in ("lambda_c", "cutoff", "max_depth"):

@@ -257,12 +257,22 @@ class SilhouetteOptions:
     hand_margin_px : int, mask-contour pixels this close to the hand's projection are occlusion
         boundaries, not object contour, and take no correspondence
     min_mask_pixels : int, views whose mask has fewer pixels are skipped
+    deadband_px : float, pixels: a mask places the contour no better than about half a pixel, so a contour
+        vertex within this of its target takes no correspondence and a farther one's target moves this much
+        towards it (the residual is the distance beyond the band). Without it the term fits the masks'
+        pixel staircase: measured on the deformation benchmark with true poses, where the rigidly posed
+        template already projects within a pixel, it costs 0.1 mm of vertex error and 0.1 points of mIoU.
+    outer_probe_px : float, pixels: a visible rim vertex takes a correspondence only when the object is absent
+        this far beyond it along its projected normal (an outer silhouette, not a fold inside the mask whose
+        nearest mask contour belongs to another part); 0 keeps every visible rim vertex
     """
 
     max_distance_px: float = 10.0
     visibility_tolerance: float = 0.002
     hand_margin_px: int = 3
     min_mask_pixels: int = 50
+    deadband_px: float = 0.5
+    outer_probe_px: float = 2.0
 
 
 class MaskContours:
@@ -291,12 +301,18 @@ class MaskContours:
             y0, x0 = max(int(rows[0]) - pad, 0), max(int(cols[0]) - pad, 0)
             y1, x1 = min(int(rows[-1]) + pad + 1, full.shape[0]), min(int(cols[-1]) + pad + 1, full.shape[1])
             mk = full[y0:y1, x0:x1].astype(np.uint8)
-            inner = mk & (1 - cv2.erode(mk, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE))
+            cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))  # contour: pixels with an outside 4-neighbour
+            inner = mk & (1 - cv2.erode(mk, cross, borderType=cv2.BORDER_REPLICATE))
             src = np.where(inner > 0, 0, 255).astype(np.uint8)
             dist, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
             rr, cc = np.nonzero(src == 0)
+            # a pixel is in the mask when its centre is: the silhouette crosses the segment between an inner
+            # contour pixel's centre and an outside neighbour's somewhere along it, on average at its midpoint.
+            # Each target is the mean of those midpoints over the pixel's outside 4-neighbours (its outside
+            # diagonal neighbours where it has none); the pixel centres alone would shrink the object by
+            # about half a pixel.
             lut = np.zeros((int(labels.max()) + 1, 2))
-            lut[labels[rr, cc]] = np.stack([cc + x0, rr + y0], axis=1).astype(np.float64)  # (u, v) pixels
+            lut[labels[rr, cc]] = np.stack([cc + x0, rr + y0], axis=1) + _crack_offsets(mk, rr, cc)  # (u, v) px
             self.views.append((dist, labels, lut, (x0, y0)))
 
     def nearest(self, view: int, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -314,6 +330,24 @@ class MaskContours:
         out[ok] = lut[labels[c[ok, 1], c[ok, 0]]]
         d[ok] = np.linalg.norm(out[ok] - uv[ok], axis=1)
         return out, d
+
+
+def _crack_offsets(mask: np.ndarray, rr: np.ndarray, cc: np.ndarray) -> np.ndarray:
+    """(P, 2) (du, dv) pixels from the centres of mask pixels (rr, cc) to the mean midpoint towards their
+    outside 4-neighbours (diagonal neighbours where no 4-neighbour is outside; the image border is not
+    outside)."""
+    pad = np.pad(np.asarray(mask) > 0, 1, mode="edge")
+    off = np.zeros((len(rr), 2))
+    for steps in (((1, 0), (-1, 0), (0, 1), (0, -1)), ((1, 1), (1, -1), (-1, 1), (-1, -1))):
+        todo = ~off.any(axis=1)
+        acc, n = np.zeros((len(rr), 2)), np.zeros(len(rr))
+        for du, dv in steps:
+            out = todo & ~pad[rr + 1 + dv, cc + 1 + du]
+            acc[out] += (0.5 * du, 0.5 * dv)
+            n += out
+        has = n > 0
+        off[has] = acc[has] / n[has, None]
+    return off
 
 
 def edge_faces(faces: np.ndarray) -> np.ndarray:
@@ -390,12 +424,15 @@ def contour_correspondences(vertices: np.ndarray, faces: np.ndarray, edges4: np.
         centre = cam.center
         front = np.einsum("fi,fi->f", fn, centre[None, :] - centroid) > 0
         rim = front[edges4[:, 2]] != front[edges4[:, 3]]
-        vid = np.unique(edges4[rim, :2])
+        mark = np.zeros(len(vertices), bool)  # the ends of the rim edges, ascending (np.unique's, faster)
+        mark[edges4[rim, :2].ravel()] = True
+        vid = np.flatnonzero(mark)
         if len(vid) == 0:
             continue
         uv, z = cam.project(vertices[vid])
         tgt, dist = contours.nearest(ci, uv)
-        keep = (z > 0) & (dist <= o.max_distance_px)
+        keep = (z > 0) & (dist <= o.max_distance_px) & (dist > o.deadband_px)
+        tgt[keep] += o.deadband_px * (uv[keep] - tgt[keep]) / dist[keep, None]
         zone = zones[ci] if zones is not None else None
         if zone is not None and keep.any():
             tp = np.rint(tgt[keep]).astype(np.int64)
@@ -413,7 +450,42 @@ def contour_correspondences(vertices: np.ndarray, faces: np.ndarray, edges4: np.
     d = vertices[vid] - origin
     length = np.linalg.norm(d, axis=1)
     slack = 1.0 - o.visibility_tolerance / np.maximum(length, 1e-9)
-    vis = RayCaster(TriMesh(vertices=vertices, faces=faces)).cast(origin, d).t_hit >= slack
+    caster = RayCaster(TriMesh(vertices=vertices, faces=faces))
+    vis = caster.cast(origin, d).t_hit >= slack
     if occluder is not None:
         vis &= ~(occluder.cast(origin, d).t_hit < slack)
+    if o.outer_probe_px > 0 and vis.any():
+        vis[np.flatnonzero(vis)[~_on_outer_silhouette(vertices, faces, fn, vid[vis], cam[vis], cameras, caster,
+                                                      o.outer_probe_px)]] = False
     return vid[vis], tgt[vis], cam[vis]
+
+
+def _on_outer_silhouette(vertices: np.ndarray, faces: np.ndarray, face_normals: np.ndarray, vid: np.ndarray,
+                         cam: np.ndarray, cameras, caster, probe_px: float) -> np.ndarray:
+    """(C,) bool: the object is absent ``probe_px`` beyond each rim vertex along its projected normal.
+
+    A rim vertex's normal is perpendicular to the viewing ray, so its projection points away from the
+    object across an outer silhouette; across a fold inside the mask (an ear in front of the head) the
+    object goes on there, and the mask contour nearest to such a vertex belongs to another part.
+    """
+    n = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(n, faces[:, k], face_normals)  # area-weighted vertex normals
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    out = np.ones(len(vid), dtype=bool)
+    for ci in np.unique(cam).tolist():
+        sel = np.flatnonzero(cam == ci)
+        X = vertices[vid[sel]]
+        c = cameras[ci]
+        step = 1e-3 * np.linalg.norm(X - c.center, axis=1, keepdims=True)  # ~1 mrad off the ray
+        uv0, _ = c.project(X)
+        uv1, _ = c.project(X + step * n[vid[sel]])
+        d2 = uv1 - uv0
+        ln = np.linalg.norm(d2, axis=1)
+        ok = ln > 1e-6
+        if not ok.any():
+            continue
+        probe = uv0[ok] + probe_px * d2[ok] / ln[ok, None]
+        o3, dirs = c.pixel_rays(probe)
+        out[sel[ok]] = ~caster.cast(o3, dirs).hit
+    return out

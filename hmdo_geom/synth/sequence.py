@@ -8,12 +8,11 @@ the doll's surface and the hand pose is solved from them by damped least squares
 analytic keypoint Jacobian, within joint limits.
 
 Ground-truth deformation is independent of the reconstruction's model (no deformation graph, no
-geodesic diffusion): per frame, from the rest template (elastic, no plastic memory), doll vertices
-inside the posed hand are projected onto the hand's surface and imposed as constraints of an
-as-rigid-as-possible solve (libigl ``arap``, spokes-and-rims energy) with the base held on the
-table; newly penetrating vertices join the constraints for a few rounds, and a uniform normal offset
-of the free vertices restores the rest volume. The residual interpenetration (depth of doll
-vertices inside the hand) is measured and recorded per frame.
+geodesic diffusion, no ray targets): the soft-body stand-in of :mod:`hmdo_geom.synth.contact_truth`
+(an elastic shell on an elastic foundation pressed by a rigid, frictionless hand, quasi-static
+sub-steps through the whole sequence, in frame order, base held on the table). Per frame the residual
+interpenetration both ways, folded faces and the largest edge stretch are recorded in
+``truth/contact.json``.
 """
 
 from __future__ import annotations
@@ -22,12 +21,17 @@ import logging
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-import igl
 import numpy as np
-import open3d as o3d
 
 from hmdo_geom.hand.model import HandModel
 from hmdo_geom.mesh.trimesh import TriMesh
+from hmdo_geom.synth.contact_truth import (  # noqa: F401  (re-exported: the truth's options live in the sequence's)
+    ContactOptions,
+    ContactResult,
+    ContactSimulator,
+    HandDistance,
+    solve_contact_deformation,
+)
 from hmdo_geom.transforms import rotvec_to_matrix
 
 logger = logging.getLogger(__name__)
@@ -42,170 +46,6 @@ class InteractionForm(StrEnum):
     PINCH = "pinch"
     SQUEEZE = "squeeze"
     ROTATE = "rotate"
-
-
-@dataclass(frozen=True, kw_only=True)
-class ContactOptions:
-    """Options of :func:`solve_contact_deformation`.
-
-    Attributes
-    ----------
-    margin : float, metres, constrained vertices are placed this far outside the hand surface
-    tolerance : float, metres, a vertex deeper than this inside the hand becomes a constraint
-    max_rounds : int, constraint-update rounds
-    max_exit_run : float, metres, longest path inside the hand along a vertex's inward normal that is
-        used to push it out (longer: projection to the closest point)
-    max_push : float, metres, a target farther than this from the vertex's rest position is replaced by
-        the closest point on the hand
-    arap_iterations : int, local-global iterations per solve
-    base_height : float, metres, vertices below this (doll frame) stay fixed on the table
-    preserve_volume : bool, restore the rest volume with a normal offset of the free vertices
-    """
-
-    margin: float = 0.0002
-    tolerance: float = 0.0001
-    max_rounds: int = 10
-    max_exit_run: float = 0.03
-    max_push: float = 0.03
-    arap_iterations: int = 10
-    base_height: float = 0.004
-    preserve_volume: bool = True
-
-
-@dataclass(frozen=True, kw_only=True, eq=False)
-class ContactResult:
-    """A deformed doll and how it was found.
-
-    Attributes
-    ----------
-    vertices : (N, 3) float64, metres, deformed template (doll frame, template topology)
-    n_constrained : int, contact vertices imposed in the last round
-    max_penetration : float, metres, deepest doll vertex inside the hand after the solve (0 if none)
-    max_hand_penetration : float, metres, deepest hand vertex inside the deformed doll (0 if none)
-    volume_ratio : float, deformed / rest volume
-    rounds : int
-    converged : bool, no vertex deeper than ``tolerance`` remained
-    """
-
-    vertices: np.ndarray
-    n_constrained: int
-    max_penetration: float
-    max_hand_penetration: float
-    volume_ratio: float
-    rounds: int
-    converged: bool
-
-
-def _volume(V: np.ndarray, F: np.ndarray) -> float:
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
-
-
-class HandDistance:
-    """Signed distance and closest points to one closed surface (the posed hand; an Open3D BVH)."""
-
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
-        self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)),
-                                 o3d.core.Tensor(np.asarray(faces, np.uint32)))
-
-    def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Signed distance ``(N,)`` (negative inside, metres), closest points ``(N, 3)``, their normals."""
-        q = o3d.core.Tensor(np.asarray(points, np.float32))
-        sd = self.scene.compute_signed_distance(q, nsamples=3).numpy().astype(np.float64)
-        cp = self.scene.compute_closest_points(q)
-        return sd, cp["points"].numpy().astype(np.float64), cp["primitive_normals"].numpy().astype(np.float64)
-
-    def exit_distance(self, points: np.ndarray, directions: np.ndarray) -> np.ndarray:
-        """Distance ``(N,)`` (metres, inf when nothing is hit) along unit ``directions`` to the hand's surface."""
-        rays = np.concatenate([points, directions], axis=1).astype(np.float32)
-        return self.scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
-
-
-def solve_contact_deformation(rest: TriMesh, hand_vertices: np.ndarray, hand_faces: np.ndarray,
-                              options: ContactOptions | None = None) -> ContactResult:
-    """Deform the doll so that no vertex lies inside the hand (ARAP with collision constraints).
-
-    Parameters
-    ----------
-    rest : TriMesh, the doll template in its own frame
-    hand_vertices : (M, 3) float64, metres, the posed hand in the doll frame
-    hand_faces : (K, 3) int64
-    options : ContactOptions, optional
-
-    Returns
-    -------
-    ContactResult
-    """
-    o = options or ContactOptions()
-    V0 = np.asarray(rest.vertices, dtype=np.float64)
-    F = np.asarray(rest.faces, dtype=np.int64)
-    hand = HandDistance(hand_vertices, hand_faces)
-    base = np.flatnonzero(V0[:, 2] < o.base_height)
-    # only vertices near the hand can be touched: the rest keep their rest position unless ARAP moves them
-    lo, hi = hand_vertices.min(axis=0) - 0.01, hand_vertices.max(axis=0) + 0.01
-    near = np.flatnonzero(np.all((V0 >= lo) & (V0 <= hi), axis=1))
-    vol0 = _volume(V0, F)
-    normals = igl.per_vertex_normals(V0, F)
-    U = V0.copy()
-    targets: dict[int, np.ndarray] = {}
-    rounds = 0
-    for rounds in range(1, o.max_rounds + 1):
-        sd, cp, n = hand.query(U[near])
-        deep = sd < -o.tolerance
-        if not deep.any():
-            rounds -= 1
-            break
-        # push each penetrating vertex inwards along its rest normal, out through the far side of the
-        # hand part it meets (closest-point projection would move vertices deep inside a fingertip out
-        # through its back, and folds the surface around it)
-        idx = near[deep]
-        inward = -normals[idx]
-        start = V0[idx].copy()
-        outside = hand.query(start)[0] >= 0
-        if outside.any():  # dragged in by the solve: skip to where the ray enters the hand
-            t_in = hand.exit_distance(start[outside], inward[outside])
-            start[outside] += np.where(np.isfinite(t_in), t_in + 1e-5, 0.0)[:, None] * inward[outside]
-        run = hand.exit_distance(start, inward)
-        ok = run < o.max_exit_run
-        for i, s0, te, p, nn, d, good in zip(idx, start, run, cp[deep], n[deep], inward, ok, strict=True):
-            # a long run inside the hand means the normal grazes it (a finger lying along the surface):
-            # the closest point is the better exit there
-            tgt = s0 + (te + o.margin) * d if good else p + o.margin * nn
-            if np.linalg.norm(tgt - V0[i]) > o.max_push:  # a ray through the hand's far side: project instead
-                tgt = p + o.margin * nn
-            targets[int(i)] = tgt
-        if not ok.all():
-            logger.debug("contact: %d penetrating vertices projected to the closest point", int((~ok).sum()))
-        # a constraint already placed follows the hand's surface where the solve left it
-        b = np.array(sorted(set(targets) - set(base.tolist())), dtype=np.int64)
-        allb = np.concatenate([base, b]).astype(np.int32)
-        bc = np.concatenate([V0[base], np.array([targets[int(i)] for i in b]).reshape(-1, 3)])
-        data = igl.ARAPData()
-        data.max_iter = o.arap_iterations
-        igl.arap_precomputation(V0, F, 3, allb, data)
-        U0 = U.copy()
-        U0[allb] = bc
-        U = np.asarray(igl.arap_solve(bc, data, U0), dtype=np.float64)
-        if o.preserve_volume:
-            free = np.ones(len(U), bool)
-            free[allb] = False
-            N = igl.per_vertex_normals(U, F)
-            A = np.asarray(igl.massmatrix(U, F, igl.MASSMATRIX_TYPE_VORONOI).diagonal())
-            dv = vol0 - _volume(U, F)
-            area = float(A[free].sum())
-            if area > 0:
-                U[free] += (dv / area) * N[free]
-    sd, _, _ = hand.query(U[near])
-    depth = float(max(0.0, -sd.min())) if len(sd) else 0.0
-    hand_depth = 0.0
-    if targets:  # the other way round: hand vertices inside the deformed doll
-        doll = HandDistance(U, F)
-        sdh, _, _ = doll.query(np.asarray(hand_vertices, dtype=np.float64))
-        hand_depth = float(max(0.0, -sdh.min()))
-    return ContactResult(vertices=U, n_constrained=len(targets), max_penetration=depth,
-                         max_hand_penetration=hand_depth,
-                         volume_ratio=_volume(U, F) / vol0, rounds=rounds, converged=depth <= o.tolerance + 1e-6)
 
 
 # --------------------------------------------------------------------------- motion planning
@@ -307,6 +147,8 @@ def _preset(form: InteractionForm) -> np.ndarray:
             a[d] = np.deg2rad(25.0) if (finger == "thumb" and part == "cmc" and c == 1) else 0.0
             continue
         curl = {"mcp": 35.0, "pip": 45.0, "dip": 25.0, "cmc": 20.0, "ip": 25.0}[part]
+        if form is InteractionForm.SQUEEZE and finger == "thumb" and part in ("mcp", "ip"):
+            curl = 5.0  # a straight thumb: its pad, not its bent joint, meets the doll
         if form is InteractionForm.POKE:
             curl = 0.0 if finger == "index" else {"mcp": 80.0, "pip": 95.0, "dip": 60.0, "cmc": 25, "ip": 40}[part]
         elif form is InteractionForm.PINCH and finger not in ("thumb", "index"):
@@ -338,17 +180,19 @@ def _initial_global(model: HandModel, form: InteractionForm, approach: np.ndarra
     return th
 
 
-#: keypoints kept clear of the doll by the planner (wrist, palm knuckles, thumb base) and their clearance (m)
-_CLEAR_KEYPOINTS = [0, 1, 2, 5, 9, 13, 17]
-_CLEARANCE = 0.016
-
+#: keypoints kept clear of the doll by the planner and their clearance (m): the wrist, palm knuckles and thumb
+#: base by a palm's thickness; the finger joints (thumb IP, PIP, DIP) by about a finger's radius, so a finger
+#: wraps the doll with its pad instead of slicing into it with its side
+_CLEAR_KEYPOINTS = [0, 1, 2, 5, 9, 13, 17, 3, 6, 7, 10, 11, 14, 15, 18, 19]
+_CLEARANCE = np.array([0.016] * 7 + [0.008] * 9)
+_CLEAR_WEIGHT = 1.0
 
 def _ik(model: HandModel, theta0: np.ndarray, tips: tuple[int, ...], targets: np.ndarray, preset: np.ndarray,
         iterations: int, reg: float = 3e-4, doll: HandDistance | None = None) -> np.ndarray:
     """Damped least squares on fingertip targets, regularised towards ``preset``, within joint limits.
 
-    With ``doll`` (its distance field), the palm keypoints are also pushed to stay ``_CLEARANCE`` outside it
-    (a one-sided penalty), so the palm wraps the doll instead of sinking into it.
+    With ``doll`` (its distance field), the palm and finger-joint keypoints are also pushed to stay
+    ``_CLEARANCE`` outside it (a one-sided penalty), so the hand wraps the doll instead of sinking into it.
     """
     th = theta0.copy()
     idx = list(tips)
@@ -363,9 +207,9 @@ def _ik(model: HandModel, theta0: np.ndarray, tips: tuple[int, ...], targets: np
             g = X[_CLEAR_KEYPOINTS] - cp
             g *= np.sign(sd)[:, None] / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-9)
             viol = sd < _CLEARANCE
-            if viol.any():
-                r = np.concatenate([r, (sd - _CLEARANCE)[viol]])
-                Jr = np.concatenate([Jr, np.einsum("ka,kap->kp", g[viol], J[_CLEAR_KEYPOINTS][viol])])
+            if viol.any():  # weighted above the tip targets: the hand keeps clear, the tips come as close as they can
+                r = np.concatenate([r, _CLEAR_WEIGHT * (sd - _CLEARANCE)[viol]])
+                Jr = np.concatenate([Jr, _CLEAR_WEIGHT * np.einsum("ka,kap->kp", g[viol], J[_CLEAR_KEYPOINTS][viol])])
         prior = th - np.concatenate([th[:6], preset])
         H = Jr.T @ Jr + np.diag(W) + 1e-6 * np.eye(len(th))
         g = Jr.T @ r + W * prior
@@ -511,23 +355,33 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
         if not layout.background(cam.name).is_file():
             write_png(layout.background(cam.name), plate)
     rng_det = np.random.default_rng([seed, 11])
+    fks = [model.forward(motion.theta[k]) for k in range(o.n_frames)]
+    obj_paths = [truth / "object" / f"{k:06d}.ply" for k in range(o.n_frames)]
+    done = [p.is_file() and all(layout.image(c.name, k).is_file() for c in renderer.cameras)
+            for k, p in enumerate(obj_paths)]
+    # the doll's state carries over frames (quasi-static contact): a resumed run replays the whole chain
+    # (deterministic) rather than restart the simulator from a saved frame
+    results: list = [None] * o.n_frames
+    if not all(done):
+        sim = ContactSimulator(doll, model.faces, o.contact)
+        for k in range(o.n_frames):
+            R, t = motion.object_R[k], motion.object_t[k]
+            results[k] = sim.step((model.skin(fks[k]) - t) @ R)
+            r = results[k]
+            logger.info("truth frame %d/%d: %d substeps, %d rounds, penetration %.2f / %.2f mm, %d folded faces, "
+                        "stretch %.2f", k + 1, o.n_frames, r.substeps, r.rounds, r.max_penetration * 1e3,
+                        r.max_hand_penetration * 1e3, r.n_flipped_faces, r.max_edge_stretch)
     report, hand_frames, kp_frames = [], [], []
     for k in range(o.n_frames):
         th = motion.theta[k]
         R, t = motion.object_R[k], motion.object_t[k]
-        fk = model.forward(th)
-        Vh = model.skin(fk)
-        obj_path = truth / "object" / f"{k:06d}.ply"
-        images = [layout.image(c.name, k) for c in renderer.cameras]
-        if obj_path.is_file() and all(p.is_file() for p in images):
-            Vd = load_mesh(obj_path).vertices
-            res = None
-        else:
-            res = solve_contact_deformation(doll, (Vh - t) @ R, model.faces, o.contact)
-            Vd = res.vertices
+        fk = fks[k]
+        obj_path = obj_paths[k]
+        res = results[k]  # None: every frame was complete (nothing simulated, no figures to report)
+        Vd = load_mesh(obj_path).vertices if done[k] else res.vertices
         deformed = doll.copy_with(vertices=Vd, vertex_normals=None)
         hand_mesh = model.posed_mesh(fk)
-        if res is not None:
+        if not done[k]:
             views = renderer.render([SceneBody(mesh=deformed, instance_id=1, world_from_body=(R, t)),
                                      SceneBody(mesh=hand_mesh, instance_id=2)], frame=k)
             for v in views:
@@ -546,10 +400,14 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
             "keypoints_2d": {c: raw[c][0].true_points for c in raw},
             "occluded": {c: raw[c][0].occluded.tolist() for c in raw}})
         report.append({"frame": k, "press": float(motion.press[k]),
-                       **({} if res is None else {"n_constrained": res.n_constrained, "rounds": res.rounds,
+                       **({} if res is None else {"n_constrained": res.n_constrained,
+                                                  "n_hand_constrained": res.n_hand_constrained,
+                                                  "rounds": res.rounds, "substeps": res.substeps,
                                                   "max_penetration_mm": res.max_penetration * 1e3,
                                                   "max_hand_penetration_mm": res.max_hand_penetration * 1e3,
                                                   "volume_ratio": res.volume_ratio, "converged": res.converged,
+                                                  "n_flipped_faces": res.n_flipped_faces,
+                                                  "max_edge_stretch": res.max_edge_stretch,
                                                   "max_displacement_mm": float(np.linalg.norm(
                                                       Vd - doll.vertices, axis=1).max() * 1e3)})})
         if progress is not None:

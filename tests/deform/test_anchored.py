@@ -26,7 +26,7 @@ def finger():
 
 
 def test_first_update_is_eq9_to_11_on_the_posed_template(sphere, finger):
-    diffuser = ContactDiffuser(sphere)
+    diffuser = ContactDiffuser(sphere, ContactOptions(target_margin=0.0))  # Eq. 9-11 as written: on the hand
     ref = sphere.vertices
     expected = diffuser.targets(ref, finger)
     got = diffuser.anchored(ref, finger).update(ref)
@@ -36,7 +36,7 @@ def test_first_update_is_eq9_to_11_on_the_posed_template(sphere, finger):
 
 
 def test_targets_stay_put_and_sources_only_grow(sphere, finger):
-    diffuser = ContactDiffuser(sphere)
+    diffuser = ContactDiffuser(sphere, ContactOptions(target_margin=0.0))
     ref = sphere.vertices
     an = diffuser.anchored(ref, finger)
     first = an.update(ref)
@@ -126,7 +126,7 @@ def test_anchored_mode_needs_a_diffuser_with_anchored_contacts_or_falls_back(pre
 
 def test_target_margin_places_sources_just_outside_the_hand(sphere, finger):
     ref = sphere.vertices
-    plain = ContactDiffuser(sphere).anchored(ref, finger).update(ref)
+    plain = ContactDiffuser(sphere, ContactOptions(target_margin=0.0)).anchored(ref, finger).update(ref)
     skin = ContactDiffuser(sphere, ContactOptions(target_margin=5e-4)).anchored(ref, finger).update(ref)
     src = plain.penetrating
     np.testing.assert_allclose(plain.targets[src, 0], X_FACE, atol=1e-6)  # the rays leave through the face
