@@ -9,8 +9,15 @@ per :class:`FrameDeformer`; it acts on each output coordinate through the same 4
 sparse Cholesky factorisation (Eigen's, through libigl) of that 4M × 4M block preconditions conjugate
 gradients on the whole 12M system, in which the changing terms (rigidity, silhouette) stay
 matrix-free; the silhouette's products go through the ED Jacobian's rows of the contour vertices only.
-CG stops at a relative residual of ``DeformOptions.cg_tolerance`` (1e-3: an inexact Gauss–Newton step;
-the vertices differ by < 0.03 mm from 1e-7's on the benchmark's 10k-vertex frame). Dense BLAS is
+CG stops at a relative residual of ``DeformOptions.cg_tolerance`` (3e-3: an inexact Gauss–Newton step;
+the contacts and contours are re-found after it anyway). On the pipeline benchmark's squeeze
+(benchmarks/pipeline.py: 10 frames, 10,127 vertices, 600 nodes, its reconstructed poses and masks)
+1e-7, 1e-3 and 3e-3 end equally far from the synthetic truth's deformation (3.210 / 3.804, 3.210 / 3.803
+and 3.210 / 3.803 mm mean error over all vertices / those the truth displaces by more than 1 mm), with
+the same mean penetration depth (16.13, 16.14, 16.13 mm) and within 0.04 % of each other's final energy;
+single vertices differ by up to ~1.5 mm between any two of them (1e-3 and 1e-7 included), where the weight
+escalation decides differently. 3e-3 takes 44 CG steps per later frame, 1e-3 55; 1e-2 (34) began to
+cost accuracy (3.211 / 3.805 mm, 16.19 mm). Dense BLAS is
 avoided on purpose: with Open3D's worker threads alive, OpenBLAS calls on vectors of this size were
 measured ~1000× slower on the project's shared 2-core machine.
 
@@ -120,7 +127,8 @@ class DeformOptions:
         iteration; in between, the last correspondences are kept and their residuals re-evaluated on the
         current mesh)
     cg_tolerance : float, relative residual at which conjugate gradients stop on each LM step (an inexact
-        Gauss–Newton step; the contacts and contours are re-found after it anyway)
+        Gauss–Newton step; the contacts and contours are re-found after it anyway); 3e-3: as accurate as
+        1e-3 or 1e-7 on the pipeline benchmark (see the module docstring) in 20 % fewer CG steps than 1e-3
     warm_start : bool, start from the previous frame's parameters (when it was deformed) instead of the
         identity; the contact targets of the first iteration are then measured on that mesh
     silhouette : SilhouetteOptions
@@ -139,7 +147,7 @@ class DeformOptions:
     max_escalation: float = 64.0
     integral_gain: float = 0.5
     contour_interval: int = 3
-    cg_tolerance: float = 1e-3
+    cg_tolerance: float = 3e-3
     warm_start: bool = True
     silhouette: SilhouetteOptions = field(default_factory=SilhouetteOptions)
 
@@ -301,6 +309,7 @@ class FrameDeformer:
         e0: dict = {}
         n_pen = n_con = 0
         reason = "max iterations"
+        final = None
         it = 0
         sil = None
         cids = None
@@ -402,7 +411,8 @@ class FrameDeformer:
             for _ in range(6):
                 dx = _solve(system, g, mu, pre, o.cg_tolerance)
                 x_new = x + dx.reshape(x.shape)
-                E_new = sum(weighted(residuals(x_new, False)).values())
+                trial = weighted(residuals(x_new, False))
+                E_new = sum(trial.values())
                 log.debug("deform: iteration %d, mu %.1e, E %.6g -> %.6g", it, mu, E, E_new)
                 if E_new <= E:
                     accepted = True
@@ -411,19 +421,23 @@ class FrameDeformer:
                 mu *= 8.0
             if not accepted:
                 reason = "no decrease"
+                final = None
                 break
             V_new = m.apply_linear(x_new)
             moved = float(np.abs(V_new - V).max())
             x, V = x_new, V_new
+            final = trial  # the energies at x for the targets, weights and correspondences of this iteration
             if moved < o.step_tolerance:
                 reason = "converged"
                 break
-        final = weighted(residuals(x, False))
+        if final is None:
+            final = weighted(residuals(x, False))
         log.debug("deform: %d iterations, %s, E %.4g -> %.4g", it, reason, sum(e0.values()), sum(final.values()))
         return finish(x, V, reason, it, final, e0, n_pen, int(reached.sum()), n_con)
 
     def _normal_equations(self, terms, o: DeformOptions, cids):
-        """The Gauss–Newton system as ``(H_const, variable, g)``: ``H = H_const + Σ λ JᵀJ`` over ``variable``.
+        """The Gauss–Newton system as ``(H_const, variable, g, diag(H_const))``: ``H = H_const + Σ λ JᵀJ`` over
+        ``variable``.
 
         ``H_const`` (contact over all vertices, temporal, regularisation) is cached per term set; the
         terms whose Jacobian changes (rigidity, silhouette, a contact subset) stay matrix-free,
@@ -446,8 +460,10 @@ class FrameDeformer:
             for k in const:
                 Hk = self._reg(unit)[1] if k == Term.REG else self._vtv(unit)
                 H = o.weights.of(k) * Hk if H is None else H + o.weights.of(k) * Hk
-            self._cache[key] = H.tocsr() if H is not None else None
-        return self._cache[key], variable, g
+            H = H.tocsr() if H is not None else None
+            self._cache[key] = (H, H.diagonal() if H is not None else np.zeros(self.model.n_params))
+        H0, d0 = self._cache[key]
+        return H0, variable, g, d0
 
     def _preconditioner(self, o: DeformOptions, rigid_scale: float):
         """Factorised per-coordinate block of the linear terms (+ E_rigid's mean diagonal at A = I).
@@ -537,9 +553,7 @@ def _col_sq(J) -> np.ndarray:
 def _solve(system, g: np.ndarray, mu: float, pre, rtol: float = 1e-7) -> np.ndarray:
     """Solve ``(H + μ (diag H + ε)) δ = −g`` by conjugate gradients (matrix-free for the variable terms),
     preconditioned with the factorised linear-term block (:meth:`FrameDeformer._preconditioner`)."""
-    H0, variable, _ = system
-    n = len(g)
-    d = H0.diagonal() if H0 is not None else np.zeros(n)
+    H0, variable, _, d = system
     for lam, J in variable:
         d = d + lam * _col_sq(J)
     eps = 1e-8 * max(float(d.max()), 1.0)

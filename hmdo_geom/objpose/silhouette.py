@@ -343,6 +343,26 @@ class SilhouetteRenderer:
         union = area + frame.target_area[None] - inter
         return np.where(union > 0, inter / np.maximum(union, 1e-12), 1.0)
 
+    def render_pose(self, cameras: Sequence[Camera], R: np.ndarray, t: np.ndarray, *,
+                    hand_mesh: TriMesh | None = None, margin_px: int = 2) -> list[np.ndarray]:
+        """Full-size boolean silhouettes (H, W) of one pose ``world_from_object = (R, t)`` per camera.
+
+        The same silhouettes as :meth:`render` on a whole-image :meth:`prepare` at scale 1, for a fraction of
+        the rays: a pixel ray outside the posed template's projected box cannot hit it, so only that box
+        (:func:`project_bbox` of the convex hull, ``margin_px`` pixels wider) is cast, as
+        :func:`~hmdo_geom.objpose.estimate.pose_ious` does. A camera the template projects outside of gets
+        an all-False mask. Not counted in :attr:`n_evaluations` (a rendering, not a search evaluation).
+        """
+        R = np.asarray(R, dtype=np.float64).reshape(3, 3)
+        t = np.asarray(t, dtype=np.float64).reshape(3)
+        pts = self.hull_vertices @ R.T + t
+        rois = [project_bbox(c, pts, margin_px=margin_px) for c in cameras]
+        n0 = self.n_evaluations
+        sils = self.render(self.prepare(cameras, None, scale=1.0, rois=rois, hand_mesh=hand_mesh), R, t)
+        self.n_evaluations = n0
+        return [s if s is not None else np.zeros((c.size_wh[1], c.size_wh[0]), dtype=bool)
+                for s, c in zip(sils, cameras, strict=True)]
+
     def render(self, frame: FrameTarget, R: np.ndarray, t: np.ndarray) -> list[np.ndarray | None]:
         """Full-size boolean silhouettes of one pose, per camera (None for a camera with no ROI)."""
         hits = self.visible(frame, np.asarray(R)[None], np.asarray(t)[None])[0]

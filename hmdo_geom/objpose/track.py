@@ -207,9 +207,7 @@ def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_di
             previous = raw
             history.append(sm)
             if k in overlay_at:
-                frame = renderer.prepare(cams, None, scale=1.0, hand_mesh=hand)
-                sils = renderer.render(frame, sm.R, sm.t)
-                renderer.n_evaluations -= 1
+                sils = renderer.render_pose(cams, sm.R, sm.t, hand_mesh=hand)  # the projected box alone is cast
                 for ci, cam in enumerate(cams):
                     img = session.image(cam.name, k) if session is not None else None
                     write_png(out / "overlays" / "pose" / cam.name / f"{k:06d}.png",

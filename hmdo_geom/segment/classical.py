@@ -141,23 +141,38 @@ def _disk(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
-def foreground_mask(image: np.ndarray, background: np.ndarray, options: ClassicalOptions | None = None
-                    ) -> np.ndarray:
+def foreground_mask(image: np.ndarray, background: np.ndarray, options: ClassicalOptions | None = None, *,
+                    backend: str = "auto") -> np.ndarray:
     """(H, W) bool: pixels the plate does not explain, shadows and highlights of the plate excluded.
 
     Parameters
     ----------
     image, background : (H, W, 3) uint8 RGB, the frame and the empty-studio plate of the same camera
     options : ClassicalOptions
+    backend : ``"auto"`` (the compiled kernel of :mod:`hmdo_geom.segment.plate_numba` when numba is
+        installed, else NumPy) or ``"numpy"``; both give the same mask bit for bit
     """
     import cv2
 
+    if backend not in ("auto", "numpy"):
+        raise ValueError(f"backend: expected 'auto' or 'numpy', got {backend!r}")
     o = options or ClassicalOptions()
     image, background = _check_pair(image, background)
     img = image.astype(np.float32)
     if o.blur_sigma > 0:
         img = cv2.GaussianBlur(img, (0, 0), o.blur_sigma)
     bg, bb = _plate_terms(background, o.blur_sigma)
+    kernel = None
+    if backend == "auto":
+        from hmdo_geom.segment.plate_numba import plate_kernel
+
+        kernel = plate_kernel()
+    if kernel is not None:  # one pass, the same float32 operations as below
+        out = np.empty(bb.shape, bool)
+        f32 = np.float32
+        kernel(np.ascontiguousarray(img), bg, bb, f32(o.diff_threshold ** 2), f32(o.shadow_ratio_min),
+               f32(o.highlight_ratio_max), f32(o.distortion_floor), f32(o.distortion_frac), out)
+        return out
     # the same tests as on the norms, on squares (every side is >= 0): no square roots per pixel
     d = img - bg
     diff2 = np.einsum("hwc,hwc->hw", d, d)
@@ -193,31 +208,60 @@ def _plate_terms(background: np.ndarray, sigma: float) -> tuple[np.ndarray, np.n
     return hit
 
 
+def _bounding_box(mask: np.ndarray, pad: int = 0) -> tuple[int, int, int, int] | None:
+    """(y0, y1, x0, x1) of the True pixels of a (H, W) bool mask grown by ``pad`` (clipped), None when empty."""
+    import cv2
+
+    x, y, w, h = cv2.boundingRect(np.ascontiguousarray(mask, dtype=bool).view(np.uint8))
+    if w == 0 or h == 0:
+        return None
+    H, W = mask.shape
+    return max(y - pad, 0), min(y + h + pad, H), max(x - pad, 0), min(x + w + pad, W)
+
+
 def _fill_small_holes(mask: np.ndarray, max_area: float) -> np.ndarray:
     import cv2
 
-    holes = (~mask).astype(np.uint8)
+    # Only the mask's bounding box grown by a pixel is labelled: outside it all is background, connected to
+    # the image border, and the ring of background around the box joins every hole that reaches it, so a
+    # hole touches the box's border exactly when it touches the image's (the same fill as the whole image)
+    box = _bounding_box(mask, 1)
+    if box is None:
+        return mask
+    y0, y1, x0, x1 = box
+    holes = (~mask[y0:y1, x0:x1]).astype(np.uint8)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(holes, connectivity=4)
     if n <= 1:
         return mask
-    h, w = mask.shape
+    h, w = holes.shape
     x, y, bw, bh, area = (stats[:, i] for i in range(5))
     touches = (x == 0) | (y == 0) | (x + bw == w) | (y + bh == h)
     fill = (area <= max_area) & ~touches
     fill[0] = False
-    return mask | fill[lab]
+    if not fill.any():
+        return mask
+    out = mask.copy()
+    out[y0:y1, x0:x1] |= fill[lab]
+    return out
 
 
 def _drop_small_components(mask: np.ndarray, min_frac: float, min_px: int) -> np.ndarray:
     import cv2
 
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    box = _bounding_box(mask)  # every component lies in the mask's bounding box: label that alone
+    if box is None:
+        return mask
+    y0, y1, x0, x1 = box
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(np.asarray(mask)[y0:y1, x0:x1].astype(np.uint8),
+                                                        connectivity=8)
     if n <= 1:
         return mask
     area = stats[:, cv2.CC_STAT_AREA].copy()
     area[0] = 0
     keep = (area >= max(min_px, min_frac * area.max())) & (np.arange(n) > 0)
-    return keep[lab]
+    out = np.zeros(mask.shape, bool)
+    out[y0:y1, x0:x1] = keep[lab]
+    return out
 
 
 def clean_mask(mask: np.ndarray, options: ClassicalOptions | None = None) -> np.ndarray:
@@ -353,12 +397,24 @@ def _object_rg(colors: np.ndarray, min_frac: float) -> np.ndarray:
     return _OBJECT_RG[key]
 
 
-def _nearest(points: np.ndarray, refs: np.ndarray) -> np.ndarray:
-    """(N,) distance of each (N, 2) point to its nearest of (M, 2) references."""
-    from scipy.spatial import cKDTree
+def _nearest(points: np.ndarray, refs: np.ndarray, *, block: int = 32768) -> np.ndarray:
+    """(N,) float32 distance of each (N, 2) point to its nearest of (M, 2) references.
 
-    d, _ = cKDTree(refs).query(points, k=1)
-    return d.astype(np.float32)
+    By brute force over the few references (a skin palette, a template's colour bins), in float64 as
+    ``scipy.spatial.cKDTree`` computes it (the same distances bit for bit, without building a tree per call),
+    ``block`` points at a time.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    r = np.asarray(refs, dtype=np.float64).reshape(-1, 2)
+    if len(r) == 0:
+        return np.full(len(p), np.inf, np.float32)
+    out = np.empty(len(p), np.float32)
+    for a in range(0, len(p), block):
+        q = p[a:a + block]
+        dx = q[:, None, 0] - r[None, :, 0]
+        dy = q[:, None, 1] - r[None, :, 1]
+        out[a:a + block] = np.sqrt((dx * dx + dy * dy).min(axis=1))
+    return out
 
 
 def grabcut_refine(image: np.ndarray, mask: np.ndarray, options: ClassicalOptions | None = None, *,

@@ -135,3 +135,22 @@ def test_hand_depths_cast_only_in_the_hand_box_equal_a_cast_of_every_pixel():
     depth = np.where(hit.hit, hit.t_hit, 1000.0)
     assert 200 < hit.hit.sum() < len(d) // 2  # the hand covers part of the ROI, not all of it
     np.testing.assert_allclose(frame.directions, d * depth[:, None], rtol=1e-5, atol=1e-6)
+
+
+def test_render_pose_on_the_projected_box_equals_the_whole_image_render():
+    # a distorted camera, a hand in front of part of the object, a camera the object projects outside of
+    cam = _camera(eye=(0.05, 0.02, -1.0), name="a")
+    cam = Camera(name="a", size_wh=(W, H), K=cam.K, dist=np.array([-0.12, 0.03, 0.001, -0.002, 0.0]), R=cam.R, t=cam.t)
+    away = _camera(eye=(0.0, 0.0, -1.0), target=(0.0, 5.0, 0.0), name="away")
+    cams = [cam, _camera(eye=(0.8, 0.2, -0.6), name="b"), away]
+    rend = SilhouetteRenderer(box((0.2, 0.12, 0.08)))
+    hand = icosphere(0.04, 3, center=(0.03, -0.01, -0.2))
+    R, t = rotvec_to_matrix(np.array([0.3, -0.1, 0.4])), np.array([0.01, -0.02, 0.0])
+    n0 = rend.n_evaluations
+    sils = rend.render_pose(cams, R, t, hand_mesh=hand)
+    assert rend.n_evaluations == n0
+    whole = _full(rend, cams, R, t, hand)
+    for s, w in zip(sils, whole, strict=True):
+        np.testing.assert_array_equal(s, w)
+    assert sils[0].sum() > 500 and not sils[2].any()
+    assert (_full(rend, cams[:1], R, t)[0] & ~sils[0]).sum() > 50  # the hand hides part of the object

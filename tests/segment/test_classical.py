@@ -111,3 +111,67 @@ def test_skin_rim_grows_over_blends_but_not_object_colours():
     assert base[:, :9].all() and not base[:, 12:].any()
     assert grown[:, :11].all()  # the rim over the blend joins the hand ...
     assert not grown[:, 12:].any()  # ... but not the object's own colour
+
+
+def test_compiled_plate_test_equals_the_numpy_path(tiny_scene):
+    # the numba kernel makes the same float32 operations in the same order: the same mask bit for bit
+    from hmdo_geom.segment.plate_numba import plate_kernel
+
+    if plate_kernel() is None:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(3)
+    for view, plate in zip(tiny_scene["views"], tiny_scene["plates"], strict=True):
+        noisy = np.clip(view.color.astype(int) + rng.integers(-6, 7, view.color.shape), 0, 255).astype(np.uint8)
+        for o in (ClassicalOptions(), ClassicalOptions(blur_sigma=0.0, distortion_frac=0.05, highlight_ratio_max=1.3)):
+            for img in (view.color, noisy):
+                a = foreground_mask(img, plate, o, backend="numpy")
+                np.testing.assert_array_equal(foreground_mask(img, plate, o), a)
+    with pytest.raises(ValueError, match="backend"):
+        foreground_mask(view.color, plate, backend="gpu")
+
+
+def test_cropped_component_steps_equal_whole_image_labelling():
+    # holes and components are labelled on the mask's bounding box only: the same masks as labelling it whole
+    import cv2
+
+    from hmdo_geom.segment.classical import _drop_small_components, _fill_small_holes
+
+    def fill_ref(mask, max_area):
+        n, lab, stats, _ = cv2.connectedComponentsWithStats((~mask).astype(np.uint8), connectivity=4)
+        h, w = mask.shape
+        x, y, bw, bh, area = (stats[:, i] for i in range(5))
+        fill = (area <= max_area) & ~((x == 0) | (y == 0) | (x + bw == w) | (y + bh == h))
+        fill[0] = False
+        return mask | fill[lab]
+
+    def drop_ref(mask, min_frac, min_px):
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+        area = stats[:, cv2.CC_STAT_AREA].copy()
+        area[0] = 0
+        return ((area >= max(min_px, min_frac * area.max())) & (np.arange(n) > 0))[lab]
+
+    rng = np.random.default_rng(0)
+    for trial in range(40):
+        h, w = 48, 64
+        m = np.zeros((h, w), bool)
+        y0, x0 = rng.integers(0, h - 8), rng.integers(0, w - 8)
+        y1, x1 = rng.integers(y0 + 2, h + 1), rng.integers(x0 + 2, w + 1)  # boxes reaching the border too
+        m[y0:y1, x0:x1] = rng.random((y1 - y0, x1 - x0)) < rng.uniform(0.3, 0.9)
+        if trial % 5 == 0:
+            m[:] = False
+        for area in (0, 3, 20):
+            np.testing.assert_array_equal(_fill_small_holes(m, area), fill_ref(m, area))
+        for frac, px in ((0.0, 1), (0.2, 3), (0.5, 10)):
+            np.testing.assert_array_equal(_drop_small_components(m, frac, px), drop_ref(m, frac, px) if m.any() else m)
+
+
+def test_nearest_reference_distances_equal_a_kd_tree():
+    from scipy.spatial import cKDTree
+
+    from hmdo_geom.segment.classical import _nearest
+
+    rng = np.random.default_rng(1)
+    refs = rng.random((26, 2)).astype(np.float32)
+    pts = rng.random((5000, 2)).astype(np.float32)
+    np.testing.assert_array_equal(_nearest(pts, refs, block=777), cKDTree(refs).query(pts, k=1)[0].astype(np.float32))
+    assert _nearest(np.zeros((0, 2), np.float32), refs).shape == (0,)
