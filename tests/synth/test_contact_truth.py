@@ -14,40 +14,26 @@ from hmdo_geom.synth.contact_truth import (
 )
 
 
-def _sphere(radius: float, center, resolution: int = 40) -> TriMesh:
-    m = o3d.geometry.TriangleMesh.create_sphere(radius=radius, resolution=resolution)
-    return TriMesh(vertices=np.asarray(m.vertices) + np.asarray(center), faces=np.asarray(m.triangles))
-
-
 def _box(half: float, center) -> TriMesh:
     m = o3d.geometry.TriangleMesh.create_box(2 * half, 2 * half, 2 * half)
     return TriMesh(vertices=np.asarray(m.vertices) - half + np.asarray(center), faces=np.asarray(m.triangles))
 
 
-def _depth_inside(points: np.ndarray, mesh: TriMesh) -> float:
-    """Deepest point of ``points`` inside the closed ``mesh`` (metres, 0 if none), an independent check."""
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
-                        o3d.core.Tensor(mesh.faces.astype(np.uint32)))
-    sd = scene.compute_signed_distance(o3d.core.Tensor(points.astype(np.float32)), nsamples=5).numpy()
-    return float(max(0.0, -sd.min()))
-
-
 @pytest.fixture(scope="module")
-def ball() -> TriMesh:
-    return _sphere(0.05, [0, 0, 0.05])
+def ball(uv_sphere) -> TriMesh:
+    return uv_sphere(0.05, [0, 0, 0.05], 40)
 
 
-def test_a_fingertip_dent_is_as_deep_as_the_press_smooth_and_local(ball):
+def test_a_fingertip_dent_is_as_deep_as_the_press_smooth_and_local(ball, uv_sphere, depth_inside):
     """A 1 cm ball pressed 4 mm into the side of a 5 cm ball: the vertex under it goes in 4 mm (+ margin),
     no face turns over, edges barely stretch, and the dent has died out a few falloff lengths away."""
-    finger = _sphere(0.01, [0.056, 0, 0.05], 20)
+    finger = uv_sphere(0.01, [0.056, 0, 0.05], 20)
     opts = ContactOptions(preserve_volume=False)
     res = solve_contact_deformation(ball, finger.vertices, finger.faces, opts)
     assert res.converged and res.n_constrained >= 1 and res.n_hand_constrained >= 1
-    assert _depth_inside(res.vertices, finger) <= 0.2e-3 + 1e-5  # tolerance, float32 BVH
+    assert depth_inside(res.vertices, finger) <= 0.2e-3 + 1e-5  # tolerance, float32 BVH
     deformed = ball.copy_with(vertices=res.vertices)
-    assert _depth_inside(finger.vertices, deformed) <= 0.2e-3
+    assert depth_inside(finger.vertices, deformed) <= 0.2e-3
     tip = int(np.argmax(ball.vertices[:, 0] - 10 * np.abs(ball.vertices[:, 2] - 0.05)))
     assert res.vertices[tip, 0] == pytest.approx(0.046 - opts.margin, abs=0.3e-3)
     assert flipped_faces(ball.vertices, res.vertices, ball.faces).size == 0 and res.n_flipped_faces == 0
@@ -60,13 +46,13 @@ def test_a_fingertip_dent_is_as_deep_as_the_press_smooth_and_local(ball):
     np.testing.assert_array_equal(res.vertices[base], ball.vertices[base])
 
 
-def test_volume_is_restored_on_the_output(ball):
-    finger = _sphere(0.01, [0.056, 0, 0.05], 20)
+def test_volume_is_restored_on_the_output(ball, uv_sphere):
+    finger = uv_sphere(0.01, [0.056, 0, 0.05], 20)
     res = solve_contact_deformation(ball, finger.vertices, finger.faces)
     assert res.converged and res.volume_ratio == pytest.approx(1.0, abs=1e-3)
 
 
-def test_a_sharp_corner_does_not_poke_through_between_vertices(ball):
+def test_a_sharp_corner_does_not_poke_through_between_vertices(ball, depth_inside):
     """A box corner has few vertices: only the hand-vertex constraints keep it outside the doll."""
     box = _box(0.01, [0.05 + 0.01 * np.sqrt(3) - 0.003, 0.0, 0.05])
     R = np.linalg.qr(np.array([[1.0, 1, 1], [-1, 1, 0], [-1, -1, 2]]).T)[0]  # a corner points at the ball
@@ -78,12 +64,12 @@ def test_a_sharp_corner_does_not_poke_through_between_vertices(ball):
     without = solve_contact_deformation(ball, box.vertices, box.faces,
                                         ContactOptions(preserve_volume=False, hand_constraints=False))
     assert with_h.converged
-    assert _depth_inside(box.vertices, ball.copy_with(vertices=with_h.vertices)) <= 0.2e-3
-    assert _depth_inside(box.vertices, ball.copy_with(vertices=without.vertices)) > 1e-3
+    assert depth_inside(box.vertices, ball.copy_with(vertices=with_h.vertices)) <= 0.2e-3
+    assert depth_inside(box.vertices, ball.copy_with(vertices=without.vertices)) > 1e-3
 
 
-def test_release_returns_to_rest_and_runs_are_deterministic(ball):
-    finger = _sphere(0.01, [0.056, 0, 0.05], 20)
+def test_release_returns_to_rest_and_runs_are_deterministic(ball, uv_sphere):
+    finger = uv_sphere(0.01, [0.056, 0, 0.05], 20)
     path = [finger.vertices + [d, 0, 0] for d in (0.01, 0.0, -0.001, 0.0, 0.02)]
     runs = []
     for _ in range(2):

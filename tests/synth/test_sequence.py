@@ -3,7 +3,6 @@
 import json
 
 import numpy as np
-import open3d as o3d
 import pytest
 
 from hmdo_geom.dataset import read_session
@@ -15,11 +14,9 @@ from hmdo_geom.synth.keypoints import SimulatedDetectorOptions, detect
 from hmdo_geom.synth.render import RenderOptions
 from hmdo_geom.synth.rig import make_rig
 from hmdo_geom.synth.sequence import (
-    ContactOptions,
     InteractionForm,
     SequenceOptions,
     plan_motion,
-    solve_contact_deformation,
     write_interaction_sequence,
 )
 
@@ -32,35 +29,6 @@ def hand() -> HandModel:
 @pytest.fixture(scope="module")
 def tiger() -> TriMesh:
     return make_doll("tiger", seed=0, target_vertices=6300)
-
-
-def _sphere(radius: float, center, resolution: int = 30) -> TriMesh:
-    m = o3d.geometry.TriangleMesh.create_sphere(radius=radius, resolution=resolution)
-    return TriMesh(vertices=np.asarray(m.vertices) + np.asarray(center), faces=np.asarray(m.triangles))
-
-
-def _depth_inside(points: np.ndarray, mesh: TriMesh) -> float:
-    """Deepest point of ``points`` inside the closed ``mesh`` (metres, 0 if none), an independent check."""
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
-                        o3d.core.Tensor(mesh.faces.astype(np.uint32)))
-    sd = scene.compute_signed_distance(o3d.core.Tensor(points.astype(np.float32)), nsamples=5).numpy()
-    return float(max(0.0, -sd.min()))
-
-
-def test_contact_solve_pushes_out_and_keeps_volume():
-    ball = _sphere(0.05, [0, 0, 0.05], 40)
-    finger = _sphere(0.01, [0.056, 0, 0.05], 20)  # 4 mm into the ball's side
-    res = solve_contact_deformation(ball, finger.vertices, finger.faces)
-    assert res.converged and res.n_constrained > 0
-    deformed = ball.copy_with(vertices=res.vertices)
-    assert _depth_inside(res.vertices, finger) <= 1e-3
-    assert _depth_inside(finger.vertices, deformed) <= 1e-3
-    assert res.volume_ratio == pytest.approx(1.0, abs=0.01)
-    moved = np.linalg.norm(res.vertices - ball.vertices, axis=1)
-    assert moved.max() > 3e-3  # the dent is there
-    base = ball.vertices[:, 2] < ContactOptions().base_height
-    np.testing.assert_allclose(res.vertices[base], ball.vertices[base], atol=1e-9)
 
 
 def test_rotate_motion_carries_hand_with_doll(hand, tiger):
@@ -86,7 +54,7 @@ def _write(out, hand, tiger, seed=0):
                                       doll_name="tiger")
 
 
-def test_sequence_session_truth_and_determinism(hand, tiger, tmp_path):
+def test_sequence_session_truth_and_determinism(hand, tiger, tmp_path, depth_inside):
     rep = _write(tmp_path / "a", hand, tiger)
     s = read_session(tmp_path / "a")
     assert s.n_frames == 3 and len(s.camera_names) == 10 and s.has_truth
@@ -104,8 +72,8 @@ def test_sequence_session_truth_and_determinism(hand, tiger, tmp_path):
         hm = load_mesh(truth / "hand" / f"{k:06d}.ply")
         R, t = np.array(obj[k]["R"]), np.array(obj[k]["t"])
         world = d.transformed(R, t)
-        assert _depth_inside(world.vertices, hm) <= 1e-3
-        assert _depth_inside(hm.vertices, world) <= 1e-3
+        assert depth_inside(world.vertices, hm) <= 1e-3
+        assert depth_inside(hm.vertices, world) <= 1e-3
         np.testing.assert_array_equal(d.faces, tiger.faces)
     masks = sorted((truth / "hand_masks").rglob("*.png"))
     assert len(masks) == 30
@@ -120,7 +88,7 @@ def test_sequence_session_truth_and_determinism(hand, tiger, tmp_path):
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
 
 
-def test_simulated_detector_noise_matches_configuration(hand):
+def test_simulated_detector_noise_matches_configuration(hand, uv_sphere):
     cam = make_rig(seed=0)[0]
     kp = hand.rest_keypoints + np.array([0.0, 0.0, 0.15])
     rng = np.random.default_rng(0)
@@ -137,7 +105,7 @@ def test_simulated_detector_noise_matches_configuration(hand):
     assert abs(out.mean() - 0.1) < 4 * np.sqrt(0.1 * 0.9 / out.size)
     # an occluder between the camera and the hand: every keypoint hidden, confidence drops, more noise
     mid = 0.5 * (cam.center + kp.mean(axis=0))
-    wall = _sphere(0.08, mid)
+    wall = uv_sphere(0.08, mid)
     opts = SimulatedDetectorOptions(noise_px=2.0, occluded_noise_px=6.0, outlier_rate=0.0)
     occ = [detect(cam, kp, [wall], rng, opts) for _ in range(200)]
     assert all(r.occluded.all() for r in occ)
