@@ -7,18 +7,18 @@ the rest shape, pressed by a rigid, frictionless hand:
     minimise  ∫ |Δ D|² dA + ℓ⁻⁴ ∫ |D|² dA          (bending + foundation; ℓ = ``falloff_length``)
     such that no doll vertex lies inside the hand and no hand vertex inside the doll.
 
-The bending term makes a dent smooth, the foundation keeps it local: a point load's dent decays over a
-few ℓ. The energy is a quadratic form ``Dᵀ Q D``, ``Q = Lᵀ M⁻¹ L + ℓ⁻⁴ M`` (cotangent Laplacian ``L``,
-lumped mass ``M``, millimetres), the same for x, y and z; the base below ``base_height`` stays on the
-table. Contacts are one-sided linear constraints ``A D ≥ c``, linearised at the current shape: a doll
-vertex near or inside the hand (within ``contact_band``) must lie on the far side of the tangent plane at
-its closest hand point (``margin`` out); a hand vertex near or inside the doll must lie outside the tangent
-plane of its closest doll face. The constrained problem is solved exactly through its dual, the contact
-forces ``λ ≥ 0``: ``D = Q⁻¹ Aᵀ λ`` with ``min_{λ≥0} ½ λᵀ (A Q⁻¹ Aᵀ) λ − cᵀ λ`` — a small dense problem
-(one row per contact point) over the columns of ``Q⁻¹`` at the contact vertices, which are solved once
-with one sparse factorisation of ``Q`` and kept for the whole sequence. A constraint that would pull gets
-no force (the hand does not stick); the surface slides along the hand without friction. Rounds relinearise
-until no point lies deeper than ``tolerance`` inside the other surface.
+The bending term makes a dent smooth, the foundation keeps it local: a point load's dent decays over a few
+ℓ. The energy is a quadratic form ``Dᵀ Q D``, ``Q = Lᵀ M⁻¹ L + ℓ⁻⁴ M`` (cotangent Laplacian ``L``, lumped
+mass ``M``, millimetres), the same for x, y and z; the base below ``base_height`` stays on the table.
+Contacts are one-sided linear constraints ``A D ≥ c``, linearised at the current shape: a doll vertex near
+or inside the hand (within ``contact_band``) must lie on the far side of the tangent plane at its closest
+hand point (``margin`` out); a hand vertex inside the doll (or one that pushed in the last solve) must lie
+outside the tangent plane of its closest doll face. The constrained problem is solved exactly through its
+dual, the contact forces ``λ ≥ 0``: ``D = Q⁻¹ Aᵀ λ`` with ``min_{λ≥0} ½ λᵀ (A Q⁻¹ Aᵀ) λ − cᵀ λ`` — a small
+dense problem (one row per contact point) over the columns of ``Q⁻¹`` at the contact vertices, which are
+solved once with one sparse factorisation of ``Q`` and kept for the whole sequence. A constraint that would
+pull gets no force (the hand does not stick); the surface slides along the hand without friction. Rounds
+relinearise until no point lies deeper than ``tolerance`` inside the other surface.
 
 The hand moves through **quasi-static sub-steps** (hand vertices interpolated from the previous frame, at
 most ``max_step`` per sub-step), so the linearisation always meets a hand that has moved a little: a
@@ -30,8 +30,10 @@ at rest exactly), but which side of a finger a vertex ends on depends on the pat
 outward normal of the vertices it reaches). The output (not the state) gets a uniform normal offset of the
 vertices out of contact that restores the rest volume. Units: metres outside, millimetres inside the energy.
 
-Cost: a 12-frame squeeze of the 8,150-vertex tiger, ~1–4 s per frame on 2 cores (a few hundred
-``Q⁻¹`` columns in all, one Open3D signed-distance query each way per round).
+Cost: a few hundred ``Q⁻¹`` columns over a sequence, one closest-point and parity query each way per round
+(only the points within ``contact_band`` of the other surface's bounding box), and none while the doll is
+at rest and the hand farther than an edge away (those sub-steps are skipped by the gap they leave); the
+pipeline benchmark's 10-frame squeeze of the 10,127-vertex tiger simulates and renders in ~24 s on 2 cores.
 """
 
 from __future__ import annotations
