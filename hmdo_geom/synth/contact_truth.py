@@ -230,6 +230,7 @@ class ContactSimulator:
         self._lu = spla.splu(Q[self._free][:, self._free].tocsc())
         self._columns: dict[int, np.ndarray] = {}
         self._hand_active = np.zeros(0, dtype=np.int64)  # hand vertices that pushed in the last solve
+        self._doll_active = np.zeros(0, dtype=np.int64)  # doll vertices that were pushed in the last solve
         e = np.concatenate([self.F[:, [0, 1]], self.F[:, [1, 2]], self.F[:, [2, 0]]])
         self._edge = float(np.linalg.norm(self.V0[e[:, 0]] - self.V0[e[:, 1]], axis=1).max())  # longest edge
         self.U = self.V0.copy()
@@ -331,6 +332,7 @@ class ContactSimulator:
                     return 0
                 self.U = self.V0.copy()  # released: the elastic doll returns to rest
                 self._hand_active = np.zeros(0, dtype=np.int64)
+                self._doll_active = np.zeros(0, dtype=np.int64)
                 continue
             # constraint rows r: Σ_j W[r, j] N_r · D_j ≥ c_r (mm), over the doll vertices ``verts``
             rows_w, rows_v, normals, c = [], [], [], []
@@ -364,7 +366,9 @@ class ContactSimulator:
             ZJ = Z[self._local[verts]]  # (J, J): Q⁻¹ among the constrained vertices
             S = (Wm @ (Wm @ ZJ).T).T * (Nr @ Nr.T)
             S = 0.5 * (S + S.T)
-            lam = _lcp(S, cr)
+            guess = np.concatenate([np.isin(doll, self._doll_active), np.isin(hand, self._hand_active)])
+            lam = _lcp(S, cr, guess)
+            self._doll_active = doll[lam[:doll.size] > 0]
             self._hand_active = hand[lam[doll.size:] > 0]
             D = Z @ (Wm.T @ (lam[:, None] * Nr))  # (free, 3) mm
             U = self.V0.copy()
@@ -398,17 +402,40 @@ class ContactSimulator:
             max_edge_stretch=float(edge_stretch(self.V0, out, self.F).max()))
 
 
-def _lcp(S: np.ndarray, c: np.ndarray) -> np.ndarray:
+def _lcp(S: np.ndarray, c: np.ndarray, guess: np.ndarray | None = None, max_pivots: int = 30) -> np.ndarray:
     """``λ ≥ 0`` with ``S λ ≥ c`` and ``λ·(S λ − c) = 0`` (the contact forces; ``S`` symmetric PSD, (m, m)).
 
-    The dual of ``min ½ Dᵀ Q D`` s.t. ``A D ≥ c`` with ``S = A Q⁻¹ Aᵀ``: ``min_{λ≥0} ½ λᵀ S λ − cᵀ λ``,
-    solved as non-negative least squares on the Cholesky factor of ``S`` (a hair of ridge for the
-    duplicate rows two surfaces in contact give)."""
+    The dual of ``min ½ Dᵀ Q D`` s.t. ``A D ≥ c`` with ``S = A Q⁻¹ Aᵀ``: ``min_{λ≥0} ½ λᵀ S λ − cᵀ λ`` (a hair
+    of ridge for the duplicate rows two surfaces in contact give, so the solution is unique). Block principal
+    pivoting from ``guess`` (bool (m,), the rows expected to push: the last sub-step's): solve the pushing
+    rows' equalities, drop those that would pull, add those violated, until neither is left — usually in a
+    pivot or two, as the contact set changes little between sub-steps; after ``max_pivots`` (a cycle),
+    non-negative least squares on the Cholesky factor of ``S`` decides."""
+    from scipy.linalg import LinAlgError, cho_factor, cho_solve
     from scipy.optimize import nnls
 
     m = len(c)
     ridge = 1e-9 * max(float(np.trace(S)) / max(m, 1), 1e-300)
-    R = np.linalg.cholesky(S + ridge * np.eye(m)).T
+    Sr = S + ridge * np.eye(m)
+    tol = 1e-9 * max(1.0, float(np.abs(c).max()))
+    push = np.zeros(m, dtype=bool) if guess is None else np.asarray(guess, dtype=bool).copy()
+    for _ in range(max_pivots):
+        lam = np.zeros(m)
+        idx = np.flatnonzero(push)
+        if idx.size:
+            try:
+                lam[idx] = cho_solve(cho_factor(Sr[np.ix_(idx, idx)]), c[idx])
+            except LinAlgError:
+                break
+            pulling = push & (lam < 0.0)
+            if pulling.any():
+                push &= ~pulling
+                continue
+        violated = ~push & (Sr @ lam - c < -tol)
+        if not violated.any():
+            return lam
+        push |= violated
+    R = np.linalg.cholesky(Sr).T
     lam, _ = nnls(R, np.linalg.solve(R.T, c), maxiter=50 * max(m, 1))
     return lam
 

@@ -147,7 +147,7 @@ def _preset(form: InteractionForm) -> np.ndarray:
             a[d] = np.deg2rad(25.0) if (finger == "thumb" and part == "cmc" and c == 1) else 0.0
             continue
         curl = {"mcp": 35.0, "pip": 45.0, "dip": 25.0, "cmc": 20.0, "ip": 25.0}[part]
-        if form is InteractionForm.SQUEEZE and finger == "thumb" and part in ("mcp", "ip"):
+        if form in (InteractionForm.SQUEEZE, InteractionForm.ROTATE) and finger == "thumb" and part in ("mcp", "ip"):
             curl = 5.0  # a straight thumb: its pad, not its bent joint, meets the doll
         if form is InteractionForm.POKE:
             curl = 0.0 if finger == "index" else {"mcp": 80.0, "pip": 95.0, "dip": 60.0, "cmc": 25, "ip": 40}[part]
