@@ -28,9 +28,9 @@ row). Scored on the frames where the rigidly posed template intersects the hand:
   depend on the other jobs sharing the machine).
 
 The deformation graph has 600 nodes by default (``--nodes``, template_builder's default): on
-these 7k-vertex dolls that is ~11 mm node spacing, which a finger dent needs (measured: the ED map fitted
-directly to the true deformation of the tiger squeeze's deepest frame keeps 4.6 mm of contact-region
-error with 300 nodes, 3.9 mm with 600, at the paper's weights).
+these 7k-vertex dolls that is ~11 mm node spacing, which a finger dent needs (measured on the earlier,
+folding ARAP truth: the ED map fitted directly to the true deformation of the tiger squeeze's deepest frame
+kept 4.6 mm of contact-region error with 300 nodes, 3.9 mm with 600, at the paper's weights).
 
 ``--target-update``, ``--contour-interval`` and ``--cg-tolerance`` set the corresponding
 :class:`~hmdo_geom.deform.solver.DeformOptions` for every row (defaults: the options' defaults).
