@@ -117,8 +117,7 @@ def test_compiled_plate_test_equals_the_numpy_path(tiny_scene):
     # the numba kernel makes the same float32 operations in the same order: the same mask bit for bit
     from hmdo_geom.segment.plate_numba import plate_kernel
 
-    if plate_kernel() is None:
-        pytest.skip("numba is not installed")
+    assert plate_kernel() is not None  # numba is a core dependency (pyproject.toml)
     rng = np.random.default_rng(3)
     for view, plate in zip(tiny_scene["views"], tiny_scene["plates"], strict=True):
         noisy = np.clip(view.color.astype(int) + rng.integers(-6, 7, view.color.shape), 0, 255).astype(np.uint8)
