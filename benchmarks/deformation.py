@@ -22,8 +22,8 @@ row). Scored on the frames where the rigidly posed template intersects the hand:
 * vertex error (mm) against the true deformed mesh: **contact region** = true vertices within 2 mm of
   the hand, and overall; beside it, as a diagnostic, the contact region without the vertices on faces
   the synthetic truth turned over (``metrics.folded_vertices``; the soft-body truth of
-  :mod:`hmdo_geom.synth.contact_truth` folds at most a face or two per frame, its edges stretch at most
-  ~1.7×, both recorded per frame in the session's ``truth/contact.json``);
+  :mod:`hmdo_geom.synth.contact_truth` folds no face on these sessions; its edges stretch up to ~1.2× under
+  a squeeze and ~3.4× under a poking fingertip, both recorded per frame in ``truth/contact.json``);
 * solve seconds per frame, wall and CPU (``time.process_time``, all threads: the figure that does not
   depend on the other jobs sharing the machine).
 
