@@ -38,7 +38,6 @@ pipeline benchmark's 10-frame squeeze of the 10,127-vertex tiger simulates and r
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 
 import igl
@@ -48,8 +47,6 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from hmdo_geom.mesh.trimesh import TriMesh
-
-logger = logging.getLogger(__name__)
 
 __all__ = ["ContactOptions", "ContactResult", "ContactSimulator", "HandDistance", "solve_contact_deformation",
            "flipped_faces", "edge_stretch"]
