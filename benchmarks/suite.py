@@ -49,17 +49,21 @@ def make_session(root: Path, doll: str, form: str, i: int, a: argparse.Namespace
     from hmdo_geom.synth.dolls import make_doll
     from hmdo_geom.synth.render import RenderOptions
     from hmdo_geom.synth.rig import SynthRigOptions, make_rig
-    from hmdo_geom.synth.sequence import SequenceOptions, write_interaction_sequence
+    from hmdo_geom.synth.sequence import PlanError, TruthInvalid, sequence_options, write_interaction_sequence
 
     out = root / "sessions" / f"{doll}_{form}"
     if (out / "truth" / "contact.json").is_file() and (out / "kp2d.json").is_file():
         return out
     t0 = time.perf_counter()
     seed = a.seed + i
-    write_interaction_sequence(out, make_rig(SynthRigOptions(n_cameras=a.cameras), seed=0),
-                               make_doll(doll, seed=seed, target_vertices=7000), seed=seed, doll_name=doll,
-                               options=SequenceOptions(form=form, n_frames=a.frames,
-                                                       render=RenderOptions(scale=a.scale, seed=seed)))
+    try:
+        write_interaction_sequence(out, make_rig(SynthRigOptions(n_cameras=a.cameras), seed=0),
+                                   make_doll(doll, seed=seed, target_vertices=7000), seed=seed, doll_name=doll,
+                                   options=sequence_options(a.material, form=form, n_frames=a.frames,
+                                                            render=RenderOptions(scale=a.scale, seed=seed)))
+    except (PlanError, TruthInvalid) as exc:  # no valid truth: the sequence is reported, not reconstructed
+        print(f"# NO TRUTH {out.name} (seed {seed}): {exc}", file=sys.stderr, flush=True)
+        return None
     print(f"# rendered {out.name}: {a.frames} frames in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     return out
 
@@ -111,7 +115,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=Path("/tmp/hmdo_suite_bench"))
     ap.add_argument("--dolls", default=",".join(DOLL_KINDS), help=f"comma-separated ({', '.join(DOLL_KINDS)})")
     ap.add_argument("--forms", default=",".join(FORMS), help=f"comma-separated ({', '.join(FORMS)})")
-    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--material", default="plush", choices=("plush", "stiff"), help="doll material preset")
     ap.add_argument("--quick", action="store_true", help="2 dolls (tiger, rabbit) × 2 forms (squeeze, poke) × 3 frames")
     ap.add_argument("--scale", type=float, default=0.25, help="image scale (0.25: 512×384)")
     ap.add_argument("--cameras", type=int, default=10)
@@ -138,13 +143,18 @@ def main(argv=None) -> int:
     opts = SuiteOptions(tables=tuple(a.tables.split(",")), resolve_full=a.resolve_full,
                         first_frame_settings=parse_settings(a.first_frame, "--first-frame", True),
                         tracking_settings=parse_settings(a.tracking, "--tracking", False))
-    root = a.cache / f"c{a.cameras}_s{a.scale:g}_f{a.frames}"
+    root = a.cache / f"c{a.cameras}_s{a.scale:g}_f{a.frames}_{a.material}"
     t_start = time.perf_counter()
     combos = [(d, f) for d in dolls for f in forms]
     print(f"# {len(combos)} sessions ({len(dolls)} dolls × {len(forms)} forms), {a.frames} frames, {a.cameras} views "
           f"at scale {a.scale:g}, cache {root}", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     sessions = [make_session(root, d, f, i, a) for i, (d, f) in enumerate(combos)]
+    refused = [f"{d}_{f}" for (d, f), s in zip(combos, sessions, strict=True) if s is None]
+    sessions = [s for s in sessions if s is not None]
+    if refused:
+        print(f"# {len(refused)} of {len(combos)} sequences have no valid truth (not reconstructed): "
+              f"{', '.join(refused)}", file=sys.stderr, flush=True)
     t_render = time.perf_counter() - t0
     t0 = time.perf_counter()
     templates = [make_template(root, s, a.graph_nodes) for s in sessions]

@@ -9,6 +9,8 @@
 - ``low_mask_iou``: object-pose mIoU against the masks below ``min_miou``, or no pose (``no_pose``);
 - ``residual_penetration``: hand–object penetration depth after the deformation above ``max_penetration_mm``
   (from the deform report, or measured on the meshes when the report has no metrics);
+- ``deform_overshoot``: the deformation moved the object farther than the tracked hand reaches into it plus
+  its uncertainty, and was scaled back (``reports/deform.json`` ``evidence``);
 - ``hand_jitter`` / ``object_jitter``: acceleration (second difference, mm per frame²) of the hand keypoints
   or of the object's centre above both an absolute floor and ``jitter_factor`` × the sequence's median.
 
@@ -140,6 +142,10 @@ def quality_flags(seq: str | os.PathLike, options: QualityOptions | None = None)
                 m["penetration_mm"] = float(pen)
                 if pen > o.max_penetration_mm:
                     flags.append("residual_penetration")
+            ev = d.get("evidence")
+            if ev is not None and ev.get("clamped"):
+                m["deform_overshoot_mm"] = float(ev["max_displacement_mm"] - ev["allowed_mm"])
+                flags.append("deform_overshoot")
         if k in hand_acc:
             m["hand_accel_mm"] = hand_acc[k]
         if k in obj_acc:

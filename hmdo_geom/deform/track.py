@@ -40,7 +40,8 @@ from hmdo_geom.mesh.trimesh import TriMesh
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SequenceDeformOptions", "deform_sequence", "read_poses", "load_template_and_graph", "read_hand",
+__all__ = ["SequenceDeformOptions", "deform_sequence", "bound_by_evidence",
+           "read_poses", "load_template_and_graph", "read_hand",
            "read_masks", "state_path", "save_state", "load_state"]
 
 REPORT_NAME = "deform.json"
@@ -63,6 +64,10 @@ class SequenceDeformOptions:
         and ``benchmarks/deformation.py`` measure them against the truth anyway)
     voxel_mm : float, voxel edge of the intersection volume
     frames : tuple of int or None, only these frames (default every frame of poses.json)
+    evidence_margin_mm : float or None, mm: the deformation may move no vertex farther from the rigidly posed
+        template than the tracked hand reaches into it plus this margin (its measured uncertainty: the tracked
+        hand is 2–5 mm off the truth); a frame that would is scaled back towards the rigid template and
+        flagged (``evidence.clamped``). None: no bound
     """
 
     deform: DeformOptions = field(default_factory=DeformOptions)
@@ -71,6 +76,7 @@ class SequenceDeformOptions:
     intersection: bool = False
     voxel_mm: float = 1.0
     frames: tuple | None = None
+    evidence_margin_mm: float | None = 5.0
 
 
 def load_template_and_graph(template_dir: str | os.PathLike):
@@ -224,6 +230,42 @@ def _options_dict(o: SequenceDeformOptions) -> dict:
             "intersection": o.intersection, "voxel_mm": o.voxel_mm}
 
 
+def bound_by_evidence(result: DeformResult, rigid: np.ndarray, world_from_object, reach_mm: float,
+                      margin_mm: float) -> tuple[DeformResult, dict]:
+    """Scale a frame's deformation back to what the contact evidence supports.
+
+    No vertex may move farther from the rigidly posed template than the hand reaches into it (``reach_mm``,
+    the deepest penetration of the tracked hand into the rigid template) plus ``margin_mm`` (the tracked
+    hand's uncertainty): a deformation pushed beyond that by an inconsistent hand or pose is not evidence.
+    An overshooting displacement field is scaled uniformly (its shape, smooth and with fixed topology, kept).
+
+    Parameters
+    ----------
+    result : DeformResult of the frame
+    rigid : (N, 3) float64, metres, the rigidly posed template (world frame)
+    world_from_object : (R (3, 3), t (3,))
+    reach_mm, margin_mm : float, millimetres
+
+    Returns
+    -------
+    (DeformResult, dict) : the bounded result (the solver's parameters untouched: they only warm-start the
+        next frame) and the record ``{"reach_mm", "allowed_mm", "max_displacement_mm", "clamped", "scale"}``
+    """
+    from dataclasses import replace
+
+    D = np.asarray(result.vertices, dtype=np.float64) - rigid
+    moved_mm = float(np.linalg.norm(D, axis=1).max() * 1e3) if len(D) else 0.0
+    allowed = float(reach_mm) + float(margin_mm)
+    scale = 1.0 if moved_mm <= allowed else allowed / moved_mm
+    rec = {"reach_mm": float(reach_mm), "allowed_mm": allowed, "max_displacement_mm": moved_mm,
+           "clamped": scale < 1.0, "scale": scale}
+    if scale == 1.0:
+        return result, rec
+    R, t = world_from_object
+    V = rigid + scale * D
+    return replace(result, vertices=V, vertices_object=(V - t) @ R), rec
+
+
 def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out, *,
                     options: SequenceDeformOptions | None = None, masks_dir=None, progress=None) -> dict:
     """Deform the template frame after frame and write meshes, contact maps and the report.
@@ -299,10 +341,16 @@ def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out,
                                             diffuser=diffuser)
         t1, c1 = time.perf_counter(), time.process_time()
         rigid = template.vertices @ R.T + t
+        evidence = None
+        if hand is not None and o.evidence_margin_mm is not None:
+            reach_mm = penetration_depth_mm(template.copy_with(vertices=rigid, vertex_normals=None), hand)
+            res, evidence = bound_by_evidence(res, rigid, (R, t), reach_mm, o.evidence_margin_mm)
         deformed = template.copy_with(vertices=res.vertices, vertex_normals=None)
         cmap = write_contact_map(layout, k, template, rigid, res.vertices, cameras=list(rig))
         rec = {"frame": k, **res.summary(), "contact_map": {kk: cmap[kk] for kk in ("max_mm", "mean_mm",
                                                                                      "n_displaced")}}
+        if evidence is not None:
+            rec["evidence"] = evidence
         if (o.metrics or o.intersection) and hand is not None:
             rec["metrics"] = {"penetration_mm": penetration_depth_mm(deformed, hand)}
             if o.intersection:

@@ -67,6 +67,8 @@ class ContactOptions:
         one-sided constraint in the next solve (inactive unless needed)
     base_height : float, metres, vertices below this (doll frame) stay fixed on the table
     hand_constraints : bool, also keep the hand's vertices out of the doll
+    max_rows : int, a round needing more contact rows than this stops the frame unconverged (a hand driven
+        through the doll, not a contact: the dense dual would take minutes and the truth would be invalid)
     preserve_volume : bool, restore the rest volume with a normal offset of the vertices out of contact (the
         output only; the contact state is not offset)
     """
@@ -79,12 +81,15 @@ class ContactOptions:
     contact_band: float = 0.0005
     base_height: float = 0.004
     hand_constraints: bool = True
+    max_rows: int = 2500
     preserve_volume: bool = True
 
     def __post_init__(self) -> None:
         for name in ("falloff_length", "max_step", "contact_band"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ContactOptions.{name}: expected > 0 (metres), got {getattr(self, name)}")
+        if self.max_rows < 1:
+            raise ValueError(f"ContactOptions.max_rows: expected >= 1, got {self.max_rows}")
         if self.max_rounds < 1:
             raise ValueError(f"ContactOptions.max_rounds: expected >= 1, got {self.max_rounds}")
 
@@ -232,20 +237,37 @@ class ContactSimulator:
         self._edge = float(np.linalg.norm(self.V0[e[:, 0]] - self.V0[e[:, 1]], axis=1).max())  # longest edge
         self.U = self.V0.copy()
         self.hand: np.ndarray | None = None
+        self._overflow = False
 
     # -- one frame -----------------------------------------------------------------------------
 
-    def step(self, hand_vertices: np.ndarray) -> ContactResult:
-        """Move the hand to ``hand_vertices`` (M, 3, metres, doll frame) in sub-steps; the deformed doll there."""
+    def state(self) -> tuple:
+        """The simulator's state after the last :meth:`step` (for :meth:`restore`: re-solve a frame)."""
+        return (self.U.copy(), None if self.hand is None else self.hand.copy(), self._hand_active.copy(),
+                self._doll_active.copy())
+
+    def restore(self, state: tuple) -> None:
+        """Go back to a :meth:`state` (the memoised ``Q⁻¹`` columns are kept: they depend on the doll only)."""
+        U, hand, ha, da = state
+        self.U, self.hand = U.copy(), None if hand is None else hand.copy()
+        self._hand_active, self._doll_active = ha.copy(), da.copy()
+
+    def step(self, hand_vertices: np.ndarray, max_step: float | None = None) -> ContactResult:
+        """Move the hand to ``hand_vertices`` (M, 3, metres, doll frame) in sub-steps; the deformed doll there.
+
+        ``max_step`` (metres) overrides ``options.max_step`` for this frame (a re-solve in finer sub-steps).
+        """
         o = self.options
+        max_step = o.max_step if max_step is None else float(max_step)
         H = np.asarray(hand_vertices, dtype=np.float64)
         if H.ndim != 2 or H.shape[1] != 3 or len(H) <= int(self.hand_faces.max()):
             raise ValueError(f"hand_vertices: expected (M, 3) with M > {int(self.hand_faces.max())}, got {H.shape}")
         if self.hand is None:
             self.hand = self._approach_start(H)
         start = self.hand
-        n_sub = max(1, int(np.ceil(np.linalg.norm(H - start, axis=1).max() / o.max_step)))
+        n_sub = max(1, int(np.ceil(np.linalg.norm(H - start, axis=1).max() / max_step)))
         rounds = 0
+        self._overflow = False
         step_len = float(np.linalg.norm(H - start, axis=1).max()) / n_sub  # no hand point moves more per sub-step
         s = 1
         while s <= n_sub:
@@ -258,6 +280,8 @@ class ContactSimulator:
                     s += int(free // step_len) if step_len > 0 else n_sub
                     continue
             rounds += self._settle(self.hand)
+            if self._overflow:
+                break
             s += 1
         self.hand = H
         return self._result(rounds, n_sub)
@@ -355,6 +379,9 @@ class ContactSimulator:
             if verts.size == 0:
                 return rounds
             m = len(Wr)
+            if m > o.max_rows:
+                self._overflow = True
+                return rounds
             pos = np.full(len(self.V0), -1, dtype=np.int64)
             pos[verts] = np.arange(len(verts))
             Wm = sp.csr_matrix((Wr.ravel(), (np.repeat(np.arange(m), 3), np.maximum(pos[Vr.ravel()], 0))),
@@ -394,7 +421,8 @@ class ContactSimulator:
         return ContactResult(
             vertices=out, n_constrained=int(touching.sum()), n_hand_constrained=int((sdh < o.margin).sum()),
             max_penetration=depth, max_hand_penetration=hand_depth, volume_ratio=_volume(out, self.F) / self.vol0,
-            rounds=rounds, substeps=n_sub, converged=max(depth, hand_depth) <= o.tolerance + 1e-6,
+            rounds=rounds, substeps=n_sub,
+            converged=not self._overflow and max(depth, hand_depth) <= o.tolerance + 1e-6,
             n_flipped_faces=int(flipped_faces(self.V0, out, self.F).size),
             max_edge_stretch=float(edge_stretch(self.V0, out, self.F).max()))
 

@@ -33,7 +33,15 @@ def register_synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scale", type=float, default=0.25, help="image scale (0.25: 2048×1536 → 512×384)")
     p.add_argument("--noise-px", type=float, default=2.0, help="simulated detector noise, pixels")
     p.add_argument("--outlier-rate", type=float, default=0.02, help="simulated detector outlier fraction")
+    p.add_argument("--material", choices=("plush", "stiff"), default="plush",
+                   help="doll material preset: plush (25 mm presses, the suite's) or stiff (8 mm)")
     p.add_argument("--seed", type=int, default=0)
+
+    p = add_command(sub, "check", cmd_check,
+                    help="re-measure a synthetic interaction truth frame by frame (exit 1 when a frame is invalid)",
+                    example="hmdo synth check seq/ --json seq/truth/check.json")
+    p.add_argument("session", type=Path, help="session folder written by `hmdo synth sequence`")
+    p.add_argument("--json", type=Path, help="also write the per-frame report as JSON")
 
 
 def cmd_hand(args: argparse.Namespace) -> int:
@@ -68,7 +76,7 @@ def cmd_sequence(args: argparse.Namespace) -> int:
     from hmdo_geom.synth.keypoints import SimulatedDetectorOptions
     from hmdo_geom.synth.render import RenderOptions
     from hmdo_geom.synth.rig import make_rig
-    from hmdo_geom.synth.sequence import SequenceOptions, write_interaction_sequence
+    from hmdo_geom.synth.sequence import PlanError, TruthInvalid, sequence_options, write_interaction_sequence
 
     if args.frames < 1:
         raise ValueError(f"--frames: expected at least 1, got {args.frames}")
@@ -85,19 +93,43 @@ def cmd_sequence(args: argparse.Namespace) -> int:
     rig = load_rig(args.rig) if args.rig is not None else make_rig(seed=0)
     t0 = time.perf_counter()
     model = HandModel.build("right")
-    opts = SequenceOptions(form=args.form, n_frames=args.frames, fps=args.fps,
-                           render=RenderOptions(scale=args.scale, seed=args.seed),
-                           detector=SimulatedDetectorOptions(noise_px=args.noise_px, outlier_rate=args.outlier_rate))
-    with tqdm(total=args.frames, desc="sequence", unit="frame", disable=args.frames < 2) as bar:
-        rep = write_interaction_sequence(args.out, rig, doll, options=opts, hand=model, seed=args.seed,
-                                         doll_name=name, progress=lambda d, n: bar.update(d - bar.n))
+    opts = sequence_options(args.material, form=args.form, n_frames=args.frames, fps=args.fps,
+                            render=RenderOptions(scale=args.scale, seed=args.seed),
+                            detector=SimulatedDetectorOptions(noise_px=args.noise_px, outlier_rate=args.outlier_rate))
+    try:
+        with tqdm(total=args.frames, desc="sequence", unit="frame", disable=args.frames < 2) as bar:
+            rep = write_interaction_sequence(args.out, rig, doll, options=opts, hand=model, seed=args.seed,
+                                             doll_name=name, progress=lambda d, n: bar.update(d - bar.n))
+    except (PlanError, TruthInvalid) as exc:  # no truth is written: the session's earlier frames stay as they were
+        log.error("%s: %s %s, seed %d: %s", args.out, name, args.form, args.seed, exc)
+        return 1
     pen = [max(f.get("max_penetration_mm", 0.0), f.get("max_hand_penetration_mm", 0.0)) for f in rep["frames"]]
-    bad = [f["frame"] for f in rep["frames"] if not f.get("converged", True)]
-    if bad:
-        log.warning("contact solve stopped above its %.1f mm tolerance in frames %s (see truth/contact.json)",
-                    0.1, bad)
     disp = [f.get("max_displacement_mm", 0.0) for f in rep["frames"]]
     log.info("wrote %s: %s %s, %d frames at %.0f fps; max interpenetration %.3f mm, max contact displacement "
              "%.1f mm (%.1f s)", args.out, args.form, name, args.frames, args.fps, max(pen), max(disp),
              time.perf_counter() - t0)
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from hmdo_geom.fileio import write_json
+    from hmdo_geom.synth.truth_check import check_truth_session
+
+    checks = check_truth_session(args.session)
+    header = (f"{'frame':>5} {'free':>4} {'displ mm':>8} {'gap mm':>6} {'stretch':>7} {'pen mm':>11} "
+              f"{'folds':>5}  verdict")
+    lines = [header]
+    for c in checks:
+        lines.append(f"{c.frame:>5} {'yes' if c.free else '':>4} {c.max_displacement_mm:>8.1f} {c.hand_gap_mm:>6.1f} "
+                     f"{c.max_edge_stretch:>7.2f} {c.max_penetration_mm:>5.2f}/{c.max_hand_penetration_mm:<5.2f} "
+                     f"{c.n_flipped_faces:>5}  {'ok' if c.ok else '; '.join(c.problems)}")
+    bad = [c.frame for c in checks if not c.ok]
+    log.info("%s\n%s", args.session, "\n".join(lines))
+    if args.json is not None:
+        write_json(args.json, {"session": str(args.session), "valid": not bad, "frames": [c.to_dict() for c in checks]})
+    if bad:
+        log.error("%s: truth invalid in %d of %d frames: %s", args.session, len(bad), len(checks),
+                  ", ".join(map(str, bad)))
+        return 1
+    log.info("%s: truth valid in all %d frames", args.session, len(checks))
     return 0

@@ -32,7 +32,7 @@ from hmdo_geom.synth.contact_truth import (  # noqa: F401  (re-exported: the tru
     HandDistance,
     solve_contact_deformation,
 )
-from hmdo_geom.transforms import rotvec_to_matrix
+from hmdo_geom.transforms import matrix_to_rotvec, rotvec_to_matrix
 
 logger = logging.getLogger(__name__)
 
@@ -58,6 +58,7 @@ class MotionOptions:
     Attributes
     ----------
     press_depth : float, metres, how far fingertip targets go below the rest surface at full press
+    poke_depth : float or None, metres, the same for a ``poke`` (None: ``press_depth``)
     approach : float, metres, distance of the fingertips from their contacts at the first frame
     rotate_deg : float, degrees, object yaw during a ``rotate`` interaction
     lift : float, metres, object lift during a ``rotate`` interaction
@@ -66,6 +67,7 @@ class MotionOptions:
     """
 
     press_depth: float = 0.008
+    poke_depth: float | None = None
     approach: float = 0.05
     rotate_deg: float = 35.0
     lift: float = 0.03
@@ -81,6 +83,7 @@ class Motion:
     object_t: np.ndarray
     contact_tips: tuple[int, ...]
     press: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    free: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
 def _smooth(x: np.ndarray) -> np.ndarray:
@@ -105,18 +108,30 @@ def _first_hit(mesh: TriMesh, origins: np.ndarray, dirs: np.ndarray) -> tuple[np
     return p, n
 
 
-def _contacts(form: InteractionForm, doll: TriMesh) -> tuple[tuple[int, ...], np.ndarray, np.ndarray, np.ndarray]:
-    """Fingertip keypoints in contact, their rest contact points, outward normals, and the approach direction."""
+#: grasp layouts tried in turn when a doll's ears, horns or tail leave no clear way in or out: the height of
+#: the grasp section (m, relative to the head's median) for grasps, the poke's height (fraction of the doll's)
+#: and side for pokes
+_GRASP_VARIANTS = (0.0, -0.015, 0.012, -0.03)
+_POKE_VARIANTS = ((0.33, 0.0), (0.45, 0.0), (0.33, np.pi), (0.25, 0.0), (0.33, np.pi / 2), (0.33, -np.pi / 2))
+
+
+def _contacts(form: InteractionForm, doll: TriMesh,
+              variant: int = 0) -> tuple[tuple[int, ...], np.ndarray, np.ndarray, np.ndarray]:
+    """Fingertip keypoints in contact, their rest contact points, outward normals, and the approach direction
+    (layout ``variant`` of :data:`_GRASP_VARIANTS` or :data:`_POKE_VARIANTS`)."""
     V = doll.vertices
     lo, hi = V.min(axis=0), V.max(axis=0)
     h = hi[2] - lo[2]
     if form is InteractionForm.POKE:
-        o = np.array([[hi[0] + 0.05, 0.0, 0.33 * h]])
-        p, n = _first_hit(doll, o, np.array([[-1.0, 0.0, 0.0]]))
+        frac, az = _POKE_VARIANTS[variant]
+        d = np.array([[-np.cos(az), -np.sin(az), 0.0]])
+        reach = 0.5 * float(np.linalg.norm(hi[:2] - lo[:2])) + 0.05
+        o = np.array([[-d[0, 0] * reach, -d[0, 1] * reach, frac * h]])
+        p, n = _first_hit(doll, o, d)
         return (8,), p, n, n[0]
     # head sides: the widest section in the upper part
     top = V[V[:, 2] > 0.6 * h]
-    zc = float(np.median(top[:, 2]))
+    zc = float(np.median(top[:, 2])) + _GRASP_VARIANTS[variant]
     xc = float(np.median(top[:, 0]))
     if form is InteractionForm.PINCH:
         tips = (4, 8)
@@ -170,8 +185,6 @@ def _initial_global(model: HandModel, form: InteractionForm, approach: np.ndarra
     R = np.stack([fwd, side, back], axis=1)  # hand x (fingers), y (thumb side), z (back of hand)
     if form is not InteractionForm.POKE:
         R = R @ rotvec_to_matrix(np.array([np.pi / 2, 0.0, 0.0]))  # palm faces the grasped part's side
-    from hmdo_geom.transforms import matrix_to_rotvec
-
     th = HandModel.zero_pose()
     th[:3] = matrix_to_rotvec(R)
     th[6:] = preset
@@ -187,46 +200,215 @@ _CLEAR_KEYPOINTS = [0, 1, 2, 5, 9, 13, 17, 3, 6, 7, 10, 11, 14, 15, 18, 19]
 _CLEARANCE = np.array([0.016] * 7 + [0.008] * 9)
 _CLEAR_WEIGHT = 1.0
 
+def _vertex_jacobian(model: HandModel, theta: np.ndarray, idx: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    """(len(idx), 3, P) derivative of the skinned vertices ``idx`` with respect to θ (forward differences)."""
+    V = model.skin(theta)[idx]
+    J = np.empty((len(idx), 3, len(theta)))
+    for p in range(len(theta)):
+        th = theta.copy()
+        th[p] += eps
+        J[:, :, p] = (model.skin(th)[idx] - V) / eps
+    return J
+
+
 def _ik(model: HandModel, theta0: np.ndarray, tips: tuple[int, ...], targets: np.ndarray, preset: np.ndarray,
-        iterations: int, reg: float = 3e-4, doll: HandDistance | None = None) -> np.ndarray:
+        iterations: int, reg: float = 3e-4, doll: HandDistance | None = None,
+        surface_clearance: float | None = None) -> np.ndarray:
     """Damped least squares on fingertip targets, regularised towards ``preset``, within joint limits.
 
     With ``doll`` (its distance field), the palm and finger-joint keypoints are also pushed to stay
-    ``_CLEARANCE`` outside it (a one-sided penalty), so the hand wraps the doll instead of sinking into it.
+    ``_CLEARANCE`` outside it (a one-sided penalty), so the hand wraps the doll instead of sinking into it;
+    with ``surface_clearance`` (metres) too, every vertex of the hand's surface is kept that far outside.
     """
-    th = theta0.copy()
     idx = list(tips)
-    W = np.full(len(th), reg)
+    W = np.full(len(theta0), reg)
     W[:6] = 1e-6
-    for _ in range(iterations):
-        X, J = model.keypoint_jacobian(th)
-        r = (X[idx] - targets).reshape(-1)
-        Jr = J[idx].reshape(-1, len(th))
-        if doll is not None:
+
+    def residuals(th: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        X, J = model.keypoint_jacobian(th) if jacobian else (model.keypoints(th), None)
+        r = [(X[idx] - targets).reshape(-1)]
+        Jr = [J[idx].reshape(-1, len(th))] if jacobian else []
+        if doll is not None:  # one-sided: only the points closer than their clearance pull
             sd, cp, _ = doll.query(X[_CLEAR_KEYPOINTS])
-            g = X[_CLEAR_KEYPOINTS] - cp
-            g *= np.sign(sd)[:, None] / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-9)
-            viol = sd < _CLEARANCE
-            if viol.any():  # weighted above the tip targets: the hand keeps clear, the tips come as close as they can
-                r = np.concatenate([r, _CLEAR_WEIGHT * (sd - _CLEARANCE)[viol]])
-                Jr = np.concatenate([Jr, _CLEAR_WEIGHT * np.einsum("ka,kap->kp", g[viol], J[_CLEAR_KEYPOINTS][viol])])
-        prior = th - np.concatenate([th[:6], preset])
-        H = Jr.T @ Jr + np.diag(W) + 1e-6 * np.eye(len(th))
-        g = Jr.T @ r + W * prior
-        step = np.linalg.solve(H, g)
-        th = HandModel.clamp(th - step)
+            viol = np.flatnonzero(sd < _CLEARANCE)
+            r.append(_CLEAR_WEIGHT * (sd - _CLEARANCE)[viol])
+            if jacobian:
+                Jr.append(_CLEAR_WEIGHT * np.einsum("ka,kap->kp", _outward(X[_CLEAR_KEYPOINTS][viol], cp[viol],
+                                                                          sd[viol]), J[_CLEAR_KEYPOINTS][viol]))
+        if doll is not None and surface_clearance is not None:
+            V = model.skin(th)
+            sd, cp, _ = doll.query(V)
+            near = np.flatnonzero(sd < surface_clearance)
+            r.append(_CLEAR_WEIGHT * (sd[near] - surface_clearance))
+            if jacobian and near.size:
+                Jr.append(_CLEAR_WEIGHT * np.einsum("ka,kap->kp", _outward(V[near], cp[near], sd[near]),
+                                                    _vertex_jacobian(model, th, near)))
+        r.append(np.sqrt(W) * (th - np.concatenate([th[:6], preset])))
+        if jacobian:
+            Jr.append(np.diag(np.sqrt(W)))
+        return np.concatenate(r), (np.concatenate(Jr) if jacobian else None)
+
+    th = theta0.copy()
+    r, Jr = residuals(th, True)
+    cost = float(r @ r)
+    mu = 1e-6
+    for _ in range(iterations):
+        g = Jr.T @ r
+        H = Jr.T @ Jr
+        for _ in range(8):  # Levenberg–Marquardt: the one-sided rows switch on and off, so steps are checked
+            step = np.linalg.solve(H + mu * (np.diag(np.diag(H)) + np.eye(len(th))), g)
+            trial = HandModel.clamp(th - step)
+            rt, _ = residuals(trial, False)
+            if float(rt @ rt) < cost:
+                mu = max(mu / 3.0, 1e-9)
+                break
+            mu *= 10.0
+        else:
+            break
+        th = trial
+        r, Jr = residuals(th, True)
+        cost = float(r @ r)
         if np.abs(step).max() < 1e-7:
             break
     return th
+
+
+def _outward(points: np.ndarray, closest: np.ndarray, sd: np.ndarray) -> np.ndarray:
+    """(K, 3) unit gradients of the doll's signed distance at ``points`` (from their closest points)."""
+    g = (points - closest) * np.sign(sd)[:, None]
+    return g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-9)
+
+
+class PlanError(RuntimeError):
+    """The planner found no hand path that keeps clear of the doll where it must (one line: what and where)."""
+
+
+#: the whole hand surface stays this far from the doll in the frames planned free of contact (approach,
+#: retreat): twice the contact simulator's band, so no free frame carries a contact row
+FREE_CLEARANCE = 0.001
+#: the pre-grasp IK keeps the hand's surface this far off the doll, leaving room for the way out
+_PREGRASP_CLEARANCE = 0.005
+#: pre-grasp gaps tried (m) between each contact fingertip and its contact point, smallest first
+_PREGRASP_GAPS = (0.004, 0.007, 0.010, 0.015, 0.020, 0.030)
+
+
+def motion_phases(n_frames: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sequence time ``s`` (n,), press fraction (n,) and retreat fraction (n,) of :func:`plan_motion`.
+
+    Approach (retreat 1 → 0) over 0–35 %, press 35–55 %, hold 55–75 %, release 75–90 %, retreat 90–100 %; the
+    press and the retreat never overlap, so every frame is either pressing or planned free of contact.
+    """
+    s = np.arange(n_frames) / max(n_frames - 1, 1)
+    if n_frames == 1:
+        s = np.array([0.5])
+    press = _smooth((s - 0.35) / 0.2) * (1.0 - _smooth((s - 0.75) / 0.15))
+    away = np.clip(1.0 - _smooth(s / 0.35) + _smooth((s - 0.9) / 0.1), 0.0, 1.0)
+    return s, press, away
+
+
+def _targets(form: InteractionForm, cp: np.ndarray, cn: np.ndarray, o: MotionOptions, gap: float,
+             press: float) -> np.ndarray:
+    """Fingertip targets (T, 3) of a press fraction: ``gap`` off the surface at 0, ``press_depth`` in at 1."""
+    poke = form is InteractionForm.POKE
+    pad = 0.0 if poke else o.pad_offset  # grasps: the pads, not the tip poles, touch
+    depth = o.poke_depth if poke and o.poke_depth is not None else o.press_depth
+    return cp + cn * (pad + gap * (1.0 - press) - depth * press)
+
+
+def _hand_gap(model: HandModel, theta: np.ndarray, doll: HandDistance) -> float:
+    """Smallest signed distance (m, negative inside) of the posed hand's vertices to the doll."""
+    return float(doll.query(model.skin(theta))[0].min())
+
+
+def _pregrasp(model: HandModel, form: InteractionForm, th0: np.ndarray, tips: tuple[int, ...], cp: np.ndarray,
+              cn: np.ndarray, preset: np.ndarray, o: MotionOptions, doll: HandDistance) -> tuple[np.ndarray, float]:
+    """The hand just before contact, θ (28,), whose whole surface is ``FREE_CLEARANCE`` clear, and its tip gap."""
+    best = (-np.inf, None, None)
+    for gap in _PREGRASP_GAPS:
+        targets = _targets(form, cp, cn, o, gap, 0.0)
+        th = _ik(model, th0, tips, targets, preset, 30)  # reach the targets first, then keep the palm clear
+        th = _ik(model, th, tips, targets, preset, 30, doll=doll, surface_clearance=_PREGRASP_CLEARANCE)
+        g = _hand_gap(model, th, doll)
+        if g >= FREE_CLEARANCE:
+            return th, gap
+        if g > best[0]:
+            best = (g, th, gap)
+    raise PlanError(f"no pre-grasp pose keeps the hand {FREE_CLEARANCE * 1e3:.1f} mm clear of the doll (closest "
+                    f"{best[0] * 1e3:.1f} mm with fingertips {best[2] * 1e3:.0f} mm off their contacts)")
+
+
+def _sphere_directions(n: int) -> np.ndarray:
+    """(n, 3) unit vectors spread evenly over the sphere (Fibonacci lattice)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def _retreat_pose(th_pre: np.ndarray, u: np.ndarray, distance: float, opened: np.ndarray | None,
+                  a: float, lag: float = 0.0) -> np.ndarray:
+    """θ (28,) at retreat fraction ``a`` ∈ [0, 1]: moved along ``u`` by up to ``distance``, starting once ``a``
+    passes ``lag``; with ``opened`` (22 anatomical angles) the fingers open towards it over the first 40 %."""
+    th = th_pre.copy()
+    th[3:6] += u * (distance * float(np.clip((a - lag) / (1.0 - lag), 0.0, 1.0)))
+    if opened is not None:
+        w = _smooth(np.asarray(a) / 0.4)
+        th[6:] = (1.0 - w) * th_pre[6:] + w * opened
+    return th
+
+
+def _path_clear(model: HandModel, doll: HandDistance, poses) -> bool:
+    """Every hand pose of ``poses`` keeps its whole surface ``FREE_CLEARANCE`` off the doll and above the table."""
+    for th in poses:
+        V = model.skin(th)
+        if V[:, 2].min() < 0.002 or doll.query(V)[0].min() < FREE_CLEARANCE:
+            return False
+    return True
+
+
+def _retreat_path(model: HandModel, th_pre: np.ndarray, doll: HandDistance, preferred: np.ndarray,
+                  distance: float, form: InteractionForm) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """How the pre-grasp hand leaves the doll: direction ``u`` (3,), the finger angles it opens to (or None)
+    and the lag of its move behind the opening (:func:`_retreat_pose`).
+
+    The candidate nearest to ``preferred`` (400 directions over the sphere) whose path keeps the whole hand
+    ``FREE_CLEARANCE`` off the doll and above the table at 1 mm steps: moving rigidly, opening the fingers as
+    it goes, or opening them first (a grasp unwraps the doll instead of dragging it along).
+    """
+    pref = preferred / np.linalg.norm(preferred)
+    cand = _sphere_directions(400)
+    cand = cand[np.argsort(-(cand @ pref))]
+    opened = np.clip(np.zeros(len(th_pre) - 6), *(lim[6:] for lim in HandModel.limits()))
+    modes = ((None, 0.0), (opened, 0.0), (opened, 0.3))
+    fine = np.linspace(0.0, 1.0, int(np.ceil(distance / 0.001)) + 1)
+    for u in cand:
+        for op, lag in modes:
+            coarse = [_retreat_pose(th_pre, u, distance, op, a, lag) for a in (0.02, 0.1, 0.25, 0.5, 1.0)]
+            if _path_clear(model, doll, coarse) and \
+                    _path_clear(model, doll, [_retreat_pose(th_pre, u, distance, op, a, lag) for a in fine]):
+                return u, op, lag
+    raise PlanError(f"no {form} retreat path takes the pre-grasp hand {distance * 1e3:.0f} mm away from the doll "
+                    "without touching it")
 
 
 def plan_motion(model: HandModel, doll: TriMesh, form: InteractionForm | str, *, n_frames: int,
                 fps: float = PAPER_FPS, options: MotionOptions | None = None, seed: int = 0) -> Motion:
     """Hand and object motion of one interaction.
 
-    Phases over the sequence: approach (0–35 %), press (35–55 %), hold (55–75 %; a ``rotate`` turns and
-    lifts the doll from 35 to 85 %), release (75–100 %). The doll stands at the world origin with a
-    seeded yaw; fingertip targets are fixed in its frame, so the hand moves with it.
+    Phases (:func:`motion_phases`): approach (0–35 %), press (35–55 %), hold (55–75 %; a ``rotate`` turns and
+    lifts the doll from 35 to 85 %), release (75–90 %), retreat (90–100 %). The doll stands at the world
+    origin with a seeded yaw; fingertip targets are fixed in its frame, so the hand moves with it.
+
+    Contact happens only in the press phases. The pre-grasp hand (fingertips a few mm off their contacts) is
+    placed with its whole surface ``FREE_CLEARANCE`` off the doll, and approaches and retreats rigidly along a
+    straight line checked clear of the doll (ears, horns and tails included); the frames of those phases are
+    marked ``free`` and their truth must be the doll at rest.
+
+    Raises
+    ------
+    PlanError
+        When no clear pre-grasp pose or retreat path exists for this doll and form.
 
     Returns
     -------
@@ -236,28 +418,31 @@ def plan_motion(model: HandModel, doll: TriMesh, form: InteractionForm | str, *,
     o = options or MotionOptions()
     rng = np.random.default_rng([seed, 3])
     yaw0 = rng.uniform(-np.pi, np.pi)
-    tips, cp, cn, approach = _contacts(form, doll)
     preset = _preset(form)
-    th_doll = _initial_global(model, form, approach, cp, preset, tips)
     clear = HandDistance(doll.vertices, doll.faces)
-    s = np.arange(n_frames) / max(n_frames - 1, 1)
-    if n_frames == 1:
-        s = np.array([0.5])
-    press = _smooth((s - 0.35) / 0.2) * (1.0 - _smooth((s - 0.75) / 0.2))
-    away = 1.0 - _smooth(s / 0.35) + _smooth((s - 0.8) / 0.2)
-    away = np.clip(away, 0.0, 1.0)
+    s, press, away = motion_phases(n_frames)
+    n_variants = len(_POKE_VARIANTS if form is InteractionForm.POKE else _GRASP_VARIANTS)
+    for variant in range(n_variants):  # the first contact layout with a clear way in and out
+        tips, cp, cn, approach = _contacts(form, doll, variant)
+        try:
+            th_pre, gap = _pregrasp(model, form, _initial_global(model, form, approach, cp, preset, tips), tips,
+                                    cp, cn, preset, o, clear)
+            u, opened, lag = _retreat_path(model, th_pre, clear, approach, o.approach, form)
+            break
+        except PlanError as exc:
+            logger.info("%s layout %d: %s", form, variant, exc)
+            if variant == n_variants - 1:
+                raise
     thetas, Rs, ts = [], [], []
     R0 = rotvec_to_matrix(np.array([0.0, 0.0, yaw0]))
     j0 = model.joints[0]
+    th_doll = th_pre
     for k in range(n_frames):
-        targets = cp + cn * (0.4 * o.approach * away[k] + 0.004 * (1 - press[k]) - o.press_depth * press[k])
-        if form is not InteractionForm.POKE:
-            # grasps come from above; the finger pads, not the tip poles, meet the surface
-            targets = targets + approach * o.approach * away[k] + cn * o.pad_offset
-        if k == 0:  # reach the targets first, then keep the palm clear
-            th_doll = _ik(model, th_doll, tips, targets, preset, 30)
-        th_doll = _ik(model, th_doll, tips, targets, preset, 30 if k == 0 else 8,
-                      doll=None if form is InteractionForm.POKE else clear)
+        if press[k] <= 0.0:  # planned free: the pre-grasp hand, moved away rigidly along the clear path
+            th_doll = _retreat_pose(th_pre, u, o.approach, opened, away[k], lag)
+        else:  # warm-started from the last frame; enough iterations that a hold holds still
+            th_doll = _ik(model, th_doll, tips, _targets(form, cp, cn, o, gap, press[k]), preset, 30,
+                          doll=None if form is InteractionForm.POKE else clear)
         if form is InteractionForm.ROTATE:
             rot = _smooth((s[k] - 0.35) / 0.5)
             Ro = R0 @ rotvec_to_matrix(np.array([0.0, 0.0, np.deg2rad(o.rotate_deg) * rot]))
@@ -266,18 +451,82 @@ def plan_motion(model: HandModel, doll: TriMesh, form: InteractionForm | str, *,
             Ro, to = R0, np.zeros(3)
         # world hand = world_from_object ∘ hand in the doll frame (rotation about the rest wrist)
         th = th_doll.copy()
-        from hmdo_geom.transforms import matrix_to_rotvec
-
         th[:3] = matrix_to_rotvec(Ro @ rotvec_to_matrix(th_doll[:3]))
         th[3:6] = Ro @ (j0 + th_doll[3:6]) + to - j0
         thetas.append(th)
         Rs.append(Ro)
         ts.append(to)
     return Motion(theta=np.array(thetas), object_R=np.array(Rs), object_t=np.array(ts), contact_tips=tips,
-                  press=press)
+                  press=press, free=press <= 0.0)
 
 
 # --------------------------------------------------------------------------- the session writer
+
+
+class TruthInvalid(RuntimeError):
+    """A truth frame failed its checks even after a re-solve: ``str()`` names the frame and the check."""
+
+
+#: re-solves of a frame that failed its checks: finer quasi-static sub-steps (fractions of ``max_step``)
+_RESOLVE_STEPS = (0.5, 0.25)
+
+
+def simulate_truth(doll: TriMesh, model: HandModel, motion: Motion, options: ContactOptions | None = None,
+                   limits=None, progress=None) -> tuple[list[ContactResult], list]:
+    """The soft-body truth of every frame of ``motion``, each checked before the next is solved.
+
+    A frame that fails :func:`hmdo_geom.synth.truth_check.check_truth_frame` is re-solved from the previous
+    frame's state in finer sub-steps (``max_step`` × 0.5, then × 0.25); one that still fails raises.
+
+    Parameters
+    ----------
+    doll : TriMesh, rest shape (doll frame)
+    model : HandModel
+    motion : Motion, from :func:`plan_motion`
+    options : ContactOptions, optional
+    limits : hmdo_geom.synth.truth_check.TruthLimits, optional
+    progress : callable(done, total), optional
+
+    Returns
+    -------
+    (results, checks) : ContactResult and FrameCheck per frame
+
+    Raises
+    ------
+    TruthInvalid
+        ``"frame K: check: what"`` for the first frame that no re-solve makes valid.
+    """
+    from hmdo_geom.synth.truth_check import check_truth_frame
+
+    o = options or ContactOptions()
+    sim = ContactSimulator(doll, model.faces, o)
+    n = len(motion.theta)
+    free = motion.free if len(motion.free) == n else np.zeros(n, dtype=bool)
+    results, checks = [], []
+    for k in range(n):
+        R, t = motion.object_R[k], motion.object_t[k]
+        H = (model.skin(motion.theta[k]) - t) @ R
+        before = sim.state()
+        for attempt, frac in enumerate((1.0, *_RESOLVE_STEPS)):
+            if attempt:
+                sim.restore(before)
+            r = sim.step(H, max_step=o.max_step * frac)
+            chk = check_truth_frame(doll, r.vertices, H, model.faces, frame=k, free=bool(free[k]),
+                                    converged=r.converged, limits=limits)
+            if chk.ok:
+                break
+            logger.info("truth frame %d: %s; re-solving in finer sub-steps", k, chk.problems[0])
+        else:
+            raise TruthInvalid(f"frame {k}: {chk.problems[0]}")
+        logger.info("truth frame %d/%d: %d substeps, %d rounds, penetration %.2f / %.2f mm, stretch %.2f, "
+                    "displacement %.1f mm", k + 1, n, r.substeps, r.rounds, chk.max_penetration_mm,
+                    chk.max_hand_penetration_mm, chk.max_edge_stretch, chk.max_displacement_mm)
+        results.append(r)
+        checks.append(chk)
+        if progress is not None:
+            progress(k + 1, n)
+    return results, checks
+
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -293,6 +542,9 @@ class SequenceOptions:
     motion : MotionOptions
     contact : ContactOptions
     detector : SimulatedDetectorOptions
+    limits : hmdo_geom.synth.truth_check.TruthLimits or None (defaults): what every truth frame must meet
+
+    :func:`sequence_options` fills ``motion`` and ``contact`` from a :class:`Material` preset.
     """
 
     form: InteractionForm = InteractionForm.SQUEEZE
@@ -302,6 +554,7 @@ class SequenceOptions:
     motion: MotionOptions = field(default_factory=MotionOptions)
     contact: ContactOptions = field(default_factory=ContactOptions)
     detector: object = None
+    limits: object = None
 
     def __post_init__(self) -> None:
         if self.n_frames < 1:
@@ -309,6 +562,32 @@ class SequenceOptions:
         if self.fps <= 0:
             raise ValueError(f"fps: expected a positive rate, got {self.fps}")
         InteractionForm(self.form)
+
+
+class Material(StrEnum):
+    """Material presets of the synthetic dolls (:data:`MATERIALS`)."""
+
+    PLUSH = "plush"
+    STIFF = "stiff"
+
+
+#: motion and contact options per material: ``plush`` (the suite's default) is squeezed and pinched 25 mm deep and
+#: gives way over a 12 mm falloff, as the paper's stuffed dolls do (dents of 20 mm and more); a single finger
+#: pokes it 12 mm deep (deeper pokes fold the dent's rim over the fingertip in the frictionless stand-in: 2-3.6x
+#: edge stretch on release, measured on the dog at 15 and 25 mm); ``stiff`` is the earlier firm doll (8 mm
+#: presses, 6 mm falloff)
+MATERIALS = {
+    Material.PLUSH: (MotionOptions(press_depth=0.025, poke_depth=0.012), ContactOptions(falloff_length=0.012)),
+    Material.STIFF: (MotionOptions(), ContactOptions()),
+}
+
+
+def sequence_options(material: Material | str = Material.PLUSH, **fields) -> SequenceOptions:
+    """:class:`SequenceOptions` with ``motion`` and ``contact`` from a material preset (``fields`` override)."""
+    motion, contact = MATERIALS[Material(material)]
+    fields.setdefault("motion", motion)
+    fields.setdefault("contact", contact)
+    return SequenceOptions(**fields)
 
 
 def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOptions | None = None,
@@ -362,15 +641,9 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
     # the doll's state carries over frames (quasi-static contact): a resumed run replays the whole chain
     # (deterministic) rather than restart the simulator from a saved frame
     results: list = [None] * o.n_frames
+    checks: list = [None] * o.n_frames
     if not all(done):
-        sim = ContactSimulator(doll, model.faces, o.contact)
-        for k in range(o.n_frames):
-            R, t = motion.object_R[k], motion.object_t[k]
-            results[k] = sim.step((model.skin(fks[k]) - t) @ R)
-            r = results[k]
-            logger.info("truth frame %d/%d: %d substeps, %d rounds, penetration %.2f / %.2f mm, %d folded faces, "
-                        "stretch %.2f", k + 1, o.n_frames, r.substeps, r.rounds, r.max_penetration * 1e3,
-                        r.max_hand_penetration * 1e3, r.n_flipped_faces, r.max_edge_stretch)
+        results, checks = simulate_truth(doll, model, motion, o.contact, o.limits)
     report, hand_frames, kp_frames = [], [], []
     for k in range(o.n_frames):
         th = motion.theta[k]
@@ -399,17 +672,18 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
             "frame": k, "theta": th, "joints": fk.joints, "keypoints": fk.keypoints,
             "keypoints_2d": {c: raw[c][0].true_points for c in raw},
             "occluded": {c: raw[c][0].occluded.tolist() for c in raw}})
-        report.append({"frame": k, "press": float(motion.press[k]),
+        chk = checks[k]
+        report.append({"frame": k, "press": float(motion.press[k]), "hand_free": bool(motion.free[k]),
                        **({} if res is None else {"n_constrained": res.n_constrained,
                                                   "n_hand_constrained": res.n_hand_constrained,
                                                   "rounds": res.rounds, "substeps": res.substeps,
-                                                  "max_penetration_mm": res.max_penetration * 1e3,
-                                                  "max_hand_penetration_mm": res.max_hand_penetration * 1e3,
+                                                  "max_penetration_mm": chk.max_penetration_mm,
+                                                  "max_hand_penetration_mm": chk.max_hand_penetration_mm,
                                                   "volume_ratio": res.volume_ratio, "converged": res.converged,
-                                                  "n_flipped_faces": res.n_flipped_faces,
-                                                  "max_edge_stretch": res.max_edge_stretch,
-                                                  "max_displacement_mm": float(np.linalg.norm(
-                                                      Vd - doll.vertices, axis=1).max() * 1e3)})})
+                                                  "n_flipped_faces": chk.n_flipped_faces,
+                                                  "max_edge_stretch": chk.max_edge_stretch,
+                                                  "max_displacement_mm": chk.max_displacement_mm,
+                                                  "hand_gap_mm": chk.hand_gap_mm, "valid": chk.ok})})
         if progress is not None:
             progress(k + 1, o.n_frames)
     write_json(truth / "object_poses.json", {
@@ -429,6 +703,7 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
     from dataclasses import asdict
 
     cfg = {"form": str(InteractionForm(o.form)), "n_frames": o.n_frames, "fps": o.fps, "doll": doll_name,
+           "limits": asdict(o.limits) if o.limits is not None else None,
            "render": asdict(ropts), "motion": asdict(o.motion), "contact": asdict(o.contact)}
     write_session_manifest(layout.root, SessionManifest(
         rig_name=rig.name, fps=o.fps, n_frames=o.n_frames,

@@ -1,0 +1,115 @@
+"""Validity of the synthetic interaction truth over dolls × forms × seeds (no rendering, no reconstruction).
+
+For every doll × form the motion is planned (:func:`hmdo_geom.synth.sequence.plan_motion`) and the soft-body
+truth simulated and checked frame by frame (:func:`hmdo_geom.synth.sequence.simulate_truth`, the checks of
+:mod:`hmdo_geom.synth.truth_check`), exactly as ``hmdo synth sequence`` does before it writes anything. Per
+sequence: whether a truth was written (or the one line that refused it), the deepest dent, the largest edge
+stretch, and the largest intersection of the TRUE hand with the RIGIDLY posed template (1 mm voxels) — what the
+deformation stage has to remove. Seeds are drawn per sequence (``--seed`` + index), so no doll is tied to one
+draw. Run::
+
+    .venv/bin/python benchmarks/truth_validity.py --frames 12 --workers 2
+    .venv/bin/python benchmarks/truth_validity.py --dolls goat,rabbit --forms squeeze,pinch --material stiff
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+FORMS = ("poke", "pinch", "squeeze", "rotate")
+
+
+def rigid_intersection_cm3(doll, hand_vertices, hand_faces, voxel: float = 0.001) -> float:
+    """Volume (cm³) of the hand inside the rest doll, voxels of ``voxel`` metres over the hand's box."""
+    import numpy as np
+
+    from hmdo_geom.synth.contact_truth import HandDistance
+
+    lo, hi = hand_vertices.min(axis=0), hand_vertices.max(axis=0)
+    axes = [np.arange(a + 0.5 * voxel, b, voxel) for a, b in zip(lo, hi, strict=True)]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    in_doll = HandDistance(doll.vertices, doll.faces).query(g)[0] < 0
+    in_hand = HandDistance(hand_vertices, hand_faces).query(g[in_doll])[0] < 0
+    return float(in_hand.sum() * (voxel * 100) ** 3)
+
+
+def one(job: tuple) -> dict:
+    """Plan, simulate and check one doll × form × seed."""
+    import numpy as np
+
+    from hmdo_geom.hand.model import HandModel
+    from hmdo_geom.synth.dolls import make_doll
+    from hmdo_geom.synth.sequence import PlanError, TruthInvalid, plan_motion, sequence_options, simulate_truth
+
+    doll_name, form, seed, frames, material = job
+    t0 = time.perf_counter()
+    model = HandModel.build("right")
+    doll = make_doll(doll_name, seed=seed, target_vertices=7000)
+    o = sequence_options(material, form=form, n_frames=frames)
+    rec = {"doll": doll_name, "form": form, "seed": seed}
+    try:
+        motion = plan_motion(model, doll, form, n_frames=frames, options=o.motion, seed=seed)
+        _, checks = simulate_truth(doll, model, motion, o.contact)
+    except (PlanError, TruthInvalid) as exc:
+        return {**rec, "valid": False, "reason": str(exc), "seconds": time.perf_counter() - t0}
+    inter = max(rigid_intersection_cm3(doll, (model.skin(motion.theta[k]) - motion.object_t[k]) @ motion.object_R[k],
+                                       model.faces) for k in np.flatnonzero(~motion.free))
+    return {**rec, "valid": True, "reason": "", "frames_valid": sum(c.ok for c in checks), "frames": len(checks),
+            "dent_mm": max(c.max_displacement_mm for c in checks),
+            "stretch": max(c.max_edge_stretch for c in checks), "rigid_intersection_cm3": inter,
+            "seconds": time.perf_counter() - t0}
+
+
+def main() -> int:
+    from hmdo_geom.synth.dolls import DOLL_KINDS
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--dolls", default=",".join(DOLL_KINDS))
+    ap.add_argument("--forms", default=",".join(FORMS))
+    ap.add_argument("--frames", type=int, default=12)
+    ap.add_argument("--seed", type=int, default=100, help="first seed; sequence i gets seed + i")
+    ap.add_argument("--material", default="plush", choices=("plush", "stiff"))
+    ap.add_argument("--workers", type=int, default=1)
+    a = ap.parse_args()
+    jobs = [(d, f, a.seed + i, a.frames, a.material)
+            for i, (d, f) in enumerate((d, f) for d in a.dolls.split(",") for f in a.forms.split(","))]
+    t0 = time.perf_counter()
+    rows = []
+    with ProcessPoolExecutor(max_workers=a.workers) as pool:
+        for r in pool.map(one, jobs):  # in order, as they finish
+            rows.append(r)
+            print(f"# [{len(rows)}/{len(jobs)}] {r['doll']} {r['form']} seed {r['seed']}: "
+                  f"{'valid' if r['valid'] else 'refused: ' + r['reason']} ({r['seconds']:.0f} s)",
+                  file=sys.stderr, flush=True)
+    print(f"# truth validity, material {a.material}, {a.frames} frames, seeds {a.seed}..{a.seed + len(jobs) - 1}, "
+          f"{time.perf_counter() - t0:.0f} s wall with {a.workers} workers")
+    print("| doll | form | seed | truth | dent mm | stretch | rigid ∩ true hand cm³ | s |")
+    print("|---|---|---:|---|---:|---:|---:|---:|")
+    for r in rows:
+        if r["valid"]:
+            print(f"| {r['doll']} | {r['form']} | {r['seed']} | valid {r['frames_valid']}/{r['frames']} | "
+                  f"{r['dent_mm']:.1f} | {r['stretch']:.2f} | {r['rigid_intersection_cm3']:.1f} | {r['seconds']:.0f} |")
+        else:
+            print(f"| {r['doll']} | {r['form']} | {r['seed']} | refused: {r['reason']} | | | | {r['seconds']:.0f} |")
+    ok = [r for r in rows if r["valid"]]
+    print(f"\nvalid truth: {len(ok)}/{len(rows)} sequences")
+    for form in dict.fromkeys(r["form"] for r in rows):
+        fr = [r for r in ok if r["form"] == form]
+        if fr:
+            dents = sorted(r["dent_mm"] for r in fr)
+            print(f"- {form}: {len(fr)} valid, dent {dents[0]:.1f}–{dents[-1]:.1f} mm (median "
+                  f"{dents[len(dents) // 2]:.1f}), rigid intersection up to "
+                  f"{max(r['rigid_intersection_cm3'] for r in fr):.1f} cm³")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

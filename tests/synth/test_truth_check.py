@@ -1,0 +1,117 @@
+"""The interaction truth checks itself: each check fires on the fault it names, the writer refuses an invalid
+truth, the planner keeps free frames clear, and ``hmdo synth check`` re-measures a written session."""
+
+import json
+
+import numpy as np
+import pytest
+
+from hmdo_geom.hand.model import HandModel
+from hmdo_geom.synth.contact_truth import HandDistance
+from hmdo_geom.synth.dolls import make_doll
+from hmdo_geom.synth.sequence import (
+    FREE_CLEARANCE,
+    ContactOptions,
+    TruthInvalid,
+    plan_motion,
+    simulate_truth,
+)
+from hmdo_geom.synth.truth_check import TruthLimits, check_truth_frame
+
+
+@pytest.fixture(scope="module")
+def hand() -> HandModel:
+    return HandModel.build("right")
+
+
+def _checks(problems):
+    return sorted(p.split(":")[0] for p in problems)
+
+
+def test_each_check_fires_on_its_fault(uv_sphere):
+    ball = uv_sphere(0.05, [0.0, 0.0, 0.06])
+    far_box = uv_sphere(0.01, [0.0, 0.0, 0.2])  # the "hand", 8 cm above the ball
+    V0 = ball.vertices
+    ok = check_truth_frame(ball, V0, far_box.vertices, far_box.faces, frame=0, free=True)
+    assert ok.ok and ok.max_displacement_mm == 0.0 and ok.hand_gap_mm == pytest.approx(80.0, abs=0.1)
+    # moved by 2 mm with nothing touching: untouched (and free, as planned free of contact)
+    moved = V0 + [0.0, 0.002, 0.0]
+    c = check_truth_frame(ball, moved, far_box.vertices, far_box.faces, frame=3, free=True)
+    assert _checks(c.problems) == ["free", "untouched"]
+    # one pole pulled out by 3 cm: stretch beyond 1.6x
+    pulled = V0.copy()
+    top = int(np.argmax(V0[:, 2]))
+    pulled[top, 2] += 0.03
+    c = check_truth_frame(ball, pulled, far_box.vertices, far_box.faces, frame=1, free=False)
+    assert "stretch" in _checks(c.problems) and c.max_edge_stretch > 1.6
+    # a vertex slid over its neighbours folds faces
+    folded = V0.copy()
+    folded[top, 0] += 0.012  # the pole slid 12 mm sideways past its ring of neighbours: half its fan turns over
+    c = check_truth_frame(ball, folded, far_box.vertices, far_box.faces, frame=1, free=False)
+    assert "folded" in _checks(c.problems)
+    # a hand sunk 5 mm into the ball: penetration both ways; the doll at rest but touched is not "untouched"
+    sunk = uv_sphere(0.01, [0.0, 0.0, 0.06 + 0.05 + 0.005])
+    c = check_truth_frame(ball, V0, sunk.vertices, sunk.faces, frame=2, free=False)
+    assert _checks(c.problems) == ["penetration"]
+    assert c.max_hand_penetration_mm == pytest.approx(5.0, abs=0.6)
+    # the solver's own verdict is reported
+    c = check_truth_frame(ball, V0, far_box.vertices, far_box.faces, frame=0, free=False, converged=False)
+    assert _checks(c.problems) == ["converged"]
+    with pytest.raises(ValueError, match="max_edge_stretch"):
+        TruthLimits(max_edge_stretch=1.0)
+
+
+@pytest.fixture(scope="module")
+def rabbit_pinch(hand):
+    # the pinch the issue found tearing the rabbit (seed 4): its ears stand where the hand used to come down
+    doll = make_doll("rabbit", seed=4, target_vertices=6000)
+    return doll, plan_motion(hand, doll, "pinch", n_frames=5, seed=4)
+
+
+def test_planner_keeps_the_whole_hand_clear_in_free_frames(hand, rabbit_pinch):
+    doll, motion = rabbit_pinch
+    assert motion.free.tolist() == [True, True, False, False, True]
+    dist = HandDistance(doll.vertices, doll.faces)
+    free = np.flatnonzero(motion.free)
+    for k in free:
+        H = (hand.skin(motion.theta[k]) - motion.object_t[k]) @ motion.object_R[k]
+        assert dist.query(H)[0].min() >= FREE_CLEARANCE - 1e-9, k
+    # and along the way between consecutive free frames (the simulator's sub-steps)
+    for a, b in zip(free[:-1], free[1:], strict=True):
+        if b != a + 1:
+            continue
+        Ha, Hb = (hand.skin(motion.theta[a]) for a in (a, b))
+        for w in np.linspace(0.0, 1.0, 9):
+            assert dist.query((1 - w) * Ha + w * Hb)[0].min() > 0.0
+
+
+def test_simulate_truth_refuses_what_it_cannot_make_valid(hand, rabbit_pinch):
+    doll, motion = rabbit_pinch
+    res, checks = simulate_truth(doll, hand, motion, ContactOptions())
+    assert all(c.ok for c in checks)
+    pressed = [c for c in checks if not c.free]
+    assert max(c.max_displacement_mm for c in pressed) > 3.0  # the pinch does dent the doll
+    assert all(c.max_displacement_mm == 0.0 for c in checks if c.free)
+    # a bound no dent can meet: every re-solve fails and the error names the frame and the check
+    with pytest.raises(TruthInvalid, match=r"^frame \d+: stretch: "):
+        simulate_truth(doll, hand, motion, ContactOptions(), limits=TruthLimits(max_edge_stretch=1.001))
+
+
+def test_synth_check_remeasures_a_written_session(tmp_path, hand):
+    from hmdo_geom.cli import main
+    from hmdo_geom.mesh.io import load_mesh, save_mesh
+
+    out = tmp_path / "s"
+    assert main(["synth", "sequence", "--doll", "tiger", "--form", "poke", "--frames", "3", "--scale", "0.05",
+                 "--material", "stiff", "--out", str(out)]) == 0
+    assert main(["synth", "check", str(out), "--json", str(tmp_path / "c.json")]) == 0
+    rep = json.loads((tmp_path / "c.json").read_text())
+    assert rep["valid"] and [f["free"] for f in rep["frames"]] == [True, False, True]
+    # a truth frame tampered with after the fact (the doll dragged 3 mm in the retreat) is caught
+    path = out / "truth" / "object" / "000002.ply"
+    m = load_mesh(path)
+    save_mesh(path, m.copy_with(vertices=m.vertices + [0.0, 0.0, 0.003]))
+    assert main(["synth", "check", str(out), "--json", str(tmp_path / "c.json")]) == 1
+    rep = json.loads((tmp_path / "c.json").read_text())
+    assert [f["ok"] for f in rep["frames"]] == [True, True, False]
+    assert any(p.startswith("free:") for p in rep["frames"][2]["problems"])
