@@ -341,9 +341,11 @@ def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out,
                                             diffuser=diffuser)
         t1, c1 = time.perf_counter(), time.process_time()
         rigid = template.vertices @ R.T + t
+        rest_posed = template.copy_with(vertices=rigid, vertex_normals=None)
+        reach_mm = None  # the tracked hand's deepest penetration of the rigid template, measured once
         evidence = None
         if hand is not None and o.evidence_margin_mm is not None:
-            reach_mm = penetration_depth_mm(template.copy_with(vertices=rigid, vertex_normals=None), hand)
+            reach_mm = penetration_depth_mm(rest_posed, hand)
             res, evidence = bound_by_evidence(res, rigid, (R, t), reach_mm, o.evidence_margin_mm)
         deformed = template.copy_with(vertices=res.vertices, vertex_normals=None)
         cmap = write_contact_map(layout, k, template, rigid, res.vertices, cameras=list(rig))
@@ -354,11 +356,10 @@ def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out,
         if (o.metrics or o.intersection) and hand is not None:
             rec["metrics"] = {"penetration_mm": penetration_depth_mm(deformed, hand)}
             if o.intersection:
-                rest_posed = template.copy_with(vertices=rigid, vertex_normals=None)
                 rec["metrics"].update({
                     "intersection_cm3_rigid": intersection_volume_cm3(rest_posed, hand, voxel_mm=o.voxel_mm),
                     "intersection_cm3": intersection_volume_cm3(deformed, hand, voxel_mm=o.voxel_mm),
-                    "penetration_mm_rigid": penetration_depth_mm(rest_posed, hand)})
+                    "penetration_mm_rigid": penetration_depth_mm(rest_posed, hand) if reach_mm is None else reach_mm})
         save_state(layout.root, k, res)
         save_mesh(layout.object(k), deformed)  # last: marks the frame complete (with the report record)
         rec["seconds_total"] = time.perf_counter() - t0

@@ -200,9 +200,10 @@ _CLEAR_KEYPOINTS = [0, 1, 2, 5, 9, 13, 17, 3, 6, 7, 10, 11, 14, 15, 18, 19]
 _CLEARANCE = np.array([0.016] * 7 + [0.008] * 9)
 _CLEAR_WEIGHT = 1.0
 
-def _vertex_jacobian(model: HandModel, theta: np.ndarray, idx: np.ndarray, eps: float = 1e-6) -> np.ndarray:
-    """(len(idx), 3, P) derivative of the skinned vertices ``idx`` with respect to θ (forward differences)."""
-    V = model.skin(theta)[idx]
+def _vertex_jacobian(model: HandModel, theta: np.ndarray, idx: np.ndarray, V: np.ndarray,
+                     eps: float = 1e-6) -> np.ndarray:
+    """(len(idx), 3, P) derivative of the skinned vertices ``idx`` (at θ: ``V``, (len(idx), 3)) with respect to θ
+    (forward differences)."""
     J = np.empty((len(idx), 3, len(theta)))
     for p in range(len(theta)):
         th = theta.copy()
@@ -242,7 +243,7 @@ def _ik(model: HandModel, theta0: np.ndarray, tips: tuple[int, ...], targets: np
             r.append(_CLEAR_WEIGHT * (sd[near] - surface_clearance))
             if jacobian and near.size:
                 Jr.append(_CLEAR_WEIGHT * np.einsum("ka,kap->kp", _outward(V[near], cp[near], sd[near]),
-                                                    _vertex_jacobian(model, th, near)))
+                                                    _vertex_jacobian(model, th, near, V[near])))
         r.append(np.sqrt(W) * (th - np.concatenate([th[:6], preset])))
         if jacobian:
             Jr.append(np.diag(np.sqrt(W)))
@@ -401,9 +402,10 @@ def plan_motion(model: HandModel, doll: TriMesh, form: InteractionForm | str, *,
     origin with a seeded yaw; fingertip targets are fixed in its frame, so the hand moves with it.
 
     Contact happens only in the press phases. The pre-grasp hand (fingertips a few mm off their contacts) is
-    placed with its whole surface ``FREE_CLEARANCE`` off the doll, and approaches and retreats rigidly along a
-    straight line checked clear of the doll (ears, horns and tails included); the frames of those phases are
-    marked ``free`` and their truth must be the doll at rest.
+    placed with its whole surface ``FREE_CLEARANCE`` off the doll, and approaches and retreats along a straight
+    line checked clear of the doll (ears, horns and tails included), rigidly or opening its fingers
+    (:func:`_retreat_path`); when no layout of the contacts allows that, the next one is tried. The frames of
+    those phases are marked ``free`` and their truth must be the doll at rest.
 
     Raises
     ------
@@ -438,7 +440,7 @@ def plan_motion(model: HandModel, doll: TriMesh, form: InteractionForm | str, *,
     j0 = model.joints[0]
     th_doll = th_pre
     for k in range(n_frames):
-        if press[k] <= 0.0:  # planned free: the pre-grasp hand, moved away rigidly along the clear path
+        if press[k] <= 0.0:  # planned free: the pre-grasp hand, moved away along the clear path
             th_doll = _retreat_pose(th_pre, u, o.approach, opened, away[k], lag)
         else:  # warm-started from the last frame; enough iterations that a hold holds still
             th_doll = _ik(model, th_doll, tips, _targets(form, cp, cn, o, gap, press[k]), preset, 30,
