@@ -4,7 +4,8 @@ For every doll × form the motion is planned (:func:`hmdo_geom.synth.sequence.pl
 truth simulated and checked frame by frame (:func:`hmdo_geom.synth.sequence.simulate_truth`, the checks of
 :mod:`hmdo_geom.synth.truth_check`), exactly as ``hmdo synth sequence`` does before it writes anything. Per
 sequence: whether a truth was written (or the one line that refused it), the deepest dent, the largest edge
-stretch, and the largest intersection of the TRUE hand with the RIGIDLY posed template (1 mm voxels) — what the
+stretch, and the largest intersection of the TRUE hand with the RIGIDLY posed template in the full-press frames
+(``hmdo_geom.metrics.intersection_volume_cm3``, 1 mm voxels) — what the
 deformation stage has to remove. Seeds are drawn per sequence (``--seed`` + index), so no doll is tied to one
 draw. Run::
 
@@ -27,25 +28,13 @@ if str(REPO) not in sys.path:
 FORMS = ("poke", "pinch", "squeeze", "rotate")
 
 
-def rigid_intersection_cm3(doll, hand_vertices, hand_faces, voxel: float = 0.001) -> float:
-    """Volume (cm³) of the hand inside the rest doll, voxels of ``voxel`` metres over the hand's box."""
-    import numpy as np
-
-    from hmdo_geom.synth.contact_truth import HandDistance
-
-    lo, hi = hand_vertices.min(axis=0), hand_vertices.max(axis=0)
-    axes = [np.arange(a + 0.5 * voxel, b, voxel) for a, b in zip(lo, hi, strict=True)]
-    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    in_doll = HandDistance(doll.vertices, doll.faces).query(g)[0] < 0
-    in_hand = HandDistance(hand_vertices, hand_faces).query(g[in_doll])[0] < 0
-    return float(in_hand.sum() * (voxel * 100) ** 3)
-
-
 def one(job: tuple) -> dict:
     """Plan, simulate and check one doll × form × seed."""
     import numpy as np
 
     from hmdo_geom.hand.model import HandModel
+    from hmdo_geom.mesh.trimesh import TriMesh
+    from hmdo_geom.metrics import intersection_volume_cm3
     from hmdo_geom.synth.dolls import make_doll
     from hmdo_geom.synth.sequence import PlanError, TruthInvalid, plan_motion, sequence_options, simulate_truth
 
@@ -60,8 +49,10 @@ def one(job: tuple) -> dict:
         _, checks = simulate_truth(doll, model, motion, o.contact)
     except (PlanError, TruthInvalid) as exc:
         return {**rec, "valid": False, "reason": str(exc), "seconds": time.perf_counter() - t0}
-    inter = max(rigid_intersection_cm3(doll, (model.skin(motion.theta[k]) - motion.object_t[k]) @ motion.object_R[k],
-                                       model.faces) for k in np.flatnonzero(~motion.free))
+    # the deepest frames (full press): the true hand inside the rest doll, both in the doll frame
+    inter = max(intersection_volume_cm3(doll, TriMesh(vertices=(model.skin(motion.theta[k]) - motion.object_t[k])
+                                                      @ motion.object_R[k], faces=model.faces))
+                for k in np.flatnonzero(motion.press >= motion.press.max() - 1e-9))
     return {**rec, "valid": True, "reason": "", "frames_valid": sum(c.ok for c in checks), "frames": len(checks),
             "dent_mm": max(c.max_displacement_mm for c in checks),
             "stretch": max(c.max_edge_stretch for c in checks), "rigid_intersection_cm3": inter,

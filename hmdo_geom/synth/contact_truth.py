@@ -64,7 +64,10 @@ class ContactOptions:
     max_step : float, metres, largest hand-vertex motion per quasi-static sub-step
     max_rounds : int, active-set rounds per sub-step
     contact_band : float, metres, points closer than this to the other surface (or inside it) carry a
-        one-sided constraint in the next solve (inactive unless needed)
+        one-sided constraint in the next solve (inactive unless needed); at least ``max_step``, so a vertex in
+        contact is still in the band after the hand moved one sub-step away (with a narrower band a dent that
+        the hand leaves hangs on the tangent planes of its last contacts, its vertices slid along them: the
+        ox poked 12 mm stayed dented 6.9 mm with the finger 1.7 mm away, the dog poked 25 mm stretched 3.6×)
     base_height : float, metres, vertices below this (doll frame) stay fixed on the table
     hand_constraints : bool, also keep the hand's vertices out of the doll
     max_rows : int, a round needing more contact rows than this stops the frame unconverged (a hand driven
@@ -78,7 +81,7 @@ class ContactOptions:
     tolerance: float = 0.0001
     max_step: float = 0.0015
     max_rounds: int = 12
-    contact_band: float = 0.0005
+    contact_band: float = 0.002
     base_height: float = 0.004
     hand_constraints: bool = True
     max_rows: int = 2500
@@ -88,6 +91,9 @@ class ContactOptions:
         for name in ("falloff_length", "max_step", "contact_band"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ContactOptions.{name}: expected > 0 (metres), got {getattr(self, name)}")
+        if self.contact_band < self.max_step:
+            raise ValueError(f"ContactOptions.contact_band: expected >= max_step ({self.max_step} m), got "
+                             f"{self.contact_band}")
         if self.max_rows < 1:
             raise ValueError(f"ContactOptions.max_rows: expected >= 1, got {self.max_rows}")
         if self.max_rounds < 1:
@@ -346,7 +352,10 @@ class ContactSimulator:
                 hand = hand[sdh_all[hand] < o.contact_band]
                 sdh = sdh_all[hand]
             deep = max(float(-sd[doll].min()) if doll.size else 0.0, float(-sdh.min()) if sdh.size else 0.0)
-            if rounds > 1 and deep <= o.tolerance:
+            # a vertex still pushed although the hand has left its band hangs on a stale tangent plane (the hand
+            # withdrew or it slid): relinearise, so a released dent follows the hand back out
+            stale = bool(np.any(sd[self._doll_active] > o.contact_band)) if self._doll_active.size else False
+            if rounds > 1 and deep <= o.tolerance and not stale:
                 return rounds - 1
             if doll.size == 0 and hand.size == 0:
                 if np.array_equal(U, self.V0):

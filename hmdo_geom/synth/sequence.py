@@ -58,7 +58,6 @@ class MotionOptions:
     Attributes
     ----------
     press_depth : float, metres, how far fingertip targets go below the rest surface at full press
-    poke_depth : float or None, metres, the same for a ``poke`` (None: ``press_depth``)
     approach : float, metres, distance of the fingertips from their contacts at the first frame
     rotate_deg : float, degrees, object yaw during a ``rotate`` interaction
     lift : float, metres, object lift during a ``rotate`` interaction
@@ -67,7 +66,6 @@ class MotionOptions:
     """
 
     press_depth: float = 0.008
-    poke_depth: float | None = None
     approach: float = 0.05
     rotate_deg: float = 35.0
     lift: float = 0.03
@@ -285,7 +283,7 @@ class PlanError(RuntimeError):
 
 
 #: the whole hand surface stays this far from the doll in the frames planned free of contact (approach,
-#: retreat): twice the contact simulator's band, so no free frame carries a contact row
+#: retreat); a contact row such a frame carries (the simulator's band is 2 mm) holds at rest and pushes nothing
 FREE_CLEARANCE = 0.001
 #: the pre-grasp IK keeps the hand's surface this far off the doll, leaving room for the way out
 _PREGRASP_CLEARANCE = 0.005
@@ -310,10 +308,8 @@ def motion_phases(n_frames: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _targets(form: InteractionForm, cp: np.ndarray, cn: np.ndarray, o: MotionOptions, gap: float,
              press: float) -> np.ndarray:
     """Fingertip targets (T, 3) of a press fraction: ``gap`` off the surface at 0, ``press_depth`` in at 1."""
-    poke = form is InteractionForm.POKE
-    pad = 0.0 if poke else o.pad_offset  # grasps: the pads, not the tip poles, touch
-    depth = o.poke_depth if poke and o.poke_depth is not None else o.press_depth
-    return cp + cn * (pad + gap * (1.0 - press) - depth * press)
+    pad = 0.0 if form is InteractionForm.POKE else o.pad_offset  # grasps: the pads, not the tip poles, touch
+    return cp + cn * (pad + gap * (1.0 - press) - o.press_depth * press)
 
 
 def _hand_gap(model: HandModel, theta: np.ndarray, doll: HandDistance) -> float:
@@ -573,13 +569,11 @@ class Material(StrEnum):
     STIFF = "stiff"
 
 
-#: motion and contact options per material: ``plush`` (the suite's default) is squeezed and pinched 25 mm deep and
-#: gives way over a 12 mm falloff, as the paper's stuffed dolls do (dents of 20 mm and more); a single finger
-#: pokes it 12 mm deep (deeper pokes fold the dent's rim over the fingertip in the frictionless stand-in: 2-3.6x
-#: edge stretch on release, measured on the dog at 15 and 25 mm); ``stiff`` is the earlier firm doll (8 mm
-#: presses, 6 mm falloff)
+#: motion and contact options per material: ``plush`` (the suite's default) is pressed 25 mm deep and gives way
+#: over a 12 mm falloff, as the paper's stuffed dolls do (dents of 20 mm and more); ``stiff`` is the earlier firm
+#: doll (8 mm presses, 6 mm falloff)
 MATERIALS = {
-    Material.PLUSH: (MotionOptions(press_depth=0.025, poke_depth=0.012), ContactOptions(falloff_length=0.012)),
+    Material.PLUSH: (MotionOptions(press_depth=0.025), ContactOptions(falloff_length=0.012)),
     Material.STIFF: (MotionOptions(), ContactOptions()),
 }
 

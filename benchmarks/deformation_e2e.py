@@ -1,0 +1,166 @@
+"""End-to-end deformation accuracy on plush draws: what the pipeline's own hands, poses and masks give.
+
+For each draw of doll × form × seed: a plush interaction session with its checked truth (as
+``benchmarks/suite.py`` makes it: 10 views at 512×384, simulated 2D keypoints — the simulated detector, not
+mediapipe), its true-shape template, and ``hmdo reconstruct`` (hand tracking, classical masks, the genetic
+pose search). The deformation stage is then re-run on the pipeline's own tracked hands, estimated poses and
+classical masks twice, with and without the evidence bound (``SequenceDeformOptions.evidence_margin_mm``), and
+scored against the truth on the vertices that truly moved (> 1 mm from rest, the contact region):
+
+- **rigid**: the template rigidly posed by the estimated pose (what the deformation improves on);
+- **deformed**: the deformation, mean vertex error over the moved vertices, per frame and over the sequence;
+- **worse frames**: frames where the deformation is more than 0.5 mm worse than rigid.
+
+The issue's goal: deformed ≤ 50 % of rigid on every sequence, no frame worse by more than 0.5 mm. Run::
+
+    .venv/bin/python benchmarks/deformation_e2e.py --draws tiger:squeeze:1,ox:pinch:201 --frames 12
+    .venv/bin/python benchmarks/deformation_e2e.py --random 4 --seed 500
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+for p in (REPO, REPO / "benchmarks"):
+    if str(p) not in sys.path:
+        sys.path.insert(0, str(p))
+
+from suite import FORMS, make_template  # noqa: E402
+
+
+def make_session(root: Path, doll: str, form: str, seed: int, a: argparse.Namespace) -> Path | None:
+    """A plush session of one draw (kept when complete); None when no valid truth exists for it."""
+    from hmdo_geom.synth.dolls import make_doll
+    from hmdo_geom.synth.render import RenderOptions
+    from hmdo_geom.synth.rig import SynthRigOptions, make_rig
+    from hmdo_geom.synth.sequence import PlanError, TruthInvalid, sequence_options, write_interaction_sequence
+
+    out = root / "sessions" / f"{doll}_{form}_s{seed}"
+    if (out / "truth" / "contact.json").is_file() and (out / "kp2d.json").is_file():
+        return out
+    try:
+        write_interaction_sequence(out, make_rig(SynthRigOptions(n_cameras=10), seed=0),
+                                   make_doll(doll, seed=seed, target_vertices=7000), seed=seed, doll_name=doll,
+                                   options=sequence_options(a.material, form=form, n_frames=a.frames,
+                                                            render=RenderOptions(scale=0.25, seed=seed)))
+    except (PlanError, TruthInvalid) as exc:
+        print(f"# NO TRUTH {out.name}: {exc}", file=sys.stderr, flush=True)
+        return None
+    return out
+
+
+def moved_vertex_errors(session: Path, template_dir: Path, seq: Path, deformed_dir: Path) -> list[dict]:
+    """Per frame: mean error (mm) over the truly moved vertices of the rigid template and of the deformation."""
+    from hmdo_geom.deform.track import read_poses
+    from hmdo_geom.fileio import read_json
+    from hmdo_geom.mesh.io import load_mesh
+
+    rest = load_mesh(session / "truth" / "object.ply").vertices
+    template = load_mesh(template_dir / "template.ply").vertices
+    true_poses = {int(f["frame"]): (np.asarray(f["R"]), np.asarray(f["t"]))
+                  for f in read_json(session / "truth" / "object_poses.json")["frames"]}
+    est = read_poses(seq)
+    rows = []
+    for k in sorted(est):
+        path = deformed_dir / "object" / f"{k:06d}.ply"
+        if not path.is_file():
+            continue
+        obj = load_mesh(session / "truth" / "object" / f"{k:06d}.ply").vertices
+        moved = np.linalg.norm(obj - rest, axis=1) > 1e-3
+        if not moved.any():
+            continue
+        R, t = true_poses[k]
+        true_w = obj @ R.T + t
+        Re, te = est[k]
+        rigid = template @ Re.T + te
+        deformed = load_mesh(path).vertices
+        rows.append({"frame": k, "n_moved": int(moved.sum()),
+                     "dent_mm": float(np.linalg.norm(obj - rest, axis=1).max() * 1e3),
+                     "rigid_mm": float(np.linalg.norm(rigid - true_w, axis=1)[moved].mean() * 1e3),
+                     "deformed_mm": float(np.linalg.norm(deformed - true_w, axis=1)[moved].mean() * 1e3)})
+    return rows
+
+
+def redeform(session: Path, template: Path, seq: Path, out: Path, margin_mm: float | None) -> None:
+    """The deformation stage alone on the pipeline's hands, poses and masks (kept when complete)."""
+    from hmdo_geom.deform.track import SequenceDeformOptions, deform_sequence
+
+    deform_sequence(session, session / "truth" / "rig.json", template, seq, seq, out,
+                    options=SequenceDeformOptions(evidence_margin_mm=margin_mm, metrics=False),
+                    masks_dir=seq / "masks")
+
+
+def main(argv=None) -> int:
+    from hmdo_geom.cli import main as hmdo
+    from hmdo_geom.deform.track import SequenceDeformOptions
+    from hmdo_geom.synth.dolls import DOLL_KINDS
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/hmdo_deform_e2e"))
+    ap.add_argument("--draws", default="", help="doll:form:seed,... (default: --random draws)")
+    ap.add_argument("--random", type=int, default=4, help="draw this many doll × form × seed at random")
+    ap.add_argument("--seed", type=int, default=500, help="seed of the random draws")
+    ap.add_argument("--frames", type=int, default=12)
+    ap.add_argument("--material", default="plush", choices=("plush", "stiff"))
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    if a.draws:
+        draws = [(d, f, int(s)) for d, f, s in (x.split(":") for x in a.draws.split(","))]
+    else:
+        rng = np.random.default_rng(a.seed)
+        draws = [(str(rng.choice(DOLL_KINDS)), str(rng.choice(FORMS)), int(rng.integers(1000, 9999)))
+                 for _ in range(a.random)]
+    root = a.cache / f"f{a.frames}_{a.material}"
+    margin = SequenceDeformOptions().evidence_margin_mm
+    table = []
+    for doll, form, seed in draws:
+        t0 = time.perf_counter()
+        session = make_session(root, doll, form, seed, a)
+        if session is None:
+            table.append((doll, form, seed, None))
+            continue
+        template = make_template(root, session, 600)
+        seq = root / "seqs" / session.name
+        if not (seq / "poses.json").is_file() or not (seq / "object").is_dir():
+            rc = hmdo(["reconstruct", str(session), "--rig", str(session / "truth" / "rig.json"), "--template",
+                       str(template), "--out", str(seq), "--no-report", "--overlays", "0"])
+            if rc != 0:
+                raise SystemExit(f"hmdo reconstruct failed on {session} (exit {rc})")
+        res = {}
+        for name, m in (("bound", margin), ("unbounded", None)):
+            out = root / f"deform_{name}" / session.name
+            redeform(session, template, seq, out, m)
+            res[name] = moved_vertex_errors(session, template, seq, out)
+        table.append((doll, form, seed, res))
+        print(f"# {session.name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    print(f"# end-to-end deformation, {a.material}, {a.frames} frames; tracked hands (simulated keypoints), "
+          f"estimated poses, classical masks; errors over the truly moved vertices, mean of frames")
+    print("| doll | form | seed | dent mm | rigid mm | deformed (bound) mm | ratio | worse frames | "
+          "deformed (unbounded) mm | ratio | worse frames |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for doll, form, seed, res in table:
+        if res is None:
+            print(f"| {doll} | {form} | {seed} | no valid truth | | | | | | | |")
+            continue
+        cells = []
+        b = res["bound"]
+        rigid = float(np.mean([r["rigid_mm"] for r in b])) if b else float("nan")
+        for name in ("bound", "unbounded"):
+            rows = res[name]
+            dm = float(np.mean([r["deformed_mm"] for r in rows])) if rows else float("nan")
+            worse = sum(r["deformed_mm"] > r["rigid_mm"] + 0.5 for r in rows)
+            cells += [f"{dm:.2f}", f"{dm / rigid:.2f}", f"{worse}/{len(rows)}"]
+        dent = max((r["dent_mm"] for r in b), default=0.0)
+        print(f"| {doll} | {form} | {seed} | {dent:.1f} | {rigid:.2f} | " + " | ".join(cells) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
