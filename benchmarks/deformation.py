@@ -3,7 +3,8 @@
 Run: ``.venv/bin/python benchmarks/deformation.py [--work DIR] [--pairs tiger:squeeze,rabbit:poke] [--frames 10]``
 (or ``--sessions DIR ...`` for existing synthetic sessions)
 
-The sequences are generated here with ``write_interaction_sequence`` (10 cameras, 512×384) into
+The sequences are generated here with ``write_interaction_sequence`` (10 cameras, 512×384, the ``plush``
+material by default: 25 mm presses; ``--material stiff`` for the earlier 8 mm ones) into
 ``--work`` (kept: a rerun reuses them), so the benchmark runs from a clean clone. Stand-ins, named as
 such: the object poses are the **true** poses (in place of §4.2's pose search), the hands the **true**
 hand meshes (in place of §4.1's tracking) and the silhouette term reads the **true** visible object
@@ -84,20 +85,20 @@ PAPER = {"Initialization": (78.54, 15.10), "E_cont": (83.26, 6.13), "+E_reg": (8
          "+E_rigid": (85.44, 3.52), "+E_temp": (85.61, 3.64), "+E_silh": (87.53, 3.27)}
 
 
-def make_sequence(work: Path, doll_kind: str, form: str, n_frames: int, seed: int) -> Path:
+def make_sequence(work: Path, doll_kind: str, form: str, n_frames: int, seed: int, material: str = "plush") -> Path:
     from hmdo_geom.synth.dolls import make_doll
     from hmdo_geom.synth.render import RenderOptions
     from hmdo_geom.synth.rig import SynthRigOptions, make_rig
-    from hmdo_geom.synth.sequence import SequenceOptions, write_interaction_sequence
+    from hmdo_geom.synth.sequence import sequence_options, write_interaction_sequence
 
-    out = work / f"{form}_{doll_kind}"
+    out = work / f"{form}_{doll_kind}_{material}"
     if (out / "truth" / "contact.json").is_file() and (out / "kp2d.json").is_file():
         return out
     t0 = time.perf_counter()
     rig = make_rig(SynthRigOptions(), seed=0)
     doll = make_doll(doll_kind, seed=seed, target_vertices=7000)
-    write_interaction_sequence(out, rig, doll, seed=seed, doll_name=doll_kind, options=SequenceOptions(
-        form=form, n_frames=n_frames, render=RenderOptions(scale=0.25, seed=seed)))
+    write_interaction_sequence(out, rig, doll, seed=seed, doll_name=doll_kind, options=sequence_options(
+        material, form=form, n_frames=n_frames, render=RenderOptions(scale=0.25, seed=seed)))
     print(f"  generated {out.name}: {n_frames} frames in {time.perf_counter() - t0:.0f} s", flush=True)
     return out
 
@@ -284,6 +285,8 @@ def main() -> int:
     ap.add_argument("--cg-tolerance", type=float, help="DeformOptions.cg_tolerance (default: its default)")
     ap.add_argument("--sessions", nargs="*", type=Path, help="use these existing sessions instead")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--material", default="plush", choices=("plush", "stiff"),
+                    help="doll material preset of the generated sequences (plush: 25 mm presses, the paper's dolls)")
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     extra = {k: v for k, v in (("contour_interval", args.contour_interval), ("cg_tolerance", args.cg_tolerance))
@@ -295,7 +298,7 @@ def main() -> int:
         roots = []
         for i, pair in enumerate(args.pairs.split(",")):
             kind, form = pair.split(":")
-            roots.append((make_sequence(args.work, kind, form, args.frames, args.seed + i), kind))
+            roots.append((make_sequence(args.work, kind, form, args.frames, args.seed + i, args.material), kind))
     per_row: dict[str, list[dict]] = {name: [] for name, _ in ROWS}
     per_row[TRUTH] = []
     maps: dict[str, str] = {}

@@ -327,6 +327,7 @@ class TriggerEmulator:
                 self.pull_cable()
                 break
         else:
+            logic.state = DeviceState.IDLE  # idle before DONE goes out: a STATUS after DONE never reads RUNNING
             self._send(Message(verb=Verb.DONE, args=(str(logic.sent),)))
         logic.state = DeviceState.IDLE
         self.done.set()

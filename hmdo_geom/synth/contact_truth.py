@@ -244,6 +244,7 @@ class ContactSimulator:
         self.U = self.V0.copy()
         self.hand: np.ndarray | None = None
         self._overflow = False
+        self._max_rounds = o.max_rounds
 
     # -- one frame -----------------------------------------------------------------------------
 
@@ -258,13 +259,16 @@ class ContactSimulator:
         self.U, self.hand = U.copy(), None if hand is None else hand.copy()
         self._hand_active, self._doll_active = ha.copy(), da.copy()
 
-    def step(self, hand_vertices: np.ndarray, max_step: float | None = None) -> ContactResult:
+    def step(self, hand_vertices: np.ndarray, max_step: float | None = None,
+             max_rounds: int | None = None) -> ContactResult:
         """Move the hand to ``hand_vertices`` (M, 3, metres, doll frame) in sub-steps; the deformed doll there.
 
-        ``max_step`` (metres) overrides ``options.max_step`` for this frame (a re-solve in finer sub-steps).
+        ``max_step`` (metres) and ``max_rounds`` override the options for this frame (a re-solve in finer
+        sub-steps with more active-set rounds).
         """
         o = self.options
         max_step = o.max_step if max_step is None else float(max_step)
+        self._max_rounds = o.max_rounds if max_rounds is None else int(max_rounds)
         H = np.asarray(hand_vertices, dtype=np.float64)
         if H.ndim != 2 or H.shape[1] != 3 or len(H) <= int(self.hand_faces.max()):
             raise ValueError(f"hand_vertices: expected (M, 3) with M > {int(self.hand_faces.max())}, got {H.shape}")
@@ -337,7 +341,7 @@ class ContactSimulator:
         o = self.options
         hd = HandDistance(H, self.hand_faces)
         rounds = 0
-        for rounds in range(1, o.max_rounds + 1):
+        for rounds in range(1, self._max_rounds + 1):
             U = self.U
             sd, cp, cn = hd.query(U, reach=o.contact_band)
             doll = np.flatnonzero((sd < o.contact_band) & self._movable)

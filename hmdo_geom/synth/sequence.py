@@ -212,12 +212,13 @@ def _vertex_jacobian(model: HandModel, theta: np.ndarray, idx: np.ndarray, V: np
 
 def _ik(model: HandModel, theta0: np.ndarray, tips: tuple[int, ...], targets: np.ndarray, preset: np.ndarray,
         iterations: int, reg: float = 3e-4, doll: HandDistance | None = None,
-        surface_clearance: float | None = None) -> np.ndarray:
+        surface_clearance: float | None = None, exempt: np.ndarray | None = None) -> np.ndarray:
     """Damped least squares on fingertip targets, regularised towards ``preset``, within joint limits.
 
     With ``doll`` (its distance field), the palm and finger-joint keypoints are also pushed to stay
     ``_CLEARANCE`` outside it (a one-sided penalty), so the hand wraps the doll instead of sinking into it;
-    with ``surface_clearance`` (metres) too, every vertex of the hand's surface is kept that far outside.
+    with ``surface_clearance`` (metres) too, every vertex of the hand's surface is kept that far outside (but
+    those of the bool mask ``exempt`` (M,): the fingers that press).
     """
     idx = list(tips)
     W = np.full(len(theta0), reg)
@@ -237,7 +238,7 @@ def _ik(model: HandModel, theta0: np.ndarray, tips: tuple[int, ...], targets: np
         if doll is not None and surface_clearance is not None:
             V = model.skin(th)
             sd, cp, _ = doll.query(V)
-            near = np.flatnonzero(sd < surface_clearance)
+            near = np.flatnonzero((sd < surface_clearance) if exempt is None else (sd < surface_clearance) & ~exempt)
             r.append(_CLEAR_WEIGHT * (sd[near] - surface_clearance))
             if jacobian and near.size:
                 Jr.append(_CLEAR_WEIGHT * np.einsum("ka,kap->kp", _outward(V[near], cp[near], sd[near]),
@@ -270,6 +271,21 @@ def _ik(model: HandModel, theta0: np.ndarray, tips: tuple[int, ...], targets: np
         if np.abs(step).max() < 1e-7:
             break
     return th
+
+
+#: the joint whose segment presses in each contact fingertip's finger (tip keypoint → joint name: the distal
+#: segment, the fingertip pad)
+_PRESSING_JOINTS = {4: ("thumb_ip",), 8: ("index_dip",), 12: ("middle_dip",), 16: ("ring_dip",), 20: ("little_dip",)}
+#: in press frames, the rest of the hand (palm, knuckles, the other fingers) stays this far off the rest doll
+_PRESS_CLEARANCE = 0.001
+
+
+def _pressing_vertices(model: HandModel, tips: tuple[int, ...]) -> np.ndarray:
+    """(M,) bool: hand vertices carried mostly by the distal segments of the contact fingers."""
+    from hmdo_geom.hand.skeleton import JOINT_NAMES
+
+    joints = [JOINT_NAMES.index(n) for t in tips for n in _PRESSING_JOINTS[t]]
+    return np.isin(np.asarray(model.weights).argmax(axis=1), joints)
 
 
 def _outward(points: np.ndarray, closest: np.ndarray, sd: np.ndarray) -> np.ndarray:
@@ -401,7 +417,10 @@ def plan_motion(model: HandModel, doll: TriMesh, form: InteractionForm | str, *,
     placed with its whole surface ``FREE_CLEARANCE`` off the doll, and approaches and retreats along a straight
     line checked clear of the doll (ears, horns and tails included), rigidly or opening its fingers
     (:func:`_retreat_path`); when no layout of the contacts allows that, the next one is tried. The frames of
-    those phases are marked ``free`` and their truth must be the doll at rest.
+    those phases are marked ``free`` and their truth must be the doll at rest. In the press frames only the
+    distal segments of the contact fingers may enter the rest doll; the rest of the hand keeps
+    ``_PRESS_CLEARANCE`` off it (without that, the rat squeeze of seed 302 failed its checks: the hand's
+    hand stayed 0.4–0.5 mm inside the doll through the hold, the solve unconverged).
 
     Raises
     ------
@@ -431,6 +450,7 @@ def plan_motion(model: HandModel, doll: TriMesh, form: InteractionForm | str, *,
             logger.info("%s layout %d: %s", form, variant, exc)
             if variant == n_variants - 1:
                 raise
+    pressing = _pressing_vertices(model, tips)
     thetas, Rs, ts = [], [], []
     R0 = rotvec_to_matrix(np.array([0.0, 0.0, yaw0]))
     j0 = model.joints[0]
@@ -438,9 +458,9 @@ def plan_motion(model: HandModel, doll: TriMesh, form: InteractionForm | str, *,
     for k in range(n_frames):
         if press[k] <= 0.0:  # planned free: the pre-grasp hand, moved away along the clear path
             th_doll = _retreat_pose(th_pre, u, o.approach, opened, away[k], lag)
-        else:  # warm-started from the last frame; enough iterations that a hold holds still
+        else:  # warm-started from the last frame; only the contact fingers press, the rest keeps clear
             th_doll = _ik(model, th_doll, tips, _targets(form, cp, cn, o, gap, press[k]), preset, 30,
-                          doll=None if form is InteractionForm.POKE else clear)
+                          doll=clear, surface_clearance=_PRESS_CLEARANCE, exempt=pressing)
         if form is InteractionForm.ROTATE:
             rot = _smooth((s[k] - 0.35) / 0.5)
             Ro = R0 @ rotvec_to_matrix(np.array([0.0, 0.0, np.deg2rad(o.rotate_deg) * rot]))
@@ -465,8 +485,10 @@ class TruthInvalid(RuntimeError):
     """A truth frame failed its checks even after a re-solve: ``str()`` names the frame and the check."""
 
 
-#: re-solves of a frame that failed its checks: finer quasi-static sub-steps (fractions of ``max_step``)
-_RESOLVE_STEPS = (0.5, 0.25)
+#: re-solves of a frame that failed its checks: finer quasi-static sub-steps (fractions of ``max_step``) with
+#: more active-set rounds (multiples of ``max_rounds``: a hold whose contact set cycles needs more, measured on
+#: the rat pinch of seed 301, valid with 48 rounds where 12 left the hand 0.46 mm inside)
+_RESOLVE = ((0.5, 4), (0.25, 8))
 
 
 def simulate_truth(doll: TriMesh, model: HandModel, motion: Motion, options: ContactOptions | None = None,
@@ -474,7 +496,8 @@ def simulate_truth(doll: TriMesh, model: HandModel, motion: Motion, options: Con
     """The soft-body truth of every frame of ``motion``, each checked before the next is solved.
 
     A frame that fails :func:`hmdo_geom.synth.truth_check.check_truth_frame` is re-solved from the previous
-    frame's state in finer sub-steps (``max_step`` × 0.5, then × 0.25); one that still fails raises.
+    frame's state in finer sub-steps with more rounds (``max_step`` × 0.5 and ``max_rounds`` × 4, then × 0.25
+    and × 8); one that still fails raises.
 
     Parameters
     ----------
@@ -505,10 +528,10 @@ def simulate_truth(doll: TriMesh, model: HandModel, motion: Motion, options: Con
         R, t = motion.object_R[k], motion.object_t[k]
         H = (model.skin(motion.theta[k]) - t) @ R
         before = sim.state()
-        for attempt, frac in enumerate((1.0, *_RESOLVE_STEPS)):
+        for attempt, (frac, more) in enumerate(((1.0, 1), *_RESOLVE)):
             if attempt:
                 sim.restore(before)
-            r = sim.step(H, max_step=o.max_step * frac)
+            r = sim.step(H, max_step=o.max_step * frac, max_rounds=o.max_rounds * more)
             chk = check_truth_frame(doll, r.vertices, H, model.faces, frame=k, free=bool(free[k]),
                                     converged=r.converged, limits=limits)
             if chk.ok:
