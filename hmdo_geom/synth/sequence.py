@@ -275,7 +275,7 @@ def _ik(model: HandModel, theta0: np.ndarray, tips: tuple[int, ...], targets: np
 
 #: the joint whose segment presses in each contact fingertip's finger (tip keypoint → joint name: the distal
 #: segment, the fingertip pad)
-_PRESSING_JOINTS = {4: ("thumb_ip",), 8: ("index_dip",), 12: ("middle_dip",), 16: ("ring_dip",), 20: ("little_dip",)}
+_PRESSING_JOINTS = {4: "thumb_ip", 8: "index_dip", 12: "middle_dip", 16: "ring_dip", 20: "little_dip"}
 #: in press frames, the rest of the hand (palm, knuckles, the other fingers) stays this far off the rest doll
 _PRESS_CLEARANCE = 0.001
 
@@ -284,7 +284,7 @@ def _pressing_vertices(model: HandModel, tips: tuple[int, ...]) -> np.ndarray:
     """(M,) bool: hand vertices carried mostly by the distal segments of the contact fingers."""
     from hmdo_geom.hand.skeleton import JOINT_NAMES
 
-    joints = [JOINT_NAMES.index(n) for t in tips for n in _PRESSING_JOINTS[t]]
+    joints = [JOINT_NAMES.index(_PRESSING_JOINTS[t]) for t in tips]
     return np.isin(np.asarray(model.weights).argmax(axis=1), joints)
 
 
@@ -419,8 +419,8 @@ def plan_motion(model: HandModel, doll: TriMesh, form: InteractionForm | str, *,
     (:func:`_retreat_path`); when no layout of the contacts allows that, the next one is tried. The frames of
     those phases are marked ``free`` and their truth must be the doll at rest. In the press frames only the
     distal segments of the contact fingers may enter the rest doll; the rest of the hand keeps
-    ``_PRESS_CLEARANCE`` off it (without that, the rat squeeze of seed 302 failed its checks: the hand's
-    hand stayed 0.4–0.5 mm inside the doll through the hold, the solve unconverged).
+    ``_PRESS_CLEARANCE`` off it (without that, the rat squeeze of seed 302 failed its checks: the hand
+    stayed 0.4–0.5 mm inside the doll through the hold, the solve unconverged).
 
     Raises
     ------
