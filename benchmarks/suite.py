@@ -44,8 +44,18 @@ from hmdo_geom.suite.cli import parse_settings  # noqa: E402
 FORMS = ("poke", "pinch", "squeeze", "rotate")
 
 
-def make_session(root: Path, doll: str, form: str, i: int, a: argparse.Namespace) -> Path:
-    """Render one interaction session (kept when complete)."""
+def session_seed(doll: str, form: str, base: int) -> int:
+    """The seed of one doll × form: ``base`` + its index in the full DOLL_KINDS × FORMS grid.
+
+    The same whichever subset of dolls and forms a run selects, so split runs share one cache.
+    """
+    from hmdo_geom.synth.dolls import DOLL_KINDS
+
+    return base + DOLL_KINDS.index(doll) * len(FORMS) + FORMS.index(form)
+
+
+def make_session(root: Path, doll: str, form: str, a: argparse.Namespace) -> Path | None:
+    """Render one interaction session (kept when complete); None when no valid truth exists for its draw."""
     from hmdo_geom.synth.dolls import make_doll
     from hmdo_geom.synth.render import RenderOptions
     from hmdo_geom.synth.rig import SynthRigOptions, make_rig
@@ -55,7 +65,7 @@ def make_session(root: Path, doll: str, form: str, i: int, a: argparse.Namespace
     if (out / "truth" / "contact.json").is_file() and (out / "kp2d.json").is_file():
         return out
     t0 = time.perf_counter()
-    seed = a.seed + i
+    seed = session_seed(doll, form, a.seed)
     try:
         write_interaction_sequence(out, make_rig(SynthRigOptions(n_cameras=a.cameras), seed=0),
                                    make_doll(doll, seed=seed, target_vertices=7000), seed=seed, doll_name=doll,
@@ -143,13 +153,13 @@ def main(argv=None) -> int:
     opts = SuiteOptions(tables=tuple(a.tables.split(",")), resolve_full=a.resolve_full,
                         first_frame_settings=parse_settings(a.first_frame, "--first-frame", True),
                         tracking_settings=parse_settings(a.tracking, "--tracking", False))
-    root = a.cache / f"c{a.cameras}_s{a.scale:g}_f{a.frames}_{a.material}"
+    root = a.cache / f"c{a.cameras}_s{a.scale:g}_f{a.frames}_{a.material}_seed{a.seed}"
     t_start = time.perf_counter()
     combos = [(d, f) for d in dolls for f in forms]
     print(f"# {len(combos)} sessions ({len(dolls)} dolls × {len(forms)} forms), {a.frames} frames, {a.cameras} views "
           f"at scale {a.scale:g}, cache {root}", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
-    sessions = [make_session(root, d, f, i, a) for i, (d, f) in enumerate(combos)]
+    sessions = [make_session(root, d, f, a) for d, f in combos]
     refused = [f"{d}_{f}" for (d, f), s in zip(combos, sessions, strict=True) if s is None]
     sessions = [s for s in sessions if s is not None]
     if refused:

@@ -11,7 +11,9 @@ or hands and poses — is evaluated on what it has), per frame and summarised:
   object (``truth/object/<frame>.ply``, object frame, placed in the world by the true pose), over all
   vertices and over the true contact region (vertices the true deformation moved by more than 1 mm);
   the same for the rigidly posed template (what the deformation stage improves on) when the template
-  has the truth's topology; object vertex jitter (mm/s²);
+  has the truth's topology, and for the true deformed shape placed by the ESTIMATED pose (the pose bound:
+  what a perfect deformation under the pipeline's pose would reach); the frames in which the deformation
+  is worse than rigid by more than 0.5 mm; object vertex jitter (mm/s²);
 - **masks**: IoU per view of the reconstructed object's visible silhouette (the reconstructed hand
   occluding, :func:`hmdo_geom.metrics.mask_iou`) with ``truth/masks`` — mIoU per view and overall;
 - **interaction**: intersection volume (cm³) and penetration depth (mm) of the reconstructed hand and
@@ -48,11 +50,14 @@ class EvaluateOptions:
     voxel_mm : float, voxel edge of the intersection volume
     contact_threshold_mm : float, hand–object distance counted as contact (contact ratio)
     region_threshold_mm : float, true displacement above which a vertex is in the contact region
+    worse_margin_mm : float, a frame's contact-region error above the rigid template's by more than this counts
+        as worse than rigid (``contact_frames_worse_than_rigid``)
     """
 
     voxel_mm: float = 1.0
     contact_threshold_mm: float = 2.0
     region_threshold_mm: float = 1.0
+    worse_margin_mm: float = 0.5
 
 
 def rotation_error_deg(R_pred: np.ndarray, R_true: np.ndarray) -> float:
@@ -214,9 +219,10 @@ def evaluate_sequence(seq: str | os.PathLike, truth_session: str | os.PathLike,
         elif obj is not None:
             row["object_source"] = "deformed"
         t_obj_path = truth / "object" / f"{k:06d}.ply"
-        true_world = None
+        true_world = true_object = None
         if tp is not None and t_obj_path.is_file():
-            true_world = load_mesh(t_obj_path).transformed(*tp)
+            true_object = load_mesh(t_obj_path)
+            true_world = true_object.transformed(*tp)
         true_pts, true_rest_pts = _true_points(obj, true_world, true_rest, tp, corr)
         if true_pts is not None:
             region = None
@@ -232,6 +238,11 @@ def evaluate_sequence(seq: str | os.PathLike, truth_session: str | os.PathLike,
                 shape["rigid_vertex_error_mm"] = metrics.vertex_error_mm(rigid, true_pts)["mean"]
                 if region is not None and region.size:
                     shape["rigid_contact_vertex_error_mm"] = metrics.vertex_error_mm(rigid, true_pts, region)["mean"]
+            if region is not None and region.size and world_from_object is not None:
+                posed = _true_points(obj, true_object.transformed(*world_from_object), true_rest, tp, corr)[0]
+                if posed is not None:  # the true shape at the estimated pose: what a perfect deformation reaches
+                    shape["posed_truth_contact_vertex_error_mm"] = metrics.vertex_error_mm(posed, true_pts,
+                                                                                           region)["mean"]
             row["shape"] = shape
             v_pred.append((k, obj.vertices))
             v_true.append((k, true_pts))
@@ -259,13 +270,29 @@ def evaluate_sequence(seq: str | os.PathLike, truth_session: str | os.PathLike,
                     "penetration_truth_mm": metrics.penetration_depth_mm(true_world, t_hand)})
         rows.append(row)
     summary = _summarise(rows, rig, fps, kp_pred, kp_true, v_pred, v_true, seq_objects, seq_hands, true_objects,
-                         true_hands, o)
+                         true_hands, o, truth)
     if corr is not None:
         summary["truth_correspondence"] = {
             "kind": "closest point on the true rest shape (the template's vertices are not the truth's)",
             "mean_mm": float(corr.distance.mean() * 1e3), "max_mm": float(corr.distance.max() * 1e3)}
     return {"seq": str(seq_root), "truth": str(session), "fps": fps, "available": available,
             "n_frames": len(rows), "summary": summary, "frames": rows}
+
+
+def _truth_invalid_frames(truth: Path) -> int | None:
+    """Frames of ``truth/contact.json`` whose self-check failed (None without the file or its ``valid`` flags)."""
+    path = truth / "contact.json"
+    if not path.is_file():
+        return None
+    flags = [f.get("valid") for f in read_json(path).get("frames", [])]
+    return None if not flags or None in flags else sum(1 for v in flags if not v)
+
+
+def _worse_than_rigid(rows: list[dict], margin_mm: float) -> int | None:
+    """Frames whose contact-region vertex error exceeds the rigid template's by more than ``margin_mm``."""
+    pairs = [(r["shape"]["contact_vertex_error_mm"], r["shape"]["rigid_contact_vertex_error_mm"]) for r in rows
+             if "rigid_contact_vertex_error_mm" in r.get("shape", {}) and "contact_vertex_error_mm" in r["shape"]]
+    return sum(1 for d, g in pairs if d > g + margin_mm) if pairs else None
 
 
 def _correspondence(template, true_rest):
@@ -322,7 +349,7 @@ def _jitter(pairs, fps) -> float | None:
     return float(np.average([jitter_acceleration(r, fps) for r in runs], weights=n))
 
 
-def _summarise(rows, rig, fps, kp_pred, kp_true, v_pred, v_true, objs, hands, t_objs, t_hands, o) -> dict:
+def _summarise(rows, rig, fps, kp_pred, kp_true, v_pred, v_true, objs, hands, t_objs, t_hands, o, truth) -> dict:
     from hmdo_geom.metrics import contact_ratio
 
     def col(path):
@@ -346,6 +373,9 @@ def _summarise(rows, rig, fps, kp_pred, kp_true, v_pred, v_true, objs, hands, t_
         "contact_vertex_error_mm": _finite_mean(col(("shape", "contact_vertex_error_mm"))),
         "rigid_vertex_error_mm": _finite_mean(col(("shape", "rigid_vertex_error_mm"))),
         "rigid_contact_vertex_error_mm": _finite_mean(col(("shape", "rigid_contact_vertex_error_mm"))),
+        "posed_truth_contact_vertex_error_mm": _finite_mean(col(("shape", "posed_truth_contact_vertex_error_mm"))),
+        "contact_frames": sum(1 for r in rows if "contact_vertex_error_mm" in r.get("shape", {})),
+        "contact_frames_worse_than_rigid": _worse_than_rigid(rows, o.worse_margin_mm),
         "object_jitter_mm_s2": _jitter(v_pred, fps), "object_jitter_truth_mm_s2": _jitter(v_true, fps),
         "intersection_cm3": _finite_mean(col(("interaction", "intersection_cm3"))),
         "intersection_truth_cm3": _finite_mean(col(("interaction", "intersection_truth_cm3"))),
@@ -357,6 +387,7 @@ def _summarise(rows, rig, fps, kp_pred, kp_true, v_pred, v_true, objs, hands, t_
         "contact_ratio_truth": (contact_ratio(t_objs, t_hands, threshold_mm=o.contact_threshold_mm)
                                 if t_objs else None),
     }
+    s["truth_invalid_frames"] = _truth_invalid_frames(truth)
     if rig is not None:
         per_view = {c.name: _finite_mean(r.get("iou", {}).get(c.name) for r in rows) for c in rig}
         s["miou_per_view"] = per_view
@@ -376,6 +407,9 @@ ROWS = [  # (key, label, unit, format)
     ("contact_vertex_error_mm", "true vertex error, contact region", "mm", "{:.2f}"),
     ("rigid_vertex_error_mm", "  rigid template (no deformation)", "mm", "{:.2f}"),
     ("rigid_contact_vertex_error_mm", "  rigid template, contact region", "mm", "{:.2f}"),
+    ("posed_truth_contact_vertex_error_mm", "  true shape at the estimated pose, contact region", "mm", "{:.2f}"),
+    ("contact_frames_worse_than_rigid", "frames worse than rigid by > 0.5 mm (contact region)", "frames", "{:d}"),
+    ("truth_invalid_frames", "truth frames failing their check (truth/contact.json)", "frames", "{:d}"),
     ("object_jitter_mm_s2", "object vertex jitter (acceleration)", "mm/s²", "{:.0f}"),
     ("object_jitter_truth_mm_s2", "  truth", "mm/s²", "{:.0f}"),
     ("intersection_cm3", "hand-object intersection volume", "cm³", "{:.3f}"),

@@ -114,6 +114,10 @@ def test_a_perfect_reconstruction_scores_zero_error(truth, tmp_path):
     assert s["miou"] == pytest.approx(1.0) and set(s["miou_per_view"]) == {"cam_0", "cam_1"}
     # the rigid template misses the dent: its contact-region error is the dent depth (3 mm)
     assert s["rigid_contact_vertex_error_mm"] == pytest.approx(DENT * 1e3, rel=0.05)
+    # the true shape at the (here exact) estimated pose is the truth; the one dented frame is no worse than rigid
+    assert s["posed_truth_contact_vertex_error_mm"] == pytest.approx(0.0, abs=1e-6)
+    assert s["contact_frames"] == 1 and s["contact_frames_worse_than_rigid"] == 0
+    assert s["truth_invalid_frames"] is None  # no truth/contact.json
     # keypoints at constant velocity have no acceleration
     assert s["hand_jitter_mm_s2"] == pytest.approx(0.0, abs=1e-6)
     assert s["hand_jitter_truth_mm_s2"] == pytest.approx(0.0, abs=1e-6)
@@ -131,7 +135,28 @@ def test_a_shifted_reconstruction_scores_the_shift(truth, tmp_path):
         assert s[key] == pytest.approx(2.0, abs=1e-6), key
     assert s["pose_rotation_error_deg"] == pytest.approx(0.0, abs=1e-6)
     assert 0.5 < s["miou"] < 1.0  # a 2 mm shift is a few pixels at this scale
+    # the pose bound is the pose's own error: the true shape placed 2 mm off
+    assert s["posed_truth_contact_vertex_error_mm"] == pytest.approx(2.0, abs=1e-6)
     assert [r["frame"] for r in res["frames"]] == list(range(N))
+
+
+def test_a_deformation_that_overshoots_counts_as_worse_than_rigid(truth, tmp_path):
+    session, sphere = truth
+    seq = tmp_path / "seq"
+    _seq(seq, sphere)
+    over = sphere.vertices.copy()
+    sel = over[:, 0] > 0.045
+    over[sel] *= 1 - 3 * DENT / RADIUS  # a 9 mm dent where the truth has 3 mm: 6 mm off, rigid 3 mm off
+    save_mesh(seq / "object" / f"{1:06d}.ply",
+              sphere.copy_with(vertices=over, vertex_normals=None).transformed(*_pose(1)))
+    write_json(session / "truth" / "contact.json", {"frames": [{"frame": k, "valid": k != 2} for k in range(N)]})
+    try:
+        s = evaluate_sequence(seq, session)["summary"]
+    finally:
+        (session / "truth" / "contact.json").unlink()
+    assert s["contact_vertex_error_mm"] == pytest.approx(2 * s["rigid_contact_vertex_error_mm"], rel=0.05)
+    assert s["contact_frames_worse_than_rigid"] == 1
+    assert s["truth_invalid_frames"] == 1
 
 
 def test_a_partial_sequence_gives_the_metrics_it_can(truth, tmp_path, capsys):

@@ -117,6 +117,9 @@ def test_table3_rows_reproduce_the_pipeline_and_its_rigid_template(suite):
         _close(t3["+E_silh"][key], full[key], rel=1e-6)
     _close(t3["Initialization"]["vertex_error_mm"], full["rigid_vertex_error_mm"], rel=1e-6)
     _close(t3["Initialization"]["contact_vertex_error_mm"], full["rigid_contact_vertex_error_mm"], rel=1e-6)
+    for key in ("rigid_contact_vertex_error_mm", "posed_truth_contact_vertex_error_mm", "contact_frames",
+                "contact_frames_worse_than_rigid"):
+        assert t3["+E_silh"][key] == full[key], key
     init, cont = t3["Initialization"]["intersection_cm3"], t3["E_cont"]["intersection_cm3"]
     assert init > 0.1 and cont < init  # the squeeze presses the rigid template into the hand; E_cont resolves part
 
@@ -133,6 +136,10 @@ def test_pooled_rows_groups_progress_and_markdown(suite):
     for title in ("Table 1", "Table 2", "Table 3", "Table 4"):
         assert f"### {title} " in md
     assert "| paper (mean ± std) | 14.75 ± 6.81 | 10.66 ± 4.53 | 7.31 ± 3.64 |" in md
+    row = next(line for line in md.splitlines() if line.startswith(f"| {s['name']} | ") and "→" in line)
+    t3 = s["tables"]["3"]
+    ratio = t3["+E_silh"]["contact_vertex_error_mm"] / t3["+E_silh"]["rigid_contact_vertex_error_mm"]
+    assert f"| {ratio:.2f} |" in row  # the per-sequence row: deformed / rigid over the contact region
     json.dumps(res.to_dict())  # JSON-ready
 
 

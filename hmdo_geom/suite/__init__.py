@@ -147,8 +147,23 @@ def evaluate_pair(pair: SuitePair, options: SuiteOptions, workdir: Path,
                                           resolve_full=options.resolve_full)
         elif t == "4":
             rec["tables"]["4"] = T.table4(ctx, options.tracking_settings)
+    rec["pipeline_seconds_per_frame"] = _pipeline_seconds_per_frame(pair.seq)
     rec["seconds"] = time.perf_counter() - t0
     return rec
+
+
+def _pipeline_seconds_per_frame(seq: Path) -> dict | None:
+    """``{stage: seconds per frame}`` and ``total`` of the pipeline's latest run (SEQ/reports/pipeline.json)."""
+    from hmdo_geom.fileio import read_json
+
+    path = Path(seq) / "reports" / "pipeline.json"
+    if not path.is_file():
+        return None
+    latest = read_json(path).get("latest") or {}
+    out = {k: v["seconds"] / v["frames"] for k, v in latest.items()
+           if isinstance(v, dict) and v.get("frames") and v.get("computed")}
+    out["total"] = sum(out.values())
+    return out
 
 
 def evaluate_suite(pairs: Sequence[SuitePair], options: SuiteOptions | None = None, *,

@@ -156,6 +156,39 @@ def _table3(rows: dict) -> list[str]:
     return lines
 
 
+def _ratio(a, b) -> str:
+    return f"{a / b:.2f}" if isinstance(a, (int, float)) and isinstance(b, (int, float)) and b > 0 else "–"
+
+
+def _per_sequence(sessions: list[dict]) -> list[str]:
+    """One row per sequence: the issue's end-to-end goals on the pipeline's own hands, poses and masks."""
+    lines = ["### Per sequence, end to end (Table 3's full row against its Initialization row)", "",
+             "Contact region: vertices the true deformation moved by more than 1 mm. *pose bound*: the TRUE deformed "
+             "shape placed by the pipeline's estimated pose (what a perfect deformation would reach without "
+             "correcting the pose); a ratio deformed / rigid above the bound's ratio is the deformation's own "
+             "shortfall, the rest is the pose's. Goals: ratio ≤ 0.5, no frame worse than rigid by > 0.5 mm, "
+             "contact error ≤ 2 mm, intersection cut ≥ 90 %.", "",
+             "| sequence | truth invalid | contact frames | deformed mm | rigid mm | ratio | pose bound mm "
+             "| bound ratio | worse frames | Inter. rigid → deformed cm³ | cut % | mIoU % | s/frame |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|"]
+    for s in sessions:
+        t3 = s.get("tables", {}).get("3") or {}
+        full, init = t3.get("+E_silh"), t3.get("Initialization")
+        if not full or not init:
+            lines.append(f"| {s['name']} | " + " | ".join(["–"] * 12) + " |")
+            continue
+        d, r, b = (full.get(k) for k in ("contact_vertex_error_mm", "rigid_contact_vertex_error_mm",
+                                         "posed_truth_contact_vertex_error_mm"))
+        i0, i1 = init.get("intersection_cm3"), full.get("intersection_cm3")
+        cut = f"{100 * (1 - i1 / i0):.0f}" if isinstance(i0, (int, float)) and i0 > 0 and i1 is not None else "–"
+        sec = (s.get("pipeline_seconds_per_frame") or {}).get("total")
+        lines.append(f"| {s['name']} | {full.get('truth_invalid_frames', '–')} | {full.get('contact_frames', '–')} "
+                     f"| {_f(d)} | {_f(r)} | {_ratio(d, r)} | {_f(b)} | {_ratio(b, r)} "
+                     f"| {full.get('contact_frames_worse_than_rigid', '–')} | {_f(i0)} → {_f(i1)} | {cut} "
+                     f"| {_f(full.get('miou'), scale=100)} | {_f(sec)} |")
+    return lines
+
+
 def markdown_tables(result: dict) -> str:
     """The suite's tables (``SuiteResult.to_dict()``) as markdown, beside the paper's numbers."""
     t = result["tables"]
@@ -177,7 +210,7 @@ def markdown_tables(result: dict) -> str:
             "seconds on this machine (paper: RTX 3090).", t["2"], PAPER_T2,
             lambda r: (r.get("population"), r.get("iterations"), r.get("init")))
     if t.get("3"):
-        lines += [""] + _table3(t["3"])
+        lines += [""] + _table3(t["3"]) + [""] + _per_sequence(sessions)
     if t.get("4"):
         lines += [""] + _pose_table(
             "### Table 4 — object pose, non-initial frames",

@@ -246,7 +246,9 @@ def table4(ctx: SequenceContext, settings=()) -> dict:
 
 
 # ----------------------------------------------------------------------------------------- Table 3
-T3_KEYS = ("miou", "intersection_cm3", "penetration_mm", "vertex_error_mm", "contact_vertex_error_mm")
+T3_KEYS = ("miou", "intersection_cm3", "penetration_mm", "vertex_error_mm", "contact_vertex_error_mm",
+           "rigid_contact_vertex_error_mm", "posed_truth_contact_vertex_error_mm", "contact_frames",
+           "contact_frames_worse_than_rigid", "truth_invalid_frames")
 
 
 def _t3_record(ev: dict, source: str) -> dict:
