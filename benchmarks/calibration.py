@@ -169,7 +169,7 @@ def real_stereo(shared: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cameras", type=int, default=10)
-    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--n-frames", "--frames", dest="frames", type=int, default=100)
     ap.add_argument("--scale", type=float, default=0.5, help="image scale of the rendered boards (0.5: 1024×768)")
     ap.add_argument("--spread", type=float, default=0.3, help="board centres within this radius, metres")
     ap.add_argument("--tilt", type=float, default=40.0, help="board normal within this angle of a camera, degrees")

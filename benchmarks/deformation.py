@@ -273,7 +273,7 @@ def main() -> int:
     ap.add_argument("--work", type=Path, default=Path("/tmp/hmdo_deform_bench"))
     ap.add_argument("--pairs", default="tiger:squeeze,rabbit:poke,dog:squeeze,pig:poke",
                     help="doll:form pairs (forms: squeeze, poke, pinch, rotate)")
-    ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--n-frames", "--frames", dest="frames", type=int, default=10)
     ap.add_argument("--nodes", type=int, default=600,
                     help="deformation-graph nodes (the finger dents need the ~11 mm node spacing of 600 on these "
                          "dolls; template_builder's default)")

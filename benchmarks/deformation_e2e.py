@@ -105,7 +105,7 @@ def main(argv=None) -> int:
     ap.add_argument("--draws", default="", help="doll:form:seed,... (default: --random draws)")
     ap.add_argument("--random", type=int, default=4, help="draw this many doll × form × seed at random")
     ap.add_argument("--seed", type=int, default=500, help="seed of the random draws")
-    ap.add_argument("--frames", type=int, default=12)
+    ap.add_argument("--n-frames", "--frames", dest="frames", type=int, default=12)
     ap.add_argument("--material", default="plush", choices=("plush", "stiff"))
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)

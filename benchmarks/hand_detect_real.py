@@ -22,8 +22,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO))  # ahead of this script's folder: benchmarks/calibration.py must not shadow the package
 
 from hmdo_geom.hand.detect.evaluate import score_labelled_hands, summarise  # noqa: E402
 from hmdo_geom.hand.detect.file_backend import LabelledHand, read_coco_hand_labels  # noqa: E402

@@ -157,7 +157,7 @@ def format_rows(rows: list[dict]) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--frames", type=int, default=2000)
+    ap.add_argument("--n-frames", "--frames", dest="frames", type=int, default=2000)
     ap.add_argument("--peer-ransac-points", type=int, default=4)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-peer", action="store_true")

@@ -38,8 +38,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO))  # ahead of this script's folder: benchmarks/calibration.py must not shadow the package
 
 from hmdo_geom.hand.fit import FitOptions, fit_hand  # noqa: E402
 from hmdo_geom.hand.kp2d import Keypoints2D  # noqa: E402
@@ -205,7 +204,8 @@ def fit_speed(model, rig, data, sigma_px: float, repeats: int = 3) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sequences", type=int, default=3)
-    ap.add_argument("--frames", type=int, default=40, help="frames per squeeze sequence (110 fps)")
+    ap.add_argument("--n-frames", "--frames", dest="frames", type=int, default=40,
+                    help="frames per squeeze sequence (110 fps)")
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--no-real", action="store_true", help="skip the real-detector measurement (use the floor)")
     ap.add_argument("--no-peer", action="store_true", help="skip aniposelib in the triangulation speed rows")

@@ -237,7 +237,7 @@ def main() -> None:
                     help="only the default method's rows (and CMA-ES) of both tables, plus the extra rows")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/hmdo_objpose_bench"))
     ap.add_argument("--dolls", default="tiger,rabbit")
-    ap.add_argument("--frames", type=int, default=4, help="frames per synthetic session")
+    ap.add_argument("--n-frames", "--frames", dest="frames", type=int, default=4, help="frames per synthetic session")
     ap.add_argument("--interaction", type=Path, default=Path("/tmp/fixtures/squeeze_tiger"),
                     help="an interaction session with truth/hand (hand-occlusion rows)")
     ap.add_argument("--no-classical", action="store_true")

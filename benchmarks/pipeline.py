@@ -203,7 +203,7 @@ def dask_table(work: Path, n_sessions: int, frames: int, scale: float, populatio
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=Path("/tmp/hmdo_bench_pipeline"))
-    ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--n-frames", "--frames", dest="frames", type=int, default=10)
     ap.add_argument("--scale", type=float, default=0.25)
     ap.add_argument("--dask-sessions", type=int, default=4)
     ap.add_argument("--dask-frames", type=int, default=3)

@@ -34,8 +34,9 @@ import numpy as np
 
 from hmdo_geom.dataset import read_session
 from hmdo_geom.fileio import read_image
+from hmdo_geom.frame_range import parse_frames
 from hmdo_geom.segment.classical import ClassicalOptions, iou, segment_classical
-from hmdo_geom.segment.session import load_plates, parse_frames, template_colors
+from hmdo_geom.segment.session import frame_indices, load_plates, template_colors
 
 DEFAULT_SESSIONS = ("/tmp/fixtures/squeeze_tiger", "/tmp/fixtures/poke_rabbit")
 CLASSICAL_METHODS = ("classical", "classical-box", "classical+grabcut")
@@ -82,7 +83,7 @@ def evaluate(root: str | Path, method: str, *, frames: str | None = None, model:
     fn = method_masks(root, method, model=model)
     ious, leak_num, leak_den, secs = [], 0, 0, []
     size = None
-    for f in parse_frames(frames, session.n_frames):
+    for f in frame_indices(parse_frames(frames), session.n_frames):
         for cam in session.camera_names:
             img = session.image(cam, f)
             size = img.shape[1::-1]

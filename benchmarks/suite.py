@@ -33,8 +33,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO))  # ahead of this script's folder: benchmarks/calibration.py must not shadow the package
 
 from hmdo_geom.deform.solver import DeformOptions  # noqa: E402
 from hmdo_geom.objpose.estimate import PoseSearchOptions  # noqa: E402
@@ -54,8 +53,9 @@ def session_seed(doll: str, form: str, base: int) -> int:
     return base + DOLL_KINDS.index(doll) * len(FORMS) + FORMS.index(form)
 
 
-def make_session(root: Path, doll: str, form: str, a: argparse.Namespace) -> Path | None:
-    """Render one interaction session (kept when complete); None when no valid truth exists for its draw."""
+def make_session(root: Path, doll: str, form: str, a: argparse.Namespace) -> tuple[Path | None, str]:
+    """Render one interaction session (kept when complete): (its folder, ""), or (None, why no valid truth exists
+    for its draw)."""
     from hmdo_geom.synth.dolls import make_doll
     from hmdo_geom.synth.render import RenderOptions
     from hmdo_geom.synth.rig import SynthRigOptions, make_rig
@@ -63,7 +63,7 @@ def make_session(root: Path, doll: str, form: str, a: argparse.Namespace) -> Pat
 
     out = root / "sessions" / f"{doll}_{form}"
     if (out / "truth" / "contact.json").is_file() and (out / "kp2d.json").is_file():
-        return out
+        return out, ""
     t0 = time.perf_counter()
     seed = session_seed(doll, form, a.seed)
     try:
@@ -73,9 +73,9 @@ def make_session(root: Path, doll: str, form: str, a: argparse.Namespace) -> Pat
                                                             render=RenderOptions(scale=a.scale, seed=seed)))
     except (PlanError, TruthInvalid) as exc:  # no valid truth: the sequence is reported, not reconstructed
         print(f"# NO TRUTH {out.name} (seed {seed}): {exc}", file=sys.stderr, flush=True)
-        return None
+        return None, f"seed {seed}: {exc}"
     print(f"# rendered {out.name}: {a.frames} frames in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
-    return out
+    return out, ""
 
 
 def make_template(root: Path, session: Path, nodes: int) -> Path:
@@ -91,7 +91,16 @@ def make_template(root: Path, session: Path, nodes: int) -> Path:
     return out
 
 
+def _complete(seq: Path) -> bool:
+    """A sequence folder whose pipeline run completed (``manifest.json`` says so)."""
+    from hmdo_geom.fileio import read_json
+
+    m = seq / "manifest.json"
+    return m.is_file() and bool(read_json(m).get("complete"))
+
+
 def reconstruct_all(root: Path, sessions: list[Path], templates: list[Path], a: argparse.Namespace) -> list:
+    """``hmdo reconstruct`` of every session (``--reuse-sequences``: complete ones kept); [(job, ok)]."""
     from hmdo_geom.deform.solver import DeformOptions
     from hmdo_geom.deform.track import SequenceDeformOptions
     from hmdo_geom.objpose.estimate import PoseSearchOptions
@@ -112,10 +121,16 @@ def reconstruct_all(root: Path, sessions: list[Path], templates: list[Path], a: 
               f"{f'{st.frames} frames in {st.seconds:.0f} s' if st.ok else 'FAILED: ' + str(st.error)}",
               file=sys.stderr, flush=True)
 
-    statuses = reconstruct_many(jobs, workers=a.workers, progress=progress)
-    print(status_table(statuses))
+    kept = [j for j in jobs if a.reuse_sequences and _complete(j.out)]
+    todo = [j for j in jobs if j not in kept]
+    if kept:
+        print(f"# reusing {len(kept)} reconstructed sequences as they are", file=sys.stderr, flush=True)
+    statuses = reconstruct_many(todo, workers=a.workers, progress=progress) if todo else []
+    if statuses:
+        print(status_table(statuses))
     print(f"\n(reconstruction {time.perf_counter() - t0:.0f} s wall)\n")
-    return [(j, s) for j, s in zip(jobs, statuses, strict=True)]
+    ok = {id(j): st.ok for j, st in zip(todo, statuses, strict=True)}
+    return [(j, ok.get(id(j), True)) for j in jobs]
 
 
 def main(argv=None) -> int:
@@ -125,7 +140,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=Path("/tmp/hmdo_suite_bench"))
     ap.add_argument("--dolls", default=",".join(DOLL_KINDS), help=f"comma-separated ({', '.join(DOLL_KINDS)})")
     ap.add_argument("--forms", default=",".join(FORMS), help=f"comma-separated ({', '.join(FORMS)})")
-    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--n-frames", "--frames", dest="frames", type=int, default=20)
     ap.add_argument("--material", default="plush", choices=("plush", "stiff"), help="doll material preset")
     ap.add_argument("--quick", action="store_true", help="2 dolls (tiger, rabbit) × 2 forms (squeeze, poke) × 3 frames")
     ap.add_argument("--scale", type=float, default=0.25, help="image scale (0.25: 512×384)")
@@ -135,11 +150,17 @@ def main(argv=None) -> int:
     ap.add_argument("--iterations", type=int, default=20)
     ap.add_argument("--tracking-population", type=int, default=PoseSearchOptions().tracking_population)
     ap.add_argument("--deform-iterations", type=int, default=DeformOptions().max_iterations)
-    ap.add_argument("--workers", type=int, help="reconstruct on a local Dask cluster of N workers")
+    ap.add_argument("--workers", type=int, help="reconstruct on a local Dask cluster of N workers, and evaluate N "
+                    "sequences at once")
+    ap.add_argument("--reuse-sequences", action="store_true",
+                    help="take the sequences already reconstructed in the cache as they are (made by an earlier "
+                         "version: the pipeline refuses to resume another configuration); reconstruct the others")
     ap.add_argument("--tables", default="1,2,3,4")
     ap.add_argument("--first-frame", default="", help="Table 2 reruns, e.g. 100x20U,500x5U")
     ap.add_argument("--tracking", default="", help="Table 4 reruns, e.g. 500x3")
     ap.add_argument("--resolve-full", action="store_true", help="Table 3: re-solve the full model too")
+    ap.add_argument("--table3-rows", help="Table 3: only these rows, comma-separated (e.g. 'Initialization,+E_silh': "
+                    "the per-sequence end-to-end rows without the ablation's re-solves)")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
@@ -150,7 +171,8 @@ def main(argv=None) -> int:
     bad = [d for d in dolls if d not in DOLL_KINDS] + [f for f in forms if f not in FORMS]
     if bad:
         ap.error(f"unknown doll or form: {bad}")
-    opts = SuiteOptions(tables=tuple(a.tables.split(",")), resolve_full=a.resolve_full,
+    opts = SuiteOptions(tables=tuple(a.tables.split(",")), resolve_full=a.resolve_full, workers=a.workers or 1,
+                        table3_rows=tuple(a.table3_rows.split(",")) if a.table3_rows else None,
                         first_frame_settings=parse_settings(a.first_frame, "--first-frame", True),
                         tracking_settings=parse_settings(a.tracking, "--tracking", False))
     root = a.cache / f"c{a.cameras}_s{a.scale:g}_f{a.frames}_{a.material}_seed{a.seed}"
@@ -159,9 +181,9 @@ def main(argv=None) -> int:
     print(f"# {len(combos)} sessions ({len(dolls)} dolls × {len(forms)} forms), {a.frames} frames, {a.cameras} views "
           f"at scale {a.scale:g}, cache {root}", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
-    sessions = [make_session(root, d, f, a) for d, f in combos]
-    refused = [f"{d}_{f}" for (d, f), s in zip(combos, sessions, strict=True) if s is None]
-    sessions = [s for s in sessions if s is not None]
+    made = [make_session(root, d, f, a) for d, f in combos]
+    refused = {f"{d}_{f}": why for (d, f), (s, why) in zip(combos, made, strict=True) if s is None}
+    sessions = [s for s, _ in made if s is not None]
     if refused:
         print(f"# {len(refused)} of {len(combos)} sequences have no valid truth (not reconstructed): "
               f"{', '.join(refused)}", file=sys.stderr, flush=True)
@@ -170,7 +192,7 @@ def main(argv=None) -> int:
     templates = [make_template(root, s, a.graph_nodes) for s in sessions]
     t_template = time.perf_counter() - t0
     done = reconstruct_all(root, sessions, templates, a)
-    pairs = [SuitePair(seq=j.out, truth=j.session) for j, st in done if st.ok]
+    pairs = [SuitePair(seq=j.out, truth=j.session) for j, ok in done if ok]
     if not pairs:
         print("no session was reconstructed")
         return 1
@@ -186,6 +208,10 @@ def main(argv=None) -> int:
     tag = f"suite_{len(dolls)}x{len(forms)}"
     write_json(root / f"{tag}.json", res.to_dict())
     md = res.markdown()
+    md += (f"\n### Truth validity\n\n{len(sessions)} of {len(combos)} sequences have a valid truth (every frame "
+           "checked, `hmdo_geom.synth.truth_check`)" + (": the others were refused before anything was written.\n\n"
+                                                         "| sequence | why |\n|---|---|\n" if refused else ".\n"))
+    md += "".join(f"| {name} | {why} |\n" for name, why in refused.items())
     atomic_write_text(root / f"{tag}.md", md)
     print(md)
     print(f"(sessions {t_render:.0f} s, templates {t_template:.0f} s, suite {t_suite:.0f} s, total "

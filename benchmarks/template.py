@@ -123,7 +123,7 @@ def main() -> int:
     ap.add_argument("--meshes-only", action="store_true")
     ap.add_argument("--dolls-only", action="store_true")
     ap.add_argument("--dolls", default=",".join(DOLL_KINDS), help="comma-separated doll kinds")
-    ap.add_argument("--frames", type=int, default=32)
+    ap.add_argument("--n-frames", "--frames", dest="frames", type=int, default=32)
     a = ap.parse_args()
     if not a.dolls_only:
         mesh_table()

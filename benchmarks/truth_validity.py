@@ -1,12 +1,12 @@
 """Validity of the synthetic interaction truth over dolls × forms × seeds (no rendering, no reconstruction).
 
-For every doll × form the motion is planned (:func:`hmdo_geom.synth.sequence.plan_motion`) and the soft-body
-truth simulated and checked frame by frame (:func:`hmdo_geom.synth.sequence.simulate_truth`, the checks of
+For every doll × form the motion is planned and the soft-body truth simulated and checked frame by frame, re-planned
+with the next contact layout while a frame fails (:func:`hmdo_geom.synth.sequence.plan_and_simulate`, the checks of
 :mod:`hmdo_geom.synth.truth_check`), exactly as ``hmdo synth sequence`` does before it writes anything. Per
-sequence: whether a truth was written (or the one line that refused it), the deepest dent, the largest edge
-stretch, and the largest intersection of the TRUE hand with the RIGIDLY posed template in the full-press frames
-(``hmdo_geom.metrics.intersection_volume_cm3``, 1 mm voxels) — what the
-deformation stage has to remove. Seeds are drawn per sequence (``--seed`` + index), so no doll is tied to one
+sequence: whether a truth was written (or the one line that refused it), the layout used, the deepest dent, the
+largest edge stretch, and the largest intersection of the TRUE hand with the RIGIDLY posed template in the
+full-press frames (``hmdo_geom.metrics.intersection_volume_cm3``, 1 mm voxels) — what the deformation stage has to
+remove. Seeds are drawn per sequence (``--seed`` + index), so no doll is tied to one
 draw. Run::
 
     .venv/bin/python benchmarks/truth_validity.py --frames 12 --workers 2
@@ -22,8 +22,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO))  # ahead of this script's folder: benchmarks/calibration.py must not shadow the package
 
 FORMS = ("poke", "pinch", "squeeze", "rotate")
 
@@ -36,7 +35,7 @@ def one(job: tuple) -> dict:
     from hmdo_geom.mesh.trimesh import TriMesh
     from hmdo_geom.metrics import intersection_volume_cm3
     from hmdo_geom.synth.dolls import make_doll
-    from hmdo_geom.synth.sequence import PlanError, TruthInvalid, plan_motion, sequence_options, simulate_truth
+    from hmdo_geom.synth.sequence import PlanError, TruthInvalid, plan_and_simulate, sequence_options
 
     doll_name, form, seed, frames, material = job
     t0 = time.perf_counter()
@@ -45,15 +44,16 @@ def one(job: tuple) -> dict:
     o = sequence_options(material, form=form, n_frames=frames)
     rec = {"doll": doll_name, "form": form, "seed": seed}
     try:
-        motion = plan_motion(model, doll, form, n_frames=frames, options=o.motion, seed=seed)
-        _, checks = simulate_truth(doll, model, motion, o.contact)
+        motion, _, checks, planned = plan_and_simulate(model, doll, o, seed)
     except (PlanError, TruthInvalid) as exc:
         return {**rec, "valid": False, "reason": str(exc), "seconds": time.perf_counter() - t0}
     # the deepest frames (full press): the true hand inside the rest doll, both in the doll frame
     inter = max(intersection_volume_cm3(doll, TriMesh(vertices=(model.skin(motion.theta[k]) - motion.object_t[k])
                                                       @ motion.object_R[k], faces=model.faces))
                 for k in np.flatnonzero(motion.press >= motion.press.max() - 1e-9))
-    return {**rec, "valid": True, "reason": "", "frames_valid": sum(c.ok for c in checks), "frames": len(checks),
+    return {**rec, "valid": True, "reason": "", "layout": motion.layout, "press_mm": 1e3 * planned.press_depth,
+            "frames_valid": sum(c.ok for c in checks),
+            "frames": len(checks),
             "dent_mm": max(c.max_displacement_mm for c in checks),
             "stretch": max(c.max_edge_stretch for c in checks), "rigid_intersection_cm3": inter,
             "seconds": time.perf_counter() - t0}
@@ -65,7 +65,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dolls", default=",".join(DOLL_KINDS))
     ap.add_argument("--forms", default=",".join(FORMS))
-    ap.add_argument("--frames", type=int, default=12)
+    ap.add_argument("--n-frames", "--frames", dest="frames", type=int, default=12)
     ap.add_argument("--seed", type=int, default=100, help="first seed; sequence i gets seed + i")
     ap.add_argument("--material", default="plush", choices=("plush", "stiff"))
     ap.add_argument("--workers", type=int, default=1)
@@ -82,14 +82,16 @@ def main() -> int:
                   file=sys.stderr, flush=True)
     print(f"# truth validity, material {a.material}, {a.frames} frames, seeds {a.seed}..{a.seed + len(jobs) - 1}, "
           f"{time.perf_counter() - t0:.0f} s wall with {a.workers} workers")
-    print("| doll | form | seed | truth | dent mm | stretch | rigid ∩ true hand cm³ | s |")
-    print("|---|---|---:|---|---:|---:|---:|---:|")
+    print("| doll | form | seed | truth | layout | press mm | dent mm | stretch | rigid ∩ true hand cm³ | s |")
+    print("|---|---|---:|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         if r["valid"]:
             print(f"| {r['doll']} | {r['form']} | {r['seed']} | valid {r['frames_valid']}/{r['frames']} | "
-                  f"{r['dent_mm']:.1f} | {r['stretch']:.2f} | {r['rigid_intersection_cm3']:.1f} | {r['seconds']:.0f} |")
+                  f"{r['layout']} | {r['press_mm']:.0f} | {r['dent_mm']:.1f} | {r['stretch']:.2f} | "
+                  f"{r['rigid_intersection_cm3']:.1f} | {r['seconds']:.0f} |")
         else:
-            print(f"| {r['doll']} | {r['form']} | {r['seed']} | refused: {r['reason']} | | | | {r['seconds']:.0f} |")
+            print(f"| {r['doll']} | {r['form']} | {r['seed']} | refused: {r['reason']} | | | | | | "
+                  f"{r['seconds']:.0f} |")
     ok = [r for r in rows if r["valid"]]
     print(f"\nvalid truth: {len(ok)}/{len(rows)} sequences")
     for form in dict.fromkeys(r["form"] for r in rows):

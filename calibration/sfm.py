@@ -225,7 +225,7 @@ def scale_from_board(rig: Rig, detections, board) -> float | None:
 # -- CLI ---------------------------------------------------------------------------------------------
 
 def register_sfm(sub: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command
+    from hmdo_geom.cli import add_command, add_frames_argument
 
     p = add_command(sub, "sfm", cmd_sfm, help="calibrate a rig from features (pycolmap SIFT + mapping, rig "
                                               "configuration applied), metric from a distance or a board",
@@ -238,7 +238,19 @@ def register_sfm(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--known-distance", nargs=3, metavar=("CAM_A", "CAM_B", "METRES"))
     p.add_argument("--board-session", type=Path, help="a board session of the same rig for the metric scale")
     p.add_argument("--board", type=Path, help="board.json for --board-session (default: its board.json)")
-    p.add_argument("--frames", type=int, help="use the first N frames")
+    add_frames_argument(p, help="frames a:b to use (b excluded; either end may be omitted; default all); a bare N, "
+                           "the earlier 'first N frames', is read as :N with a deprecation warning")
+
+
+def _sfm_frames(spec: str | None, n_frames: int) -> tuple | None:
+    """``--frames a:b`` within the session; a bare integer N keeps its earlier meaning, the first N frames."""
+    from hmdo_geom.frame_range import parse_frames
+
+    if spec is not None and spec.strip().isdigit():
+        log.warning("calib sfm --frames %s: 'first N frames' is deprecated; write --frames :%s", spec, spec)
+        spec = f":{spec.strip()}"
+    selected = parse_frames(spec)
+    return None if selected is None else tuple(selected.select(range(n_frames)))
 
 
 def cmd_sfm(args: argparse.Namespace) -> int:
@@ -255,7 +267,7 @@ def cmd_sfm(args: argparse.Namespace) -> int:
         for c in (a, b):
             if c not in session.camera_names:
                 raise ValueError(f"--known-distance: no camera {c!r}; cameras are {session.camera_names}")
-    frames = tuple(range(min(args.frames, session.n_frames))) if args.frames else None
+    frames = _sfm_frames(args.frames, session.n_frames)
     opts = SfmOptions(frames=frames, intrinsics=load_rig(args.intrinsics) if args.intrinsics else None,
                       known_distance=kd)
     res = calibrate_sfm(session, args.work or args.out.parent / "sfm_work", options=opts)

@@ -41,6 +41,39 @@ def _module_exists(name: str) -> bool:
     return importlib.util.find_spec(name) is not None
 
 
+def add_frames_argument(p: argparse.ArgumentParser, help: str = "frames a:b (b excluded; either end may be "
+                                                                "omitted; one index k for k:k+1)") -> None:
+    """``--frames a:b`` (parsed by :func:`hmdo_geom.frame_range.parse_frames` when the command runs; None: all)."""
+    p.add_argument("--frames", metavar="A:B", help=help)
+
+
+class _DeprecatedAlias(argparse.Action):
+    """A hidden old spelling of a flag: stores into the new flag's dest and warns once."""
+
+    def __init__(self, option_strings, dest, new: str = "", **kw) -> None:
+        self.new = new
+        super().__init__(option_strings, dest, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        log.warning("%s is deprecated; use %s (the old spelling goes in the next release)", option_string, self.new)
+        setattr(namespace, self.dest, values)
+
+
+def add_deprecated_alias(p: argparse.ArgumentParser, old: str, new: str, *, dest: str, type=None) -> None:
+    """Accept ``old`` as a hidden alias of ``new`` (same ``dest``) that logs a deprecation warning."""
+    p.add_argument(old, dest=dest, type=type, action=_DeprecatedAlias, new=new, help=argparse.SUPPRESS,
+                   default=argparse.SUPPRESS)
+
+
+def add_n_frames_argument(p: argparse.ArgumentParser, *, default: int | None, help: str,
+                          required: bool = False) -> None:
+    """``--n-frames N``: how many frames to make (``--frames N``, the old spelling, kept as a hidden alias)."""
+    p.add_argument("--n-frames", type=int, default=default, required=False, help=help, metavar="N")
+    add_deprecated_alias(p, "--frames", "--n-frames", dest="n_frames", type=int)
+    if required:
+        p.set_defaults(_required_n_frames=True)
+
+
 class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
     """Keeps the examples' line breaks and shows defaults."""
 
@@ -95,10 +128,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "_required_n_frames", False) and args.n_frames is None:
+        parser.error("the following arguments are required: --n-frames")
     level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)
     logging.basicConfig(level=level, format="%(levelname).1s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
+    except PermissionError as exc:  # an input it may not read, or an output folder it may not write
+        print(f"hmdo: error: {exc.filename or ''}: permission denied ({exc.strerror or 'not allowed'})",
+              file=sys.stderr)
+        return 2
     except (ValueError, FileNotFoundError, NotADirectoryError, IsADirectoryError) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"hmdo: error: {msg}", file=sys.stderr)

@@ -135,6 +135,20 @@ class SessionManifest:
         cams = d["cameras"]
         if not isinstance(cams, list) or not all(isinstance(c, dict) and "name" in c for c in cams):
             raise ValueError(f"{source}: cameras: expected a list of {{'name', 'serial'}} objects")
+        for i, c in enumerate(cams):
+            if not isinstance(c["name"], str) or not c["name"] or "/" in c["name"] or c["name"] in (".", ".."):
+                raise ValueError(f"{source}: cameras[{i}].name: expected a folder name, got {c['name']!r}")
+        for key, kind, name in (("trigger_log", list, "a list"), ("provenance", dict, "an object")):
+            if not isinstance(d.get(key, kind()), kind):
+                raise ValueError(f"{source}: {key}: expected {name}, got {type(d[key]).__name__}")
+        for i, p in enumerate(d.get("trigger_log", [])):
+            if not isinstance(p, dict):
+                raise ValueError(f"{source}: trigger_log[{i}]: expected an object, got {type(p).__name__}")
+            for key, kind in (("index", int), ("device_time_s", (int, float))):
+                if key in p and (not isinstance(p[key], kind) or isinstance(p[key], bool)):
+                    raise ValueError(f"{source}: trigger_log[{i}].{key}: expected a number, got {p[key]!r}")
+        if isinstance(d["n_frames"], bool) or isinstance(d["fps"], bool):
+            raise ValueError(f"{source}: n_frames / fps: expected numbers, got a boolean")
         known = {"schema_version", "rig_name", "fps", "n_frames", "cameras", "trigger_log", "synthetic",
                  "provenance"}
         return cls(rig_name=str(d["rig_name"]), fps=float(d["fps"]), n_frames=d["n_frames"], cameras=cams,

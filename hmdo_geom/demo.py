@@ -123,11 +123,11 @@ def demo_steps(o: DemoOptions) -> list[Step]:
              done=(out / "doll.ply",)),
         Step(name="world", what=f"the synthetic world: a hand {o.form}s the doll in front of the cameras "
                                 "(images, plates, truth/, simulated 2D detector)",
-             argv=["synth", "sequence", "--doll", s(out / "doll.ply"), "--form", o.form, "--frames", s(o.frames),
+             argv=["synth", "sequence", "--doll", s(out / "doll.ply"), "--form", o.form, "--n-frames", s(o.frames),
                    "--rig", s(out / "rig_true.json"), "--scale", s(o.scale), "--seed", s(o.seed), "--out", s(world)],
              done=(world / "manifest.json",)),
         Step(name="scan", what="an RGB-D scan of the doll (synthetic depth camera orbiting it)",
-             argv=["synth", "scan", "--mesh", s(out / "doll.ply"), "--frames", s(o.scan_frames), "--size", "320",
+             argv=["synth", "scan", "--mesh", s(out / "doll.ply"), "--n-frames", s(o.scan_frames), "--size", "320",
                    "240", "--seed", s(o.seed), "--out", s(out / "scan")]),
         Step(name="fuse", what="TSDF fusion of the scan",
              argv=["template", "fuse", "--scan", s(out / "scan"), "--out", s(out / "fused.ply"), "--voxel", "0.003"],
@@ -142,7 +142,7 @@ def demo_steps(o: DemoOptions) -> list[Step]:
              argv=["template", "check", "--template", s(tpl), "--json", s(tpl / "check.json")],
              done=(tpl / "check.json",)),
         Step(name="board", what="a ChArUco board shown to the cameras, frame 0 flat on the table",
-             argv=["synth", "board", "--rig", s(out / "rig_true.json"), "--frames", s(o.board_frames), "--scale",
+             argv=["synth", "board", "--rig", s(out / "rig_true.json"), "--n-frames", s(o.board_frames), "--scale",
                    s(o.scale), "--face-cameras", "--spread", "0.3", "--max-tilt", "40", "--ground-frame",
                    "--workers", s(o.workers), "--seed", s(o.seed), "--out", s(board)]),
         Step(name="calibrate", what="rig calibration (detection, intrinsics, extrinsics, pycolmap rig BA), "
@@ -156,12 +156,12 @@ def demo_steps(o: DemoOptions) -> list[Step]:
              ok_codes=(0, 1)),  # 1: out of the demo's tolerances, reported in the summary, not fatal
         Step(name="plates", what="capture: the empty studio (background plates) through the emulated trigger",
              argv=["capture", "record", "--rig", s(calib / "rig.json"), "--trigger", "emulate", "--cameras", "sim",
-                   "--replay", s(world / "background"), "--frames", "1", "--rate", "10", "--out", s(out / "plates")],
+                   "--replay", s(world / "background"), "--n-frames", "1", "--rate", "10", "--out", s(out / "plates")],
              done=(out / "plates" / "manifest.json",)),
         Step(name="capture", what=f"capture: the take, {o.frames} frames at {o.rate_hz:g} Hz through the emulated "
                                   "trigger (simulated cameras replay the world)",
              argv=["capture", "record", "--rig", s(calib / "rig.json"), "--trigger", "emulate", "--cameras", "sim",
-                   "--replay", s(world), "--frames", s(o.frames), "--rate", f"{o.rate_hz:g}", "--out",
+                   "--replay", s(world), "--n-frames", s(o.frames), "--rate", f"{o.rate_hz:g}", "--out",
                    s(out / "session")], done=(out / "session" / "manifest.json",)),
         Step(name="audit", what="the capture audit (frames, gaps, skew, jitter against the trigger log)",
              # the emulated generator's pulses are timed by this machine's scheduler, not a crystal: a loaded

@@ -16,32 +16,35 @@ EXAMPLE = ("hmdo demo --out demo_out                 # everything, 3–6 min on 
 
 def register(groups: argparse._SubParsersAction) -> None:
     """Add the top-level ``demo`` command."""
-    from hmdo_geom.cli import add_command
+    from hmdo_geom.cli import add_command, add_n_frames_argument
+    from hmdo_geom.demo import DemoOptions
 
+    d = DemoOptions()  # every default is the options' own
     p = add_command(groups, "demo", cmd_demo,
                     help="the whole workflow on the synthetic world: scan → template, board → calibrated rig, "
                          "emulated-trigger capture → session, reconstruct → evaluate (resumes)", example=EXAMPLE)
-    p.add_argument("--out", type=Path, default=Path("demo_out"), help="demo folder (complete steps are kept)")
-    p.add_argument("--doll", default="tiger", help="doll kind (rat, ox, tiger, …)")
-    p.add_argument("--form", default="squeeze", choices=("poke", "pinch", "squeeze", "rotate"))
-    p.add_argument("--frames", type=int, default=12, help="frames of the take")
-    p.add_argument("--scale", type=float, default=0.25, help="image scale (0.25: 2048×1536 → 512×384)")
-    p.add_argument("--board-frames", type=int, default=30, help="frames of the calibration take")
-    p.add_argument("--cameras", type=int, default=10, help="cameras of the synthetic studio")
-    p.add_argument("--scan-frames", type=int, default=32, help="RGB-D frames of the template scan")
-    p.add_argument("--template-vertices", type=int, default=9000, help="vertices of the remeshed template")
-    p.add_argument("--graph-nodes", type=int, default=600, help="deformation-graph nodes")
-    p.add_argument("--workers", type=int, default=2, help="processes rendering the board")
+    p.add_argument("--out", type=Path, default=d.out, help="demo folder (complete steps are kept)")
+    p.add_argument("--doll", default=d.doll, help="doll kind (rat, ox, tiger, …)")
+    p.add_argument("--form", default=d.form, choices=("poke", "pinch", "squeeze", "rotate"))
+    add_n_frames_argument(p, default=d.frames, help="frames of the take")
+    p.add_argument("--scale", type=float, default=d.scale, help="image scale (0.25: 2048×1536 → 512×384)")
+    p.add_argument("--board-frames", type=int, default=d.board_frames, help="frames of the calibration take")
+    p.add_argument("--cameras", type=int, default=d.cameras, help="cameras of the synthetic studio")
+    p.add_argument("--scan-frames", type=int, default=d.scan_frames, help="RGB-D frames of the template scan")
+    p.add_argument("--template-vertices", type=int, default=d.template_vertices,
+                   help="vertices of the remeshed template")
+    p.add_argument("--graph-nodes", type=int, default=d.graph_nodes, help="deformation-graph nodes")
+    p.add_argument("--workers", type=int, default=d.workers, help="processes rendering the board")
     p.add_argument("--steps", help="comma-separated step names to run (default: all; see --print)")
     p.add_argument("--print", action="store_true", help="print the hmdo commands as a bash script; run nothing")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=d.seed)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from hmdo_geom.cli import main
     from hmdo_geom.demo import DemoOptions, demo_steps, run_demo, shell_script
 
-    o = DemoOptions(out=args.out, doll=args.doll, form=args.form, frames=args.frames, scale=args.scale,
+    o = DemoOptions(out=args.out, doll=args.doll, form=args.form, frames=args.n_frames, scale=args.scale,
                     board_frames=args.board_frames, cameras=args.cameras, scan_frames=args.scan_frames,
                     template_vertices=args.template_vertices, graph_nodes=args.graph_nodes, workers=args.workers,
                     seed=args.seed)

@@ -27,7 +27,7 @@ EVALUATE_EXAMPLE = ("hmdo evaluate seq/ --truth session/ --json seq/evaluation.j
 
 def register(groups: argparse._SubParsersAction) -> None:
     """Add the top-level ``reconstruct`` and ``evaluate`` commands."""
-    from hmdo_geom.cli import add_command
+    from hmdo_geom.cli import add_command, add_frames_argument
 
     p = add_command(groups, "reconstruct", cmd_reconstruct,
                     help="reconstruct a session: hand tracking, masks, object pose and deformation per frame "
@@ -68,7 +68,7 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--background", type=Path,
                    help="empty-studio plates: a folder of <camera>.png or a capture session of the empty studio "
                         "(its first frame per camera; default SESSION/background; '{session}' as in --rig)")
-    p.add_argument("--frames", help="frame range a:b (b excluded; either may be omitted)")
+    add_frames_argument(p)
     p.add_argument("--hand-model", type=Path, help="hand model .npz (HandModel.save); default the open hand model")
     p.add_argument("--noise-px", type=float, default=2.0, help="2D keypoint noise σ, pixels")
     p.add_argument("--population", type=int, default=500, help="object pose: first-frame population")
@@ -109,25 +109,16 @@ def register(groups: argparse._SubParsersAction) -> None:
                    help="Table 3: re-solve the full model too (otherwise its row is the pipeline's own meshes when "
                         "it ran with every term)")
     g.add_argument("--workdir", type=Path, help="keep the re-runs' outputs here (default: a temporary folder)")
+    g.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="sequences evaluated at once, one process and one thread each")
 
 
 def parse_range(spec: str | None) -> tuple[int, int] | None:
-    """``"a:b"`` (either side may be empty; ``"k"`` for one frame) → (a, b), b excluded; None → None."""
-    if spec is None:
-        return None
-    try:
-        if ":" in spec:
-            a_s, b_s = spec.split(":", 1)
-            a = int(a_s) if a_s.strip() else 0
-            b = int(b_s) if b_s.strip() else 1 << 30
-        else:
-            a = int(spec)
-            b = a + 1
-    except ValueError:
-        raise ValueError(f"--frames: expected a:b (integers, b excluded), got {spec!r}") from None
-    if not 0 <= a < b:
-        raise ValueError(f"--frames: expected 0 <= a < b, got {spec!r}")
-    return a, b
+    """``--frames a:b`` (:func:`hmdo_geom.cli.parse_frames`) as ReconstructOptions' (a, b); None → None."""
+    from hmdo_geom.frame_range import parse_frames
+
+    r = parse_frames(spec)
+    return None if r is None else (r.start or 0, (1 << 30) if r.stop is None else r.stop)
 
 
 def _simulated_detector(seed: int):

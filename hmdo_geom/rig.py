@@ -136,7 +136,13 @@ def camera_from_dict(d: dict, where: str) -> Camera:
         raise ValueError(f"{where}.K: focal lengths must be positive, got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
     if np.any(K[2] != [0, 0, 1]) or K[1, 0] != 0:
         raise ValueError(f"{where}.K: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")
-    dist = np.asarray(d.get("dist", []), dtype=np.float64).reshape(-1)
+    try:
+        dist = np.asarray(d.get("dist", []), dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}.dist: expected numbers (OpenCV order k1 k2 p1 p2 k3 ...), got "
+                         f"{str(d.get('dist'))[:60]}") from None
+    if not np.all(np.isfinite(dist)):
+        raise ValueError(f"{where}.dist: contains NaN or inf")
     if dist.size not in DIST_LENGTHS:
         raise ValueError(f"{where}.dist: expected {'/'.join(map(str, DIST_LENGTHS))} coefficients "
                          f"(OpenCV order k1 k2 p1 p2 k3 ...), got {dist.size}")
@@ -164,7 +170,10 @@ def rig_from_dict(d: dict, source: str = "rig.json") -> Rig:
     for i, n in enumerate(names):
         if names.index(n) != i:
             raise ValueError(f"{source}: cameras[{i}].name: duplicate camera name {n!r}")
-    return Rig(cameras=tuple(cameras), name=str(d.get("name", "rig")), metadata=dict(d.get("metadata", {})))
+    meta = d.get("metadata", {})
+    if not isinstance(meta, dict):
+        raise ValueError(f"{source}: metadata: expected an object, got {type(meta).__name__}")
+    return Rig(cameras=tuple(cameras), name=str(d.get("name", "rig")), metadata=dict(meta))
 
 
 def load_rig(path: str | os.PathLike) -> Rig:

@@ -27,7 +27,7 @@ def test_synth_rig_and_render(tmp_path, capsys):
                    "f 3 4 8\nf 3 8 7\nf 4 1 5\nf 4 5 8\n")
     out = tmp_path / "session"
     rc, _ = run(["-q", "synth", "render", "--rig", str(rig_path), "--doll", str(box), "--out", str(out),
-                 "--frames", "2", "--scale", "0.0625"], capsys)
+                 "--n-frames", "2", "--scale", "0.0625"], capsys)
     assert rc == 0
     assert read_session(out).n_frames == 2
     assert (out / "contact_sheet.png").is_file()

@@ -13,7 +13,7 @@ import pytest
 
 from hmdo_geom.cli import main
 
-SMALL = ["--frames", "3", "--cameras", "6", "--board-frames", "16", "--scan-frames", "12",
+SMALL = ["--n-frames", "3", "--cameras", "6", "--board-frames", "16", "--scan-frames", "12",
          "--template-vertices", "3000", "--graph-nodes", "100"]
 
 
@@ -62,7 +62,7 @@ def test_a_rerun_keeps_everything_and_other_options_are_refused(demo, capsys):
     assert (demo / "seq" / "poses.json").read_bytes() == poses
     assert (demo / "template" / "template.ply").read_bytes() == template
     capsys.readouterr()
-    assert main(["-q", "demo", "--out", str(demo), "--frames", "4"]) == 2
+    assert main(["-q", "demo", "--out", str(demo), "--n-frames", "4"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("hmdo: error:") and "frames" in err and "\n" not in err
     assert main(["-q", "demo", "--out", str(demo), *SMALL, "--steps", "nope"]) == 2

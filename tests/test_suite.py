@@ -162,6 +162,22 @@ def test_a_sequence_that_cannot_be_read_is_a_row_with_its_reason(case, tmp_path)
     assert "FAILED" in res.markdown()
 
 
+def test_sequences_evaluated_in_worker_processes_give_the_same_records(case, tmp_path):
+    from hmdo_geom.suite import SuiteOptions, SuitePair, evaluate_suite, find_pairs
+
+    pairs = find_pairs(case["seqs"]) + [SuitePair(seq=tmp_path / "gone", truth=case["session"])]
+    one = evaluate_suite(pairs, SuiteOptions(tables=("2",)))
+    calls = []
+    two = evaluate_suite(pairs, SuiteOptions(tables=("2",), workers=2), progress=lambda m, d, n: calls.append(d))
+    def records(res):  # everything but the evaluation's own wall time
+        return [{k: v for k, v in s.items() if k != "seconds"} for s in res.sessions]
+
+    assert records(two) == records(one) and two.tables == one.tables
+    assert sorted(calls)[-1] == 2 and "error" in two.sessions[1]
+    with pytest.raises(ValueError, match="workers"):
+        SuiteOptions(workers=0)
+
+
 def test_cli_bad_input_gives_one_line(case, tmp_path, capsys):
     bad = [["evaluate", "--suite", str(tmp_path / "missing")],
            ["evaluate", "--suite", str(case["session"].parent)],  # sessions, not sequences

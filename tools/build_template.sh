@@ -17,7 +17,7 @@ mkdir -p "$OUT"
 POSES=()
 if [[ "${ESTIMATE_POSES:-0}" == "1" ]]; then POSES=(--estimate-poses); fi
 
-"$HMDO" synth scan --doll "$DOLL" --out "$OUT/scan" --frames "$FRAMES" --size 320 240
+"$HMDO" synth scan --doll "$DOLL" --out "$OUT/scan" --n-frames "$FRAMES" --size 320 240
 "$HMDO" template fuse --scan "$OUT/scan" --out "$OUT/fused.ply" --voxel 0.003 "${POSES[@]}"
 "$HMDO" template repair --mesh "$OUT/fused.ply" --out "$OUT/template" --vertices 9000 --graph-nodes 0
 "$HMDO" template graph --template "$OUT/template" --nodes 600

@@ -19,7 +19,7 @@ workers=${WORKERS:-2}
 ba=${BA:-pycolmap}
 mkdir -p "$out"
 hmdo synth rig --cameras "$cameras" --out "$out/rig_true.json"
-hmdo synth board --rig "$out/rig_true.json" --frames "$frames" --scale "$scale" --face-cameras --spread 0.3 \
+hmdo synth board --rig "$out/rig_true.json" --n-frames "$frames" --scale "$scale" --face-cameras --spread 0.3 \
   --max-tilt 40 --workers "$workers" --out "$out/session"
 hmdo calib charuco "$out/session" --board "$out/session/board.json" --out "$out/calib/rig.json" --ba "$ba" \
   --workers "$workers" --easymocap "$out/calib/easymocap" --colmap "$out/calib/colmap"

@@ -34,7 +34,7 @@ command -v "$HMDO" >/dev/null 2>&1 || HMDO=hmdo
 mkdir -p "$OUT"
 
 "$HMDO" synth rig --cameras "$CAMERAS" --seed "$SEED" --out "$OUT/rig.json"
-"$HMDO" synth sequence --doll "$DOLL" --form "$FORM" --frames "$FRAMES" --rig "$OUT/rig.json" --scale "$SCALE" \
+"$HMDO" synth sequence --doll "$DOLL" --form "$FORM" --n-frames "$FRAMES" --rig "$OUT/rig.json" --scale "$SCALE" \
   --seed "$SEED" --material "${MATERIAL:-plush}" --out "$OUT/session"
 "$HMDO" template repair --mesh "$OUT/session/truth/object.ply" --out "$OUT/template" --no-remesh \
   --graph-nodes "${GRAPH_NODES:-600}"

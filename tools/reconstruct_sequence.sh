@@ -42,13 +42,13 @@ else
   "$HMDO" hand detect "$SESSION" --backend "$DETECTOR" --out "$OUT/kp2d.json"
 fi
 "$HMDO" hand track "$SESSION" --rig "$RIG" --keypoints "$OUT/kp2d.json" --out "$OUT" "${FRAMES_ARG[@]}"
-"$HMDO" object segment "$SESSION" --method "${SEGMENT:-classical}" --template "$TEMPLATE/template.ply" \
+"$HMDO" object segment "$SESSION" --method "${SEGMENT:-classical}" --template "$TEMPLATE" \
   --out "$OUT/masks" "${FRAMES_ARG[@]}"
-"$HMDO" object pose "$SESSION" --rig "$RIG" --template "$TEMPLATE/template.ply" --masks "$OUT/masks" \
+"$HMDO" object pose "$SESSION" --rig "$RIG" --template "$TEMPLATE" --masks "$OUT/masks" \
   --hands "$OUT" --out "$OUT" --population "${POPULATION:-500}" --iterations "${ITERATIONS:-20}" \
-  --tracking-population "${TRACKING_POPULATION:-250}"
+  --tracking-population "${TRACKING_POPULATION:-250}" "${FRAMES_ARG[@]}"
 "$HMDO" object deform "$SESSION" --rig "$RIG" --template "$TEMPLATE" --poses "$OUT/poses.json" --hands "$OUT" \
-  --masks "$OUT/masks" --iterations "${DEFORM_ITERATIONS:-4}" --out "$OUT"
+  --masks "$OUT/masks" --iterations "${DEFORM_ITERATIONS:-4}" --out "$OUT" "${FRAMES_ARG[@]}"
 if [[ -d "$SESSION/truth" ]]; then
   "$HMDO" evaluate "$OUT" --truth "$SESSION" --json "$OUT/evaluation.json"
 fi

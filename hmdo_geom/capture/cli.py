@@ -15,13 +15,13 @@ EMULATE = "emulate"
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command, add_group
+    from hmdo_geom.cli import add_command, add_group, add_n_frames_argument
 
     sub = add_group(groups, "capture", help="trigger generator, cameras, recording and audit",
                     description="Serial-triggered multi-camera capture (paper §3.1).",
                     examples=[
                         "hmdo synth rig --out rig.json",
-                        "hmdo capture record --rig rig.json --trigger emulate --cameras sim --frames 10 --rate 30 "
+                        "hmdo capture record --rig rig.json --trigger emulate --cameras sim --n-frames 10 --rate 30 "
                         "--out session",
                         "hmdo capture audit session",
                     ])
@@ -40,13 +40,13 @@ def register(groups: argparse._SubParsersAction) -> None:
     p = add_command(sub, "record", cmd_record,
                     help="arm the cameras, run the trigger, write every frame, timestamps and manifest",
                     example="hmdo capture record --rig rig.json --trigger /dev/rfcomm0 --cameras sim "
-                            "--frames 100 --rate 30 --out session")
+                            "--n-frames 100 --rate 30 --out session")
     p.add_argument("--rig", required=True, type=Path, help="rig.json (camera names and order)")
     p.add_argument("--trigger", required=True,
                    help=f"port or URL of the generator (/dev/ttyUSB0, /dev/rfcomm0, socket://h:p) or "
                         f"'{EMULATE}' for an in-process emulator wired to the cameras")
     p.add_argument("--cameras", required=True, choices=("sim", "opencv", "genicam"), help="camera backend")
-    p.add_argument("--frames", required=True, type=int, help="frames (trigger pulses) to capture")
+    add_n_frames_argument(p, default=None, required=True, help="frames (trigger pulses) to capture")
     p.add_argument("--rate", required=True, type=float, help="trigger rate, Hz (1–200)")
     p.add_argument("--out", required=True, type=Path, help="session folder to create")
     p.add_argument("--format", default="png", choices=("png", "jpg", "npy"), help="frame file format")
@@ -152,15 +152,15 @@ def cmd_record(args: argparse.Namespace) -> int:
     from hmdo_geom.rig import load_rig
 
     check_rate(args.rate)
-    check_count(args.frames)
+    check_count(args.n_frames)
     rig = load_rig(args.rig)
     if args.disconnect_after is not None and args.trigger != EMULATE:
         raise ValueError(f"--disconnect-after: only with --trigger {EMULATE}")
     mode = TriggerMode.SOFTWARE if args.cameras == "opencv" else TriggerMode.HARDWARE
-    options = RecordOptions(n_frames=args.frames, rate_hz=args.rate, image_format=ImageFormat(args.format),
+    options = RecordOptions(n_frames=args.n_frames, rate_hz=args.rate, image_format=ImageFormat(args.format),
                             writers=args.writers, queue_size=args.queue, fsync=not args.no_fsync,
                             camera=CameraConfig(trigger_mode=mode, exposure_s=args.exposure_ms * 1e-3))
-    bar_render = tqdm(total=args.frames, desc="preparing cameras", unit="frame", disable=None, leave=False)
+    bar_render = tqdm(total=args.n_frames, desc="preparing cameras", unit="frame", disable=None, leave=False)
     cameras = _make_cameras(args, rig, lambda k, n: bar_render.update(k - bar_render.n))
     emu = None
     if args.trigger == EMULATE:
@@ -168,7 +168,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         port = emu.port
     else:
         port = args.trigger
-    bar = tqdm(total=args.frames * len(cameras), desc="capture", unit="frame", disable=None)
+    bar = tqdm(total=args.n_frames * len(cameras), desc="capture", unit="frame", disable=None)
     stop = threading.Event()
     try:
         with TriggerClient(port, ClientOptions(timeout_s=args.timeout, retries=args.retries)) as trig:
@@ -187,12 +187,12 @@ def cmd_record(args: argparse.Namespace) -> int:
             emu.close()
     n = sum(len(v) for v in result.written.values())
     log.info("%s: %d frames written (%d cameras × %d), %d pulses, %.1f s", result.root, n, len(cameras),
-             args.frames, result.pulses, result.duration_s)
+             args.n_frames, result.pulses, result.duration_s)
     if result.interrupted:
         print(f"hmdo: interrupted: {n} frames kept and listed in {result.root}/manifest.json", file=sys.stderr)
         return 130
     if not result.complete:
-        print(f"hmdo: error: capture incomplete ({n} of {args.frames * len(cameras)} frames): "
+        print(f"hmdo: error: capture incomplete ({n} of {args.n_frames * len(cameras)} frames): "
               f"{'; '.join(result.faults)}", file=sys.stderr)
         return 1
     return 0

@@ -155,7 +155,9 @@ class AnchoredContacts:
             amount[moved] = strongest[moved] / scale
         if opts.diffusion_direction == DiffusionDirection.VERTEX_NORMAL:
             targets[moved] -= amount[moved, None] * self.normals[moved]
-        else:  # along the influence-weighted mean penetration direction
+        elif opts.reduction == Reduction.MEAN:  # (1/N) Σ I_i u_i, as ContactDiffuser.targets
+            targets[moved] += push[moved] / count[moved, None] / scale
+        else:  # the strongest influence along the influence-weighted mean penetration direction
             w = push[moved]
             targets[moved] += amount[moved, None] * w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-300)
         targets[src] = hits

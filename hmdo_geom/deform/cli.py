@@ -13,7 +13,7 @@ EXAMPLE = ("hmdo object deform session --rig session/truth/rig.json --template t
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command, add_group
+    from hmdo_geom.cli import add_command, add_frames_argument, add_group
     from hmdo_geom.deform.solver import DeformOptions
 
     sub = add_group(groups, "object", help="object segmentation, pose and deformation (§4.2–4.3)",
@@ -39,24 +39,22 @@ def register(groups: argparse._SubParsersAction) -> None:
                    help="λ1..λ5 of Eq. 8 in the paper's order: contact, silhouette, temporal, rigid, reg")
     p.add_argument("--iterations", type=int, default=DeformOptions().max_iterations,
                    help="outer iterations (contacts re-detected in each)")
-    p.add_argument("--frames", help="only these frames, e.g. 3-8 or 4,5,9")
+    add_frames_argument(p, help="frames a:b to deform (b excluded; either end may be omitted; default: every posed "
+                           "frame)")
     p.add_argument("--no-metrics", action="store_true", help="skip the per-frame penetration depth in the report")
     p.add_argument("--intersection", action="store_true",
                    help="also the voxelised hand-object intersection volumes per frame (~0.4 CPU s a 10k-vertex "
                         "frame)")
 
 
-def _parse_frames(text: str | None) -> tuple | None:
-    if not text:
-        return None
-    out: list[int] = []
-    try:
-        for part in text.split(","):
-            a, _, b = part.partition("-")
-            out += list(range(int(a), int(b) + 1)) if b else [int(a)]
-    except ValueError:
-        raise ValueError(f"--frames: got {text!r}, expected e.g. 3-8 or 4,5,9") from None
-    return tuple(out)
+
+def _deform_frames(args: argparse.Namespace) -> tuple | None:
+    """The posed frames within ``--frames a:b`` (None: every posed frame)."""
+    from hmdo_geom.deform.track import read_poses
+    from hmdo_geom.frame_range import parse_frames
+
+    selected = parse_frames(args.frames)
+    return None if selected is None else tuple(selected.select(read_poses(args.poses)))
 
 
 def cmd_deform(args: argparse.Namespace) -> int:
@@ -82,7 +80,7 @@ def cmd_deform(args: argparse.Namespace) -> int:
     weights = EnergyWeights(contact=lam[0], silhouette=lam[1], temporal=lam[2], rigid=lam[3], reg=lam[4])
     opts = SequenceDeformOptions(deform=DeformOptions(weights=weights, terms=terms, max_iterations=args.iterations),
                                  metrics=not args.no_metrics, intersection=args.intersection,
-                                 frames=_parse_frames(args.frames))
+                                 frames=_deform_frames(args))
     bar = tqdm(total=None, unit="frame", desc="deform", disable=None)
 
     def progress(done, total):

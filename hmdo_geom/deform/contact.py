@@ -24,8 +24,9 @@ Reading of the equations (the paper leaves these open; all are options):
   (the paper's 0.02). So the displacement is the *mean* influence of the contacts within reach, not a
   sum, and contacts below the cut-off are ignored altogether. Many weak far contacts thus dilute a
   strong near one; ``Reduction.MAX`` (beyond the paper) takes the strongest contact instead.
-- **Units.** ``d`` and ``G`` enter Eq. 11 in millimetres by default (``units_mm``), so ``λ_c = 0.2``
-  is per millimetre: a 5 mm dent reaches ``ln(5 / 0.02) / 0.2 ≈ 28 mm`` along the surface. With
+- **Units.** ``d`` and ``G`` enter Eq. 11 in millimetres by default (``units_mm``), so ``λ_c`` is per
+  millimetre: at the default 0.1 a 5 mm dent reaches ``ln(5 / 0.02) / 0.1 ≈ 55 mm`` along the surface (the
+  paper's 0.2, whose unit it does not state, would be 28 mm; see :attr:`ContactOptions.lambda_c`). With
   ``units_mm=False`` both are in metres. The targets are always returned in metres.
 - Penetrating vertices keep their ray hit as target (Eq. 10 applies to "the remaining vertices").
 - ``G`` is the geodesic distance on the **template** (object frame; a rigid pose does not change it).
@@ -111,7 +112,13 @@ class ContactOptions:
     Attributes
     ----------
     lambda_c : float
-        Decay rate λ_c of Eq. 11, per unit of geodesic distance (per millimetre with ``units_mm``).
+        Decay rate λ_c of Eq. 11, per unit of geodesic distance (per millimetre with ``units_mm``): a softness of
+        the object. 0.1/mm (a 10 mm decay length), not the paper's 0.2 read per millimetre: on plush dolls a dent
+        spreads wider than 5 mm (``benchmarks/deformation_e2e.py``, tracked hands, estimated poses and masks,
+        deformed / rigid error over the truly moved vertices of four plush draws: 0.83 / 0.54 / 0.95 / 0.90 at
+        0.2 with vertex normals, 0.73 / 0.48 / 0.93 / 0.89 at 0.1 with penetration directions, 0.66 / 0.43 /
+        0.94 / 0.89 at 0.07), while on three stiff draws 0.1 ties 0.2 (0.48 / 0.53 / 1.01 against 0.47 / 0.54 /
+        1.04) and 0.07 starts to spread too far (0.53 on a poke).
     cutoff : float
         Influence I below which a contact does not affect a vertex (same unit as ``d``).
     units_mm : bool
@@ -119,7 +126,11 @@ class ContactOptions:
     ray_direction : RayDirection
         How a penetrating vertex finds its target on the hand.
     diffusion_direction : DiffusionDirection
-        What ``n`` is in Eq. 10.
+        What ``n`` is in Eq. 10. ``PENETRATION`` by default: the material around a contact goes where the hand
+        pushes it. The paper's vertex normal moves both faces of a thin part (an ear, a horn, a tail) inwards
+        under a pinch, where the part bends as a whole (measured with true hands and poses on a plush ox pinch:
+        0.77 of the rigid template's moved-vertex error with normals, 0.58 with penetration directions at
+        λ_c = 0.1/mm).
     reduction : Reduction
         ``MEAN`` is Eq. 10; ``MAX`` moves a vertex by its strongest contact's influence instead (with
         ``PENETRATION`` directions: along the influence-weighted mean direction).
@@ -127,7 +138,7 @@ class ContactOptions:
         A ray hit farther than this from its vertex is replaced by the closest hand point.
     geodesic_radius : float or None, metres
         Distance up to which each source's geodesic field is kept (a contact needing more has its field
-        solved again and kept that far). None: the reach of a contact ``2 · max_depth`` deep (42.6 mm
+        solved again and kept that far). None: the reach of a contact ``2 · max_depth`` deep (85 mm
         at the defaults), more than any ray target gives.
     geodesic_cache_mb : float
         Memory budget of the kept geodesic fields (~6 kB per source at the defaults on a 10k-vertex
@@ -142,11 +153,11 @@ class ContactOptions:
         and intersection 0.052 → 0.013 → 0.003 cm³.
     """
 
-    lambda_c: float = 0.2
+    lambda_c: float = 0.1
     cutoff: float = 0.02
     units_mm: bool = True
     ray_direction: RayDirection = RayDirection.INWARD_NORMAL
-    diffusion_direction: DiffusionDirection = DiffusionDirection.VERTEX_NORMAL
+    diffusion_direction: DiffusionDirection = DiffusionDirection.PENETRATION
     reduction: Reduction = Reduction.MEAN
     max_depth: float = 0.05
     geodesic_radius: float | None = None

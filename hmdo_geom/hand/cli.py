@@ -57,38 +57,27 @@ def register(groups: argparse._SubParsersAction) -> None:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
+    from hmdo_geom.cli import add_frames_argument
+
     p.add_argument("session", type=Path, help="session folder (manifest.json gives the frame rate)")
     p.add_argument("--rig", required=True, type=Path, help="rig.json at the keypoint images' scale")
     p.add_argument("--keypoints", type=Path, help="kp2d.json (default: SESSION/kp2d.json)")
     p.add_argument("--side", choices=("right", "left"), help="hand to use (default: every hand in the keypoints; "
                    "personalise: right)")
-    p.add_argument("--frames", help="frame range a:b (b excluded; either may be omitted)")
+    add_frames_argument(p)
     p.add_argument("--model", type=Path, help="hand model .npz (HandModel.save); default: the open hand model")
     p.add_argument("--min-confidence", type=float, default=0.6, help="2D confidence threshold (Eq. 1)")
     p.add_argument("--fps", type=float, help="frame rate, Hz (default: the session manifest's, else 110)")
 
 
-def parse_frames(spec: str | None, available: np.ndarray) -> list[int] | None:
-    """Frames of ``available`` in the range ``a:b`` (b excluded); None for all. ValueError when none remain."""
-    if spec is None:
-        return None
-    parts = spec.split(":")
-    try:
-        if len(parts) == 1:
-            a = b = int(parts[0])
-            b += 1
-        elif len(parts) == 2:
-            a = int(parts[0]) if parts[0] else None
-            b = int(parts[1]) if parts[1] else None
-        else:
-            raise ValueError
-    except ValueError:
-        raise ValueError(f"--frames: expected a:b (integers, b excluded), got {spec!r}") from None
-    sel = [int(f) for f in available if (a is None or f >= a) and (b is None or f < b)]
-    if not sel:
-        raise ValueError(f"--frames: {spec!r} selects none of the keypoint frames "
-                         f"({int(available[0])}..{int(available[-1])})")
-    return sel
+def select_frames(spec: str | None, available: np.ndarray) -> list[int] | None:
+    """Frames of ``available`` in ``--frames a:b`` (:func:`hmdo_geom.cli.parse_frames`); None for all.
+
+    ValueError when none remains."""
+    from hmdo_geom.frame_range import parse_frames
+
+    r = parse_frames(spec)
+    return None if r is None else r.select(available)
 
 
 def _inputs(args):
@@ -106,7 +95,7 @@ def _inputs(args):
         raise FileNotFoundError(f"{kp_path}: no such keypoint file (make one with `hmdo hand detect`)")
     kp = read_kp2d(kp_path, camera_names=rig.names)
     _check_image_scale(session, rig)
-    frames = parse_frames(args.frames, kp.frames)
+    frames = select_frames(args.frames, kp.frames)
     fps = args.fps
     if fps is None:
         fps = 110.0

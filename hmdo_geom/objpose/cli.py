@@ -10,12 +10,12 @@ log = logging.getLogger("hmdo.object")
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command, add_group
+    from hmdo_geom.cli import add_command, add_frames_argument, add_group
 
     sub = add_group(groups, "object", help="object segmentation, pose and deformation (§4.2–4.3)",
                     description="Object masks per view, the object's global pose by a genetic search over "
                                 "hand-occluded silhouettes, and its deformation.",
-                    examples=["hmdo object pose session/ --rig rig.json --template template.ply "
+                    examples=["hmdo object pose session/ --rig rig.json --template template/ "
                               "--masks session/truth/masks --out seq/"])
     p = add_command(sub, "pose", cmd_pose,
                     help="object pose per frame by a genetic search over hand-occluded silhouettes (Eq. 5-6)",
@@ -23,7 +23,8 @@ def register(groups: argparse._SubParsersAction) -> None:
                             "session/truth/object.ply --masks session/truth/masks --hands session/truth --out seq/")
     p.add_argument("session", type=Path, help="capture session folder (images back the overlays)")
     p.add_argument("--rig", required=True, type=Path, help="rig.json at the masks' resolution")
-    p.add_argument("--template", required=True, type=Path, help="template mesh (.ply/.obj/.off), object frame")
+    p.add_argument("--template", required=True, type=Path,
+                   help="template folder (its template.ply; a bare mesh .ply/.obj/.off also works), object frame")
     p.add_argument("--masks", required=True, type=Path, help="MASKS/<camera>/<frame:06d>.png, 0/255")
     p.add_argument("--hands", type=Path,
                    help="folder holding hand/<frame:06d>.ply in the world frame (a SEQ, or SESSION/truth for "
@@ -38,33 +39,20 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--init", choices=("uniform", "normal"), default="uniform")
     p.add_argument("--lambda-o", type=float, default=0.05, help="weight of the pose-change regulariser (Eq. 5)")
     p.add_argument("--smoothing", type=float, default=0.3, help="temporal smoothing weight (0: off)")
-    p.add_argument("--frames", help="frames to process, e.g. 0-11 or 0,3,5 (default: all with masks)")
+    add_frames_argument(p, help="frames a:b to process (b excluded; either end may be omitted; default: all with "
+                           "masks)")
     p.add_argument("--overlays", type=int, default=3, help="number of frames with overlays")
     p.add_argument("--seed", type=int, default=0)
 
-
-def _parse_frames(text: str | None) -> list[int] | None:
-    if not text:
-        return None
-    out: list[int] = []
-    try:
-        for part in text.split(","):
-            if "-" in part:
-                a, b = part.split("-")
-                out.extend(range(int(a), int(b) + 1))
-            else:
-                out.append(int(part))
-    except ValueError:
-        raise ValueError(f"--frames: expected e.g. 0-11 or 0,3,5, got {text!r}") from None
-    return sorted(set(out))
 
 
 def cmd_pose(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm import tqdm
 
+    from hmdo_geom.frame_range import parse_frames
     from hmdo_geom.objpose.estimate import PoseSearchOptions
-    from hmdo_geom.objpose.track import load_template, track_object
+    from hmdo_geom.objpose.track import load_template, mask_frames, track_object
     from hmdo_geom.rig import load_rig
 
     if not args.session.is_dir():
@@ -75,6 +63,8 @@ def cmd_pose(args: argparse.Namespace) -> int:
     template = load_template(args.template)
     if args.hands is not None and not (args.hands / "hand").is_dir():
         raise FileNotFoundError(f"{args.hands}: no hand/ folder (expected hand/<frame:06d>.ply, world frame)")
+    selected = parse_frames(args.frames)
+    frames = None if selected is None else selected.select(mask_frames(args.masks, rig.names))
     options = PoseSearchOptions(population=args.population, iterations=args.iterations,
                                 tracking_population=args.tracking_population,
                                 tracking_iterations=args.tracking_iterations, method=args.method, init=args.init,
@@ -90,7 +80,7 @@ def cmd_pose(args: argparse.Namespace) -> int:
 
     try:
         report = track_object(args.session, rig, template, args.masks, out=args.out, hands_dir=args.hands,
-                              options=options, seed=args.seed, frames=_parse_frames(args.frames),
+                              options=options, seed=args.seed, frames=frames,
                               smoothing=args.smoothing, overlay_frames=args.overlays, progress=progress,
                               config={"argv": {k: str(v) for k, v in vars(args).items() if k != "func"}})
     finally:

@@ -247,8 +247,10 @@ def _write_poses(layout: SequenceLayout, records: list[dict], cfg: dict) -> None
 
 
 def load_template(path: str | Path) -> TriMesh:
-    """The template mesh, with a one-line error when it does not load or has no faces."""
+    """The template mesh of a template folder (its ``template.ply``) or a mesh file; one-line errors."""
     path = Path(path)
+    if path.is_dir():
+        path = path / "template.ply"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: template mesh not found")
     try:

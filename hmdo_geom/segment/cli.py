@@ -17,34 +17,36 @@ GROUP_DESCRIPTION = ("Object stages: masks S_n per view (segment, train-segmente
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command, add_group
+    from hmdo_geom.cli import add_command, add_frames_argument, add_group
 
     sub = add_group(groups, "object", help=GROUP_HELP, description=GROUP_DESCRIPTION, examples=[
-        "hmdo object segment session/ --method classical --template template.ply --out masks/",
-        "hmdo object train-segmenter --template template.ply --backgrounds session/background --out net.onnx",
+        "hmdo object segment session/ --method classical --template template/ --out masks/",
+        "hmdo object train-segmenter --template template/ --backgrounds session/background --out net.onnx",
     ])
 
     p = add_command(sub, "segment", cmd_segment,
                     help="object masks S_n per camera and frame (classical: background plates + colour; net: ONNX)",
-                    example="hmdo object segment session/ --method classical --template template.ply --out masks/")
+                    example="hmdo object segment session/ --method classical --template template/ --out masks/")
     p.add_argument("session", type=Path, help="capture session folder (cams/, background/, manifest.json)")
     p.add_argument("--method", choices=("classical", "net"), default="classical")
     p.add_argument("--out", required=True, type=Path, help="masks folder: <cam>/<frame:06d>.png, 0/255 (resumes)")
     p.add_argument("--model", type=Path, help="ONNX network (--method net), from `hmdo object train-segmenter`")
-    p.add_argument("--frames", help="frames 'a:b' (half-open), 'a:', ':b' or one index (default all)")
+    add_frames_argument(p)
     p.add_argument("--background", type=Path,
                    help="folder of <cam>.png empty-studio plates (default SESSION/background)")
     p.add_argument("--template", type=Path,
-                   help="template mesh (or folder) whose vertex colours keep skin-like object colours in the mask")
+                   help="template folder (or its mesh) whose vertex colours keep skin-like object colours in the "
+                        "mask")
     p.add_argument("--grabcut", action="store_true", help="refine each classical mask with GrabCut")
     p.add_argument("--keep-hand", action="store_true", help="do not cut skin-coloured pixels out of the mask")
 
     p = add_command(sub, "train-segmenter", cmd_train,
                     help="train the encoder-decoder segmentation net on template composites, export ONNX (needs "
                          "the learn extra: torch)",
-                    example="hmdo object train-segmenter --template template.ply --backgrounds session/background "
+                    example="hmdo object train-segmenter --template template/ --backgrounds session/background "
                             "--out net.onnx --steps 800 --size 128")
-    p.add_argument("--template", required=True, type=Path, help="template mesh with vertex colours (object frame)")
+    p.add_argument("--template", required=True, type=Path,
+                   help="template folder (or its mesh) with vertex colours (object frame)")
     p.add_argument("--backgrounds", required=True, type=Path, help="folder of background images (e.g. the plates)")
     p.add_argument("--out", required=True, type=Path, help="ONNX file to write (+ .onnx.json sidecar)")
     p.add_argument("--hands", type=Path, help="folder of RGBA hand crops (alpha = hand) pasted as occluders")
@@ -63,6 +65,7 @@ def register(groups: argparse._SubParsersAction) -> None:
 def cmd_segment(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from hmdo_geom.frame_range import parse_frames
     from hmdo_geom.segment.classical import ClassicalOptions
     from hmdo_geom.segment.session import segment_session
 
@@ -77,7 +80,7 @@ def cmd_segment(args: argparse.Namespace) -> int:
 
     try:
         rep = segment_session(args.session, method=args.method, out=args.out, options=opts, model=args.model,
-                              frames=args.frames, background_dir=args.background, template=args.template,
+                              frames=parse_frames(args.frames), background_dir=args.background, template=args.template,
                               progress=progress)
     finally:
         for bar in bars:
@@ -116,12 +119,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         return 2
     if args.steps < 1:
         raise ValueError(f"--steps: expected at least 1, got {args.steps}")
-    if not args.template.is_file():
-        raise FileNotFoundError(f"{args.template}: no such template mesh")
+    tpath = args.template / "template.ply" if args.template.is_dir() else args.template
+    if not tpath.is_file():
+        raise FileNotFoundError(f"{tpath}: no such template mesh")
     try:
-        template = load_mesh(args.template)
+        template = load_mesh(tpath)
     except Exception as exc:  # noqa: BLE001 - any loader failure is bad input naming the file
-        raise ValueError(f"{args.template}: cannot load the template mesh ({exc})") from None
+        raise ValueError(f"{tpath}: cannot load the template mesh ({exc})") from None
     net_opts = NetOptions(width=args.width, steps=args.steps, batch=args.batch, lr=args.lr, threads=args.threads,
                           max_seconds=60.0 * args.max_minutes)
     size = input_size(args.size, net_opts.depth)
@@ -136,7 +140,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             bar.set_postfix(loss=f"{loss:.4f}")
 
         net, res = train_net(gen, net_opts, seed=args.seed, progress=progress)
-    inputs = [args.template]
+    inputs = [tpath]
     meta = {"training": {"steps": len(res.losses), "seconds": round(res.seconds, 1), "threads": args.threads,
                          "loss_first": res.losses[0], "loss_last": float(sum(res.losses[-20:]) / len(res.losses[-20:])),
                          "net": res.options, "composites": dataclasses.asdict(comp),

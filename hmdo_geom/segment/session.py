@@ -40,23 +40,19 @@ class SegmentMethod(StrEnum):
     NET = "net"
 
 
-def parse_frames(spec: str | None, n_frames: int) -> list[int]:
-    """Frame indices from ``"a:b"`` (half-open), ``"a:"``, ``":b"``, ``"k"`` or None (all) within ``[0, n_frames)``."""
-    if spec is None or spec == "":
+def frame_indices(frames, n_frames: int) -> list[int]:
+    """Frame indices within ``[0, n_frames)``: all for None, a ``FrameRange``'s, or an explicit list (checked)."""
+    from hmdo_geom.frame_range import FrameRange
+
+    if frames is None:
         return list(range(n_frames))
-    try:
-        if ":" in spec:
-            a, b = spec.split(":", 1)
-            lo = int(a) if a.strip() else 0
-            hi = int(b) if b.strip() else n_frames
-        else:
-            lo = int(spec)
-            hi = lo + 1
-    except ValueError:
-        raise ValueError(f"--frames: expected 'a:b', 'a:', ':b' or an index, got {spec!r}") from None
-    if not 0 <= lo < hi <= n_frames:
-        raise ValueError(f"--frames: {spec!r} selects no frames of [0, {n_frames})")
-    return list(range(lo, hi))
+    if isinstance(frames, FrameRange):
+        return frames.select(range(n_frames))
+    out = [int(f) for f in frames]
+    bad = [f for f in out if not 0 <= f < n_frames]
+    if bad:
+        raise ValueError(f"frames: {bad[:5]} out of range [0, {n_frames})")
+    return out
 
 
 def plate_path(session_root: str | os.PathLike, camera: str, background_dir: str | os.PathLike | None = None
@@ -126,7 +122,7 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
     out : masks folder to write (``<camera>/<frame:06d>.png``)
     options : ClassicalOptions (classical; for ``net`` its ``min_area_*`` clean the network's mask)
     model : ONNX file (``net`` only; its ``.json`` sidecar from ``hmdo object train-segmenter``)
-    frames : frame indices or an ``"a:b"`` string (default all)
+    frames : frame indices, or a :class:`hmdo_geom.cli.FrameRange` (default all)
     background_dir : folder of ``<camera>.png`` plates (default ``SESSION/background``)
     template : template mesh (or folder); its vertex colours become ``options.object_colors`` when those are unset
     progress : callback ``(done, total)`` after each view
@@ -151,11 +147,10 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
             o = replace(o, object_colors=template_colors(tpath))
         inputs.append(tpath)
     cams = session.camera_names
-    frame_list = parse_frames(frames, session.n_frames) if frames is None or isinstance(frames, str) \
-        else [int(f) for f in frames]
-    for f in frame_list:
-        if not 0 <= f < session.n_frames:
-            raise ValueError(f"frames: {f} out of range [0, {session.n_frames}) of {root}")
+    try:
+        frame_list = frame_indices(frames, session.n_frames)
+    except ValueError as exc:
+        raise ValueError(f"{root}: {exc}") from None
     plates: dict[str, np.ndarray] = {}
     net = None
     if method is SegmentMethod.CLASSICAL:

@@ -56,9 +56,14 @@ class SuiteOptions:
         ``"normal"``); empty (default): the pipeline's row only
     tracking_settings : Table 4 reruns, ``(population, iterations)`` each; empty (default): none
     resolve_full : Table 3: re-solve the full model too, instead of taking the pipeline's own meshes when it ran
-        with every term (a check that the ablation reproduces the pipeline)
+        with every term (a check that the ablation reproduces the pipeline, or the current deformation on an
+        older pipeline's poses, hands and masks)
+    table3_rows : Table 3's rows to compute (labels of :data:`hmdo_geom.suite.tables.ABLATION`); None: all. The
+        per-sequence end-to-end rows need ``"Initialization"`` and ``"+E_silh"``
     evaluate : hmdo_geom.evaluate.EvaluateOptions or None (defaults)
     workdir : folder for the re-runs' outputs (kept); None: a temporary folder, removed afterwards
+    workers : sequences evaluated at once, each in its own process with one thread (1: in this process); the
+        records do not depend on it
     """
 
     tables: tuple = TABLES
@@ -66,10 +71,22 @@ class SuiteOptions:
     first_frame_settings: tuple = ()
     tracking_settings: tuple = ()
     resolve_full: bool = False
+    table3_rows: tuple | None = None
     evaluate: object = None
     workdir: Path | None = None
+    workers: int = 1
 
     def __post_init__(self) -> None:
+        if int(self.workers) < 1:
+            raise ValueError(f"workers: expected at least 1, got {self.workers}")
+        if self.table3_rows is not None:
+            from hmdo_geom.suite.tables import ABLATION
+
+            rows = tuple(self.table3_rows)
+            bad = [r for r in rows if r not in ABLATION]
+            if bad or not rows:
+                raise ValueError(f"table3_rows: expected a non-empty subset of {ABLATION}, got {self.table3_rows!r}")
+            object.__setattr__(self, "table3_rows", tuple(r for r in ABLATION if r in rows))
         tables = tuple(str(t) for t in self.tables)
         bad = [t for t in tables if t not in TABLES]
         if bad or not tables:
@@ -144,7 +161,7 @@ def evaluate_pair(pair: SuitePair, options: SuiteOptions, workdir: Path,
             rec["tables"]["2"] = T.table2(ctx, options.first_frame_settings)
         elif t == "3":
             rec["tables"]["3"] = T.table3(ctx, workdir, evaluate_options=options.evaluate,
-                                          resolve_full=options.resolve_full)
+                                          resolve_full=options.resolve_full, rows=options.table3_rows)
         elif t == "4":
             rec["tables"]["4"] = T.table4(ctx, options.tracking_settings)
     rec["pipeline_seconds_per_frame"] = _pipeline_seconds_per_frame(pair.seq)
@@ -163,6 +180,43 @@ def _pipeline_seconds_per_frame(seq: Path) -> dict | None:
     out = {k: v["seconds"] / v["frames"] for k, v in latest.items()
            if isinstance(v, dict) and v.get("frames") and v.get("computed")}
     out["total"] = sum(out.values())
+    return out
+
+
+def _evaluate_or_reason(pair: SuitePair, options: SuiteOptions, workdir: Path, step=None) -> dict:
+    """:func:`evaluate_pair`, or the row of a sequence that cannot be evaluated (its one-line reason)."""
+    try:
+        return evaluate_pair(pair, options, workdir, step)
+    except Exception as exc:  # a sequence that cannot be evaluated is a row carrying its reason
+        log.warning("%s: not evaluated: %s", pair.seq, _one_line(exc))
+        return {"name": pair.name, "seq": str(pair.seq), "truth": str(pair.truth), "error": _one_line(exc),
+                "tables": {}}
+
+
+def _one_thread() -> None:
+    """Worker initialiser: one BLAS / OpenMP thread per process (the workers share the cores)."""
+    import os
+
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+
+
+def _evaluate_in_processes(pairs: list, options: SuiteOptions, root: Path, progress, total: int) -> list[dict]:
+    """The sequences' records evaluated ``options.workers`` at a time in fresh processes, in ``pairs``' order."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    out: list = [None] * len(pairs)
+    finished = 0
+    with ProcessPoolExecutor(max_workers=options.workers, mp_context=mp.get_context("spawn"),
+                             initializer=_one_thread) as pool:
+        futures = {pool.submit(_evaluate_or_reason, p, options, root / p.name): i for i, p in enumerate(pairs)}
+        for fut in as_completed(futures):
+            i = futures[fut]
+            out[i] = fut.result()
+            finished += 1
+            if progress is not None:
+                progress(f"{pairs[i].name}: evaluated", finished * len(options.tables), total)
     return out
 
 
@@ -196,17 +250,15 @@ def evaluate_suite(pairs: Sequence[SuitePair], options: SuiteOptions | None = No
             progress(msg, done[0], total)
         done[0] += 1
 
-    sessions = []
     with tempfile.TemporaryDirectory(prefix="hmdo_suite_") as tmp:
         root = Path(o.workdir) if o.workdir is not None else Path(tmp)
-        for i, pair in enumerate(pairs):
-            done[0] = i * len(o.tables)
-            try:
-                sessions.append(evaluate_pair(pair, o, root / pair.name, step))
-            except Exception as exc:  # a sequence that cannot be evaluated is a row carrying its reason
-                log.warning("%s: not evaluated: %s", pair.seq, _one_line(exc))
-                sessions.append({"name": pair.name, "seq": str(pair.seq), "truth": str(pair.truth),
-                                 "error": _one_line(exc), "tables": {}})
+        if o.workers == 1:
+            sessions = []
+            for i, pair in enumerate(pairs):
+                done[0] = i * len(o.tables)
+                sessions.append(_evaluate_or_reason(pair, o, root / pair.name, step))
+        else:
+            sessions = _evaluate_in_processes(pairs, o, root, progress, total)
     if progress is not None:
         progress("done", total, total)
     opts = asdict(o)

@@ -44,7 +44,8 @@ def run_suite(args: argparse.Namespace, evaluate_options) -> int:
     opts = SuiteOptions(tables=tuple(t.strip() for t in args.tables.split(",") if t.strip()), views=views,
                         first_frame_settings=parse_settings(args.first_frame, "--first-frame", True),
                         tracking_settings=parse_settings(args.tracking, "--tracking", False),
-                        resolve_full=args.resolve_full, evaluate=evaluate_options, workdir=args.workdir)
+                        resolve_full=args.resolve_full, evaluate=evaluate_options, workdir=args.workdir,
+                        workers=args.workers)
     pairs = find_pairs(args.suite, args.truth_root)
     bar = tqdm(total=len(pairs) * len(opts.tables), desc="suite", unit="table",
                disable=not log.isEnabledFor(logging.INFO))

@@ -275,23 +275,25 @@ def _shadow_seq(seq: Path, folder: Path) -> Path:
 
 
 def table3(ctx: SequenceContext, workdir: Path, *, evaluate_options=None, full_evaluation: dict | None = None,
-           resolve_full: bool = False) -> dict:
+           resolve_full: bool = False, rows=None) -> dict:
     """The deformation ablation on the pipeline's poses, hands and masks: ``{row label: record}``.
 
     Each row deforms every posed frame in order with the pipeline's :class:`DeformOptions` restricted to the
     row's terms (:func:`hmdo_geom.deform.track.deform_sequence` into ``workdir``) and is scored by
     :func:`hmdo_geom.evaluate.evaluate_sequence`; "Initialization" is the rigidly posed template. When the
     pipeline ran with every term and ``resolve_full`` is False, the "+E_silh" row is the pipeline's own
-    output (scored by ``full_evaluation``, its evaluation, when given) rather than a re-solve of it.
+    output (scored by ``full_evaluation``, its evaluation, when given) rather than a re-solve of it. ``rows``:
+    only these labels (default all of :data:`ABLATION`).
     """
     from hmdo_geom.deform.track import SequenceDeformOptions, deform_sequence, read_poses
     from hmdo_geom.evaluate import evaluate_sequence
 
     deform, contact, voxel_mm = ctx.deform_options()
     posed = tuple(sorted(k for k in read_poses(ctx.pair.seq) if k in set(ctx.frames)))
-    rows = _ablation()
     out = {}
-    for i, (name, terms) in enumerate(rows):
+    for i, (name, terms) in enumerate(_ablation()):
+        if rows is not None and name not in rows:
+            continue
         if terms is not None and set(terms) == set(deform.terms) and not resolve_full:
             ev = full_evaluation or evaluate_sequence(ctx.pair.seq, ctx.pair.truth, evaluate_options)
             out[name] = _t3_record(ev, "pipeline")

@@ -10,16 +10,16 @@ log = logging.getLogger("hmdo.synth")
 
 
 def register_synth(sub: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command
+    from hmdo_geom.cli import add_command, add_n_frames_argument
 
     p = add_command(sub, "board", cmd_board,
                     help="render a synthetic calibration session: a ChArUco board moving through the rig's volume "
                          "(true board poses and rig in truth/)",
-                    example="hmdo synth board --rig rig.json --out board_session --frames 40 --scale 0.25")
+                    example="hmdo synth board --rig rig.json --out board_session --n-frames 40 --scale 0.25")
     p.add_argument("--rig", required=True, type=Path, help="rig.json (full resolution)")
     p.add_argument("--out", required=True, type=Path, help="session folder (existing images are kept: resume)")
     p.add_argument("--board", type=Path, help="board.json (default: ChArUco 7×5 squares of 50 mm, 35 mm markers)")
-    p.add_argument("--frames", type=int, default=40)
+    add_n_frames_argument(p, default=40, help="board poses (frames) to render")
     p.add_argument("--scale", type=float, default=0.25, help="image scale (0.25: 2048×1536 → 512×384)")
     p.add_argument("--supersample", type=int, default=2, help="rays per pixel along each axis")
     p.add_argument("--noise", type=float, default=2.0, help="sensor noise, 8-bit DN")
@@ -57,11 +57,11 @@ def cmd_board(args: argparse.Namespace) -> int:
     if unknown:
         raise ValueError(f"--blind: no camera {unknown} in {args.rig}; cameras are {rig.names}")
     center = rig.metadata.get("options", {}).get("workspace_center", (0.0, 0.0, 0.15))
-    opts = BoardSessionOptions(n_frames=args.frames, scale=args.scale, supersample=args.supersample,
+    opts = BoardSessionOptions(n_frames=args.n_frames, scale=args.scale, supersample=args.supersample,
                                noise_dn=args.noise, max_tilt_deg=args.max_tilt, center_spread=args.spread,
                                blind_cameras=tuple(args.blind), face_cameras=args.face_cameras,
                                min_height=args.min_height, ground_frame=args.ground_frame)
-    with tqdm(total=len(rig) * args.frames, desc="render board", unit="image", disable=None) as bar:
+    with tqdm(total=len(rig) * args.n_frames, desc="render board", unit="image", disable=None) as bar:
         res = write_board_session(args.out, rig, board, options=opts, seed=args.seed, center=tuple(center),
                                   progress=lambda done, total: bar.update(done - bar.n), workers=args.workers)
     vis = res["visible"]

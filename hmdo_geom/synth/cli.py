@@ -17,7 +17,7 @@ SYNTH_EXTENSIONS = ("hmdo_geom.synth.hand_cli", "hmdo_geom.synth.scan_cli", "hmd
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command, add_group
+    from hmdo_geom.cli import add_command, add_group, add_n_frames_argument
 
     sub = add_group(groups, "synth", help="the synthetic capture world (rig, dolls, renders)",
                     description="The synthetic capture world: ground truth for tests, benchmarks "
@@ -50,13 +50,13 @@ def register(groups: argparse._SubParsersAction) -> None:
 
     p = add_command(sub, "render", cmd_render,
                     help="render a synthetic capture session (images, background plates, truth masks, depth)",
-                    example="hmdo synth render --rig rig.json --kind tiger --frames 3 --out session")
+                    example="hmdo synth render --rig rig.json --kind tiger --n-frames 3 --out session")
     p.add_argument("--rig", required=True, type=Path, help="rig.json (full resolution)")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--doll", type=Path, help="object mesh in its own frame (base at the origin, +z up)")
     src.add_argument("--kind", help="a doll kind generated on the fly (see `hmdo synth doll`)")
     p.add_argument("--out", required=True, type=Path, help="session folder (complete frames are kept: resume)")
-    p.add_argument("--frames", type=int, default=1, help="number of frames of synthetic rigid motion")
+    add_n_frames_argument(p, default=1, help="number of frames of synthetic rigid motion")
     p.add_argument("--fps", type=float, default=30.0)
     p.add_argument("--scale", type=float, default=0.25, help="image scale (0.25: 2048×1536 → 512×384)")
     p.add_argument("--noise", type=float, default=2.0, help="sensor read noise, 8-bit DN")
@@ -125,10 +125,10 @@ def cmd_render(args: argparse.Namespace) -> int:
         obj, name = load_mesh(args.doll), args.doll.stem
     else:
         obj, name = _make_doll(args.kind, 8000, args.seed), args.kind
-    opts = SynthSessionOptions(n_frames=args.frames, fps=args.fps,
+    opts = SynthSessionOptions(n_frames=args.n_frames, fps=args.fps,
                                render=RenderOptions(scale=args.scale, noise_sigma=args.noise,
                                                     shadows=not args.no_shadows, seed=args.seed))
-    with tqdm(total=args.frames, desc="render", unit="frame", disable=args.frames < 2) as bar:
+    with tqdm(total=args.n_frames, desc="render", unit="frame", disable=args.n_frames < 2) as bar:
         res = write_synth_session(args.out, rig, obj, options=opts, seed=args.seed, object_name=name,
                                   progress=lambda done, total: bar.update(done - bar.n))
     if res.skipped:

@@ -13,7 +13,7 @@ log = logging.getLogger("hmdo.synth")
 
 
 def register_synth(sub: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command
+    from hmdo_geom.cli import add_command, add_n_frames_argument
 
     p = add_command(sub, "hand", cmd_hand, help="write the open hand model's rest surface (watertight, genus 0)",
                     example="hmdo synth hand --out hand.ply --side right --model hand_model.npz")
@@ -23,10 +23,10 @@ def register_synth(sub: argparse._SubParsersAction) -> None:
 
     p = add_command(sub, "sequence", cmd_sequence,
                     help="render a synthetic hand–doll interaction session with ground truth (110 fps)",
-                    example="hmdo synth sequence --doll tiger --form squeeze --frames 60 --out seq/")
+                    example="hmdo synth sequence --doll tiger --form squeeze --n-frames 60 --out seq/")
     p.add_argument("--doll", required=True, help="a doll kind (tiger, rabbit, …) or a mesh file in the doll frame")
     p.add_argument("--form", choices=("poke", "pinch", "squeeze", "rotate"), default="squeeze")
-    p.add_argument("--frames", type=int, default=60)
+    add_n_frames_argument(p, default=60, help="frames of the interaction")
     p.add_argument("--fps", type=float, default=110.0)
     p.add_argument("--out", required=True, type=Path, help="session folder (complete frames are kept: resume)")
     p.add_argument("--rig", type=Path, help="rig.json (default: the synthetic 10-camera rig, seed 0)")
@@ -78,8 +78,8 @@ def cmd_sequence(args: argparse.Namespace) -> int:
     from hmdo_geom.synth.rig import make_rig
     from hmdo_geom.synth.sequence import PlanError, TruthInvalid, sequence_options, write_interaction_sequence
 
-    if args.frames < 1:
-        raise ValueError(f"--frames: expected at least 1, got {args.frames}")
+    if args.n_frames < 1:
+        raise ValueError(f"--n-frames: expected at least 1, got {args.n_frames}")
     if args.doll in DOLL_KINDS:
         doll, name = make_doll(args.doll, seed=args.seed, target_vertices=7000), args.doll
     else:
@@ -93,11 +93,11 @@ def cmd_sequence(args: argparse.Namespace) -> int:
     rig = load_rig(args.rig) if args.rig is not None else make_rig(seed=0)
     t0 = time.perf_counter()
     model = HandModel.build("right")
-    opts = sequence_options(args.material, form=args.form, n_frames=args.frames, fps=args.fps,
+    opts = sequence_options(args.material, form=args.form, n_frames=args.n_frames, fps=args.fps,
                             render=RenderOptions(scale=args.scale, seed=args.seed),
                             detector=SimulatedDetectorOptions(noise_px=args.noise_px, outlier_rate=args.outlier_rate))
     try:
-        with tqdm(total=args.frames, desc="sequence", unit="frame", disable=args.frames < 2) as bar:
+        with tqdm(total=args.n_frames, desc="sequence", unit="frame", disable=args.n_frames < 2) as bar:
             rep = write_interaction_sequence(args.out, rig, doll, options=opts, hand=model, seed=args.seed,
                                              doll_name=name, progress=lambda d, n: bar.update(d - bar.n))
     except (PlanError, TruthInvalid) as exc:  # no truth is written: the session's earlier frames stay as they were
@@ -106,7 +106,7 @@ def cmd_sequence(args: argparse.Namespace) -> int:
     pen = [max(f.get("max_penetration_mm", 0.0), f.get("max_hand_penetration_mm", 0.0)) for f in rep["frames"]]
     disp = [f.get("max_displacement_mm", 0.0) for f in rep["frames"]]
     log.info("wrote %s: %s %s, %d frames at %.0f fps; max interpenetration %.3f mm, max contact displacement "
-             "%.1f mm (%.1f s)", args.out, args.form, name, args.frames, args.fps, max(pen), max(disp),
+             "%.1f mm (%.1f s)", args.out, args.form, name, args.n_frames, args.fps, max(pen), max(disp),
              time.perf_counter() - t0)
     return 0
 

@@ -10,16 +10,16 @@ log = logging.getLogger("hmdo.synth")
 
 
 def register_synth(sub: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command
+    from hmdo_geom.cli import add_command, add_n_frames_argument
 
     p = add_command(sub, "scan", cmd_scan,
                     help="render a synthetic RGB-D scan (colour/depth PNGs, intrinsics, true poses) of a doll",
-                    example="hmdo synth scan --doll tiger --out scan --frames 24 --size 320 240")
+                    example="hmdo synth scan --doll tiger --out scan --n-frames 24 --size 320 240")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--doll", help="doll kind (rat, ox, tiger, …; see `hmdo synth doll`)")
     src.add_argument("--mesh", type=Path, help="object mesh (base at the origin, +z up, metres)")
     p.add_argument("--out", required=True, type=Path, help="scan folder (complete frames are kept: resume)")
-    p.add_argument("--frames", type=int, default=24)
+    add_n_frames_argument(p, default=24, help="RGB-D frames of the orbit")
     p.add_argument("--size", type=int, nargs=2, default=(320, 240), metavar=("W", "H"), help="pixels")
     p.add_argument("--radius", type=float, default=0.5, help="orbit radius, metres")
     p.add_argument("--vertices", type=int, default=8000, help="doll vertex count (with --doll)")
@@ -50,10 +50,10 @@ def cmd_scan(args: argparse.Namespace) -> int:
 
             doll = replace(doll, vertex_colors=np.full((len(doll.vertices), 3), 180, dtype=np.uint8))
     base = ScanOptions()
-    opts = ScanOptions(n_frames=args.frames, size_wh=tuple(args.size), radius=args.radius,
+    opts = ScanOptions(n_frames=args.n_frames, size_wh=tuple(args.size), radius=args.radius,
                        noise_a=base.noise_a * args.noise_scale, noise_b=base.noise_b * args.noise_scale)
-    with tqdm(total=args.frames, desc="scan", unit="frame", disable=None) as bar:
+    with tqdm(total=args.n_frames, desc="scan", unit="frame", disable=None) as bar:
         write_scan(args.out, doll, opts, seed=args.seed, config={"doll": args.doll, "mesh": str(args.mesh)},
                    progress=lambda i, n: bar.update(1))
-    log.info("wrote %s (%d frames)", args.out, args.frames)
+    log.info("wrote %s (%d frames)", args.out, args.n_frames)
     return 0

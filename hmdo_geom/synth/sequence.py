@@ -74,7 +74,8 @@ class MotionOptions:
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Motion:
-    """Planned motion: hand pose θ (anatomical, world) and ``world_from_object`` per frame."""
+    """Planned motion: hand pose θ (anatomical, world) and ``world_from_object`` per frame; ``layout`` is the
+    contact layout used (an index into :data:`_GRASP_VARIANTS` or :data:`_POKE_VARIANTS`)."""
 
     theta: np.ndarray
     object_R: np.ndarray
@@ -82,6 +83,7 @@ class Motion:
     contact_tips: tuple[int, ...]
     press: np.ndarray = field(default_factory=lambda: np.zeros(0))
     free: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    layout: int = 0
 
 
 def _smooth(x: np.ndarray) -> np.ndarray:
@@ -405,8 +407,14 @@ def _retreat_path(model: HandModel, th_pre: np.ndarray, doll: HandDistance, pref
                     "without touching it")
 
 
+def n_layouts(form: InteractionForm | str) -> int:
+    """How many contact layouts :func:`plan_motion` can try for ``form``."""
+    return len(_POKE_VARIANTS if InteractionForm(form) is InteractionForm.POKE else _GRASP_VARIANTS)
+
+
 def plan_motion(model: HandModel, doll: TriMesh, form: InteractionForm | str, *, n_frames: int,
-                fps: float = PAPER_FPS, options: MotionOptions | None = None, seed: int = 0) -> Motion:
+                fps: float = PAPER_FPS, options: MotionOptions | None = None, seed: int = 0,
+                first_layout: int = 0) -> Motion:
     """Hand and object motion of one interaction.
 
     Phases (:func:`motion_phases`): approach (0–35 %), press (35–55 %), hold (55–75 %; a ``rotate`` turns and
@@ -417,8 +425,9 @@ def plan_motion(model: HandModel, doll: TriMesh, form: InteractionForm | str, *,
     placed with its whole surface ``FREE_CLEARANCE`` off the doll, and approaches and retreats along a straight
     line checked clear of the doll (ears, horns and tails included), rigidly or opening its fingers
     (:func:`_retreat_path`); when no layout of the contacts allows that, the next one is tried. The frames of
-    those phases are marked ``free`` and their truth must be the doll at rest. In the press frames only the
-    distal segments of the contact fingers may enter the rest doll; the rest of the hand keeps
+    those phases are marked ``free`` and their truth must be the doll at rest (``first_layout`` skips the layouts
+    before it: :func:`plan_and_simulate` re-plans so when a truth fails its checks). In the press frames only
+    the distal segments of the contact fingers may enter the rest doll; the rest of the hand keeps
     ``_PRESS_CLEARANCE`` off it (without that, the rat squeeze of seed 302 failed its checks: the hand
     stayed 0.4–0.5 mm inside the doll through the hold, the solve unconverged).
 
@@ -438,8 +447,10 @@ def plan_motion(model: HandModel, doll: TriMesh, form: InteractionForm | str, *,
     preset = _preset(form)
     clear = HandDistance(doll.vertices, doll.faces)
     s, press, away = motion_phases(n_frames)
-    n_variants = len(_POKE_VARIANTS if form is InteractionForm.POKE else _GRASP_VARIANTS)
-    for variant in range(n_variants):  # the first contact layout with a clear way in and out
+    n_variants = n_layouts(form)
+    if not 0 <= first_layout < n_variants:
+        raise PlanError(f"{form}: no contact layout {first_layout} (there are {n_variants})")
+    for variant in range(first_layout, n_variants):  # the first contact layout with a clear way in and out
         tips, cp, cn, approach = _contacts(form, doll, variant)
         try:
             th_pre, gap = _pregrasp(model, form, _initial_global(model, form, approach, cp, preset, tips), tips,
@@ -475,7 +486,7 @@ def plan_motion(model: HandModel, doll: TriMesh, form: InteractionForm | str, *,
         Rs.append(Ro)
         ts.append(to)
     return Motion(theta=np.array(thetas), object_R=np.array(Rs), object_t=np.array(ts), contact_tips=tips,
-                  press=press, free=press <= 0.0)
+                  press=press, free=press <= 0.0, layout=variant)
 
 
 # --------------------------------------------------------------------------- the session writer
@@ -609,6 +620,80 @@ def sequence_options(material: Material | str = Material.PLUSH, **fields) -> Seq
     return SequenceOptions(**fields)
 
 
+#: a re-plan after an over-stretched frame presses this much less deep (once per layout): the plush preset's 25 mm
+#: presses sit at the 1.6× stretch limit on small heads (measured on the 48-sequence suite, seeds 7000+: tiger
+#: pinch and rotate, ox squeeze failed at 1.60–1.61×)
+SHALLOWER = 0.8
+#: at most this many simulations per sequence (each failing one costs up to a whole truth)
+MAX_TRUTH_ATTEMPTS = 4
+
+
+def plan_and_simulate(model: HandModel, doll: TriMesh, options: SequenceOptions, seed: int = 0):
+    """Plan the motion and simulate its checked truth, re-planning while a frame's truth fails its checks.
+
+    An over-stretched frame is re-planned with the same contact layout pressing :data:`SHALLOWER` as deep;
+    any other failure (a fold, an unconverged solve) with the next layout (a pinch whose fingers fold a thin
+    ear may be valid one layout lower), at most :data:`MAX_TRUTH_ATTEMPTS` simulations in all.
+
+    Returns
+    -------
+    (Motion, results, checks, motion_options) : the first plan whose every frame is valid, and the
+        :class:`MotionOptions` it was planned with
+
+    Raises
+    ------
+    PlanError
+        No layout has a clear way in and out.
+    TruthInvalid
+        Every plan tried has an invalid frame; the message names the first plan's frame and check.
+    """
+    from dataclasses import replace
+
+    o = options
+    first, mo, failures = 0, o.motion, []
+    while len(failures) < MAX_TRUTH_ATTEMPTS:
+        try:
+            motion = plan_motion(model, doll, o.form, n_frames=o.n_frames, fps=o.fps, options=mo, seed=seed,
+                                 first_layout=first)
+        except PlanError:
+            if not failures:
+                raise
+            break
+        try:
+            results, checks = simulate_truth(doll, model, motion, o.contact, o.limits)
+            return motion, results, checks, mo
+        except TruthInvalid as exc:
+            failures.append(str(exc))
+            stretched = ": stretch: " in str(exc) and mo.press_depth == o.motion.press_depth
+            logger.warning("%s truth invalid with contact layout %d, %.1f mm press (%s); re-planning %s", o.form,
+                           motion.layout, 1e3 * mo.press_depth, exc,
+                           "shallower" if stretched else "with the next layout")
+        if stretched:
+            mo = replace(mo, press_depth=o.motion.press_depth * SHALLOWER)
+            first = motion.layout
+        else:
+            mo, first = o.motion, motion.layout + 1
+            if first >= n_layouts(o.form):
+                break
+    raise TruthInvalid(failures[0] + (f" (and in the {len(failures) - 1} re-planned motions)" if len(failures) > 1
+                                      else ""))
+
+
+def _written_plan(contact_json, motion: MotionOptions) -> tuple[int, MotionOptions]:
+    """The contact layout and press depth a written truth used (``truth/contact.json``; layout 0 and the options'
+    own depth for sessions written before they were recorded)."""
+    from dataclasses import replace
+
+    from hmdo_geom.fileio import read_json
+
+    try:
+        doc = read_json(contact_json)
+        return int(doc.get("layout", 0)), replace(motion, press_depth=float(doc.get("press_depth",
+                                                                                   motion.press_depth)))
+    except (FileNotFoundError, ValueError, TypeError, AttributeError):
+        return 0, motion
+
+
 def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOptions | None = None,
                                hand: HandModel | None = None, seed: int = 0, doll_name: str = "doll",
                                progress=None) -> dict:
@@ -645,7 +730,6 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
     layout.root.mkdir(parents=True, exist_ok=True)
     truth = layout.truth
     renderer = RigRenderer(rig, ropts)
-    motion = plan_motion(model, doll, o.form, n_frames=o.n_frames, fps=o.fps, options=o.motion, seed=seed)
     save_rig(truth / "rig.json", renderer.rig)
     save_mesh(truth / "object.ply", doll)
     model.save(truth / "hand_model.npz")
@@ -653,7 +737,6 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
         if not layout.background(cam.name).is_file():
             write_png(layout.background(cam.name), plate)
     rng_det = np.random.default_rng([seed, 11])
-    fks = [model.forward(motion.theta[k]) for k in range(o.n_frames)]
     obj_paths = [truth / "object" / f"{k:06d}.ply" for k in range(o.n_frames)]
     done = [p.is_file() and all(layout.image(c.name, k).is_file() for c in renderer.cameras)
             for k, p in enumerate(obj_paths)]
@@ -661,8 +744,13 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
     # (deterministic) rather than restart the simulator from a saved frame
     results: list = [None] * o.n_frames
     checks: list = [None] * o.n_frames
-    if not all(done):
-        results, checks = simulate_truth(doll, model, motion, o.contact, o.limits)
+    if all(done):  # nothing to simulate: the motion of the plan the truth was written with
+        first, planned = _written_plan(truth / "contact.json", o.motion)
+        motion = plan_motion(model, doll, o.form, n_frames=o.n_frames, fps=o.fps, options=planned, seed=seed,
+                             first_layout=first)
+    else:
+        motion, results, checks, planned = plan_and_simulate(model, doll, o, seed)
+    fks = [model.forward(motion.theta[k]) for k in range(o.n_frames)]
     report, hand_frames, kp_frames = [], [], []
     for k in range(o.n_frames):
         th = motion.theta[k]
@@ -713,7 +801,7 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
                    "parameterisation": "theta[0:3] global rotvec about the rest wrist, theta[3:6] translation "
                                        "(m), theta[6:] anatomical angles (rad), see hmdo_geom.hand.model",
                    "shape": None, "frames": hand_frames}]})
-    write_json(truth / "contact.json", {"frames": report})
+    write_json(truth / "contact.json", {"layout": motion.layout, "press_depth": planned.press_depth, "frames": report})
     write_kp2d(layout.root / "kp2d.json", kp_frames, options=dopts, seed=seed)
     rng = np.random.default_rng([seed, 7])
     offsets = rng.normal(0.0, 20e-6, len(rig))
@@ -723,7 +811,7 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
 
     cfg = {"form": str(InteractionForm(o.form)), "n_frames": o.n_frames, "fps": o.fps, "doll": doll_name,
            "limits": asdict(o.limits) if o.limits is not None else None,
-           "render": asdict(ropts), "motion": asdict(o.motion), "contact": asdict(o.contact)}
+           "render": asdict(ropts), "motion": asdict(planned), "contact": asdict(o.contact)}
     write_session_manifest(layout.root, SessionManifest(
         rig_name=rig.name, fps=o.fps, n_frames=o.n_frames,
         cameras=[{"name": c.name, "serial": c.serial} for c in renderer.cameras], synthetic=True,

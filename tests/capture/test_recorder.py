@@ -168,8 +168,9 @@ def test_sigint_during_record_keeps_the_session(tmp_path):
     assert main(["-q", "synth", "rig", "--out", str(tmp_path / "rig.json"), "--cameras", "3"]) == 0
     out = tmp_path / "s"
     proc = subprocess.Popen([sys.executable, "-m", "hmdo_geom.cli", "-q", "capture", "record", "--rig",
-                             str(tmp_path / "rig.json"), "--trigger", "emulate", "--cameras", "sim", "--frames", "400",
-                             "--rate", "20", "--out", str(out), "--replay", str(_replay(tmp_path))],
+                             str(tmp_path / "rig.json"), "--trigger", "emulate", "--cameras", "sim",
+                             "--n-frames", "400", "--rate", "20", "--out", str(out),
+                             "--replay", str(_replay(tmp_path))],
                             stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60

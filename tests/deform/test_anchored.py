@@ -61,8 +61,9 @@ def test_targets_stay_put_and_sources_only_grow(sphere, finger):
     assert j in an.sources and set(src0) <= set(an.sources)
     assert j in third.penetrating
     np.testing.assert_allclose(third.targets[j], [ref[j, 0], 0.0105, ref[j, 2]], atol=1e-6)
-    # the others did not move: a source only adds its own diffusion (its depth is |target − v̂|, ~1 mm here)
-    far = np.linalg.norm(ref - ref[j], axis=1) > 0.03
+    # the others did not move: a source only adds its own diffusion, within its reach
+    depth_j = np.linalg.norm(third.targets[j] - ref[j])  # the new source's depth (from its posed position)
+    far = np.linalg.norm(ref - ref[j], axis=1) > float(diffuser.options.reach(np.array([depth_j]))[0])
     np.testing.assert_allclose(third.targets[far], first.targets[far], atol=1e-12)
     # every target is a function of the sources alone: a fresh object with the same sources agrees
     fresh = diffuser.anchored(ref, finger)

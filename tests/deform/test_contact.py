@@ -3,6 +3,8 @@ against the whole-template heat method (HeatGeodesicSolver)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -27,9 +29,14 @@ def sphere() -> TriMesh:
     return icosphere(R_OBJ, 4)  # 2,562 vertices, mean edge ~3.4 mm
 
 
+#: Eq. 10-11 as the paper writes them (λ_c = 0.2 per mm, along the vertex normal); the defaults spread wider
+#: along the penetration direction (ContactOptions' docstring), tested in test_the_defaults_push_where_the_hand_does
+PAPER = ContactOptions(lambda_c=0.2, diffusion_direction=DiffusionDirection.VERTEX_NORMAL)
+
+
 @pytest.fixture(scope="module")
 def diffuser(sphere) -> ContactDiffuser:
-    return ContactDiffuser(sphere)
+    return ContactDiffuser(sphere, PAPER)
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +147,7 @@ def test_two_contacts_average_over_affecting(sphere, diffuser, heat):
     assert only_a.any()
     np.testing.assert_allclose(mag[only_a], Ia[only_a], rtol=0.08)
     # Reduction.MAX (beyond the paper): the strongest contact alone
-    ct_max = ContactDiffuser(sphere, ContactOptions(reduction=Reduction.MAX)).targets(v, hand)
+    ct_max = ContactDiffuser(sphere, replace(PAPER, reduction=Reduction.MAX)).targets(v, hand)
     mag_max = np.linalg.norm(ct_max.targets - v, axis=1) * 1000
     np.testing.assert_allclose(mag_max[both], np.maximum(Ia, Ib)[both], rtol=0.08)
     np.testing.assert_array_equal(ct_max.affected, ct.affected)
@@ -177,6 +184,22 @@ def test_units_metres_options_and_one_shot(sphere):
     np.testing.assert_allclose(ct.depth, [0.002], atol=2e-7)
 
 
+def test_the_defaults_push_where_the_hand_does(sphere, heat):
+    """Default ContactOptions: λ_c = 0.1/mm and the mean of I_i u_i, so a lone contact moves its neighbours along
+    its own push by d · exp(−0.1 G), farther than the paper's 0.2 reaches."""
+    k = int(np.argmax(sphere.vertices[:, 0]))
+    hand = _pressing_box(sphere.vertices[k], 0.003)
+    ct = ContactDiffuser(sphere).targets(sphere.vertices, hand)
+    disp = ct.targets - sphere.vertices
+    expect = 3.0 * np.exp(-0.1 * heat.distance(k) * 1000)
+    sel = (expect >= 0.05) & (np.arange(sphere.n_vertices) != k)
+    np.testing.assert_allclose(np.linalg.norm(disp[sel], axis=1) * 1000, expect[sel], rtol=0.1)
+    np.testing.assert_allclose(disp[sel] / np.linalg.norm(disp[sel], axis=1, keepdims=True), [[-1.0, 0, 0]] * sel.sum(),
+                               atol=1e-6)
+    paper = ContactDiffuser(sphere, PAPER).targets(sphere.vertices, hand)
+    assert len(ct.affected) > 2 * len(paper.affected)
+
+
 def test_patch_geodesics_match_whole_template(sphere, diffuser, heat):
     src = np.array([3, 700, 2000])
     reach = np.full(3, 0.02)
@@ -209,8 +232,8 @@ def test_memoised_geodesics_do_not_change_the_result(sphere, diffuser):
     hand = icosphere(0.02, 3, center=(0.06, 0.0, 0.0))
     diffuser.targets(sphere.vertices, _pressing_box(sphere.vertices[7], 0.004, size=0.02))  # other fields first
     a = diffuser.targets(sphere.vertices, hand)
-    b = ContactDiffuser(sphere).targets(sphere.vertices, hand)
-    tiny = ContactDiffuser(sphere, ContactOptions(geodesic_cache_mb=0.01))
+    b = ContactDiffuser(sphere, PAPER).targets(sphere.vertices, hand)
+    tiny = ContactDiffuser(sphere, replace(PAPER, geodesic_cache_mb=0.01))
     c = tiny.targets(sphere.vertices, hand)
     assert len(a.penetrating) > 14 and len(tiny.geodesics) < len(a.penetrating)  # it evicted
     for other in (b, c):

@@ -22,7 +22,7 @@ def test_synth_sequence_bad_input(tmp_path, capsys):
     assert main(["synth", "sequence", "--doll", "unicorn", "--out", str(tmp_path / "s")]) == 2
     err = capsys.readouterr().err
     assert "unicorn" in err and err.count("\n") == 1
-    assert main(["synth", "sequence", "--doll", "tiger", "--frames", "0", "--out", str(tmp_path / "s")]) == 2
+    assert main(["synth", "sequence", "--doll", "tiger", "--n-frames", "0", "--out", str(tmp_path / "s")]) == 2
 
 
 # --------------------------------------------------------------------------- hmdo hand track / personalise

@@ -10,9 +10,10 @@ import pytest
 from hmdo_geom.cli import main
 from hmdo_geom.dataset import SessionManifest, write_session_manifest
 from hmdo_geom.fileio import read_image, write_png
+from hmdo_geom.frame_range import FrameRange
 from hmdo_geom.mesh.io import save_mesh
 from hmdo_geom.segment.classical import iou
-from hmdo_geom.segment.session import parse_frames, segment_session
+from hmdo_geom.segment.session import frame_indices, segment_session
 
 
 @pytest.fixture()
@@ -101,13 +102,13 @@ def test_train_bad_template(tmp_path, capsys):
     assert rc == 2 and "nope.ply" in capsys.readouterr().err
 
 
-def test_parse_frames():
-    assert parse_frames("2:5", 10) == [2, 3, 4]
-    assert parse_frames(":2", 10) == [0, 1] and parse_frames("8:", 10) == [8, 9] and parse_frames("3", 10) == [3]
-    assert parse_frames(None, 3) == [0, 1, 2]
-    for bad in ("5:2", "x", "0:11"):
-        with pytest.raises(ValueError, match="--frames"):
-            parse_frames(bad, 10)
+def test_frame_indices():
+    assert frame_indices(FrameRange(2, 5), 10) == [2, 3, 4] and frame_indices(FrameRange(8, None), 10) == [8, 9]
+    assert frame_indices(None, 3) == [0, 1, 2] and frame_indices([4, 1], 5) == [4, 1]
+    with pytest.raises(ValueError, match="--frames"):
+        frame_indices(FrameRange(12, 14), 10)
+    with pytest.raises(ValueError, match="out of range"):
+        frame_indices([3, 10], 10)
 
 
 def test_missing_template_is_one_clear_line(session, tmp_path, capsys):

@@ -79,7 +79,7 @@ def test_cli_synth_board(tmp_path):
 
     save_rig(tmp_path / "rig.json", make_rig(SynthRigOptions(n_cameras=2), seed=0))
     assert main(["synth", "board", "--rig", str(tmp_path / "rig.json"), "--out", str(tmp_path / "s"),
-                 "--frames", "1", "--scale", "0.1", "--supersample", "1"]) == 0
+                 "--n-frames", "1", "--scale", "0.1", "--supersample", "1"]) == 0
     assert read_session(tmp_path / "s").n_frames == 1 and (tmp_path / "s" / "truth" / "board_poses.json").is_file()
     assert main(["synth", "board", "--rig", str(tmp_path / "rig.json"), "--out", str(tmp_path / "s2"),
                  "--blind", "cam_09"]) == 2

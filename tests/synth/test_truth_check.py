@@ -102,7 +102,7 @@ def test_synth_check_remeasures_a_written_session(tmp_path, hand):
     from hmdo_geom.mesh.io import load_mesh, save_mesh
 
     out = tmp_path / "s"
-    assert main(["synth", "sequence", "--doll", "tiger", "--form", "poke", "--frames", "3", "--scale", "0.05",
+    assert main(["synth", "sequence", "--doll", "tiger", "--form", "poke", "--n-frames", "3", "--scale", "0.05",
                  "--material", "stiff", "--out", str(out)]) == 0
     assert main(["synth", "check", str(out), "--json", str(tmp_path / "c.json")]) == 0
     rep = json.loads((tmp_path / "c.json").read_text())
@@ -115,3 +115,44 @@ def test_synth_check_remeasures_a_written_session(tmp_path, hand):
     rep = json.loads((tmp_path / "c.json").read_text())
     assert [f["ok"] for f in rep["frames"]] == [True, True, False]
     assert any(p.startswith("free:") for p in rep["frames"][2]["problems"])
+
+
+def test_an_invalid_truth_is_re_planned_with_the_next_layout(hand, rabbit_pinch, monkeypatch):
+    from hmdo_geom.synth import sequence as seq
+
+    doll, _ = rabbit_pinch
+    o = seq.sequence_options("plush", form="pinch", n_frames=5)
+    real = seq.simulate_truth
+    tried = []
+
+    def first_layout_tears(doll_, model, motion, *args, **kw):  # a stand-in for a truth that folds in layout 0
+        tried.append(motion.layout)
+        if motion.layout == 0:
+            raise TruthInvalid("frame 2: folded: 3 faces turned by more than 90°")
+        return real(doll_, model, motion, *args, **kw)
+
+    monkeypatch.setattr(seq, "simulate_truth", first_layout_tears)
+    motion, _, checks, planned = seq.plan_and_simulate(hand, doll, o, seed=4)
+    assert tried == [0, 1] and motion.layout == 1 and all(c.ok for c in checks) and planned == o.motion
+    # the second layout's contacts are elsewhere: its hand differs from the first layout's in the press frames
+    first = seq.plan_motion(hand, doll, "pinch", n_frames=5, options=o.motion, seed=4)
+    assert np.abs(motion.theta[2] - first.theta[2]).max() > 1e-3
+
+    depths = []
+
+    def deep_press_overstretches(doll_, model, motion, *args, **kw):  # stretch at the full plush depth only
+        depths.append(motion.theta[2].copy())
+        if len(depths) == 1:
+            raise TruthInvalid("frame 2: stretch: an edge at 1.61× its rest length (limit 1.60×)")
+        return real(doll_, model, motion, *args, **kw)
+
+    monkeypatch.setattr(seq, "simulate_truth", deep_press_overstretches)
+    motion, _, _, planned = seq.plan_and_simulate(hand, doll, o, seed=4)
+    assert motion.layout == 0 and planned.press_depth == pytest.approx(o.motion.press_depth * seq.SHALLOWER)
+
+    def always_tears(doll_, model, motion, *args, **kw):
+        raise TruthInvalid(f"frame 2: folded: layout {motion.layout}")
+
+    monkeypatch.setattr(seq, "simulate_truth", always_tears)
+    with pytest.raises(TruthInvalid, match=r"^frame 2: folded: layout 0 \(and in the 3 re-planned motions\)$"):
+        seq.plan_and_simulate(hand, doll, o, seed=4)

@@ -52,7 +52,7 @@ def test_bad_inputs_exit_2(tmp_path, capsys):
 
 def test_synth_scan_then_fuse(tmp_path):
     scan = tmp_path / "scan"
-    assert main(["-q", "synth", "scan", "--doll", "rat", "--out", str(scan), "--frames", "6", "--size", "96", "72",
+    assert main(["-q", "synth", "scan", "--doll", "rat", "--out", str(scan), "--n-frames", "6", "--size", "96", "72",
                  "--vertices", "6000"]) == 0
     assert len(list((scan / "depth").glob("*.png"))) == 6
     assert main(["-q", "template", "fuse", "--scan", str(scan), "--out", str(tmp_path / "fused.ply"),
