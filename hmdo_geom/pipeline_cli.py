@@ -108,6 +108,9 @@ def register(groups: argparse._SubParsersAction) -> None:
     g.add_argument("--resolve-full", action="store_true",
                    help="Table 3: re-solve the full model too (otherwise its row is the pipeline's own meshes when "
                         "it ran with every term)")
+    g.add_argument("--table3-rows", metavar="ROW,...",
+                   help="Table 3: only these rows (default all), e.g. Initialization,+E_silh: the per-sequence "
+                        "end-to-end rows without the ablation's re-solves")
     g.add_argument("--workdir", type=Path, help="keep the re-runs' outputs here (default: a temporary folder)")
     g.add_argument("--workers", type=int, default=1, metavar="N",
                    help="sequences evaluated at once, one process and one thread each")

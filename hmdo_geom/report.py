@@ -11,6 +11,9 @@
   (from the deform report, or measured on the meshes when the report has no metrics);
 - ``deform_overshoot``: the deformation moved the object farther than the tracked hand reaches into it plus
   its uncertainty, and was scaled back (``reports/deform.json`` ``evidence``);
+- ``deform_mask_disagreement``: the deformation ended with its silhouette term (the contours' distance to the
+  masks, Eq. 13) above where it started by more than ``max_silhouette_rise``: the contact evidence pulled the
+  mesh away from what the masks show;
 - ``hand_jitter`` / ``object_jitter``: acceleration (second difference, mm per frame²) of the hand keypoints
   or of the object's centre above both an absolute floor and ``jitter_factor`` × the sequence's median.
 
@@ -49,6 +52,8 @@ class QualityOptions:
     max_penetration_mm : float, residual hand–object penetration after the deformation
     jitter_factor : float, acceleration above this multiple of the sequence's median is jitter
     min_hand_jitter_mm, min_object_jitter_mm : float, absolute floors of the jitter flags, mm per frame²
+    max_silhouette_rise : float, fraction: a deformation whose silhouette energy ends this much above its start
+        disagrees with the masks
     overlay_frames : int, frames with silhouette overlays; overlay_cameras : int, cameras per frame
     """
 
@@ -58,6 +63,7 @@ class QualityOptions:
     jitter_factor: float = 4.0
     min_hand_jitter_mm: float = 5.0
     min_object_jitter_mm: float = 3.0
+    max_silhouette_rise: float = 0.05
     overlay_frames: int = 3
     overlay_cameras: int = 2
 
@@ -142,6 +148,11 @@ def quality_flags(seq: str | os.PathLike, options: QualityOptions | None = None)
                 m["penetration_mm"] = float(pen)
                 if pen > o.max_penetration_mm:
                     flags.append("residual_penetration")
+            e1, e0 = ((d.get(key) or {}).get("silhouette") for key in ("energies", "energies_initial"))
+            if isinstance(e1, (int, float)) and isinstance(e0, (int, float)) and e0 > 0:
+                m["silhouette_change"] = float(e1 / e0 - 1.0)
+                if m["silhouette_change"] > o.max_silhouette_rise:
+                    flags.append("deform_mask_disagreement")
             ev = d.get("evidence")
             if ev is not None and ev.get("clamped"):
                 m["deform_overshoot_mm"] = float(ev["max_displacement_mm"] - ev["allowed_mm"])

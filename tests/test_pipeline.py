@@ -268,7 +268,11 @@ def test_quality_flags_from_stage_reports(tmp_path):
     poses[6] = {"frame": 6, "ok": False, "reason": "no silhouette"}  # a failed search writes no R, t
     write_json(tmp_path / "poses.json", {"frame_of": "world_from_object", "frames": poses})
     write_json(tmp_path / "reports" / "deform.json", {"frames": [
-        {"frame": k, "metrics": {"penetration_mm": 5.0 if k == 4 else 0.5}, "contact_map": {"max_mm": 1.0}}
+        {"frame": k, "metrics": {"penetration_mm": 5.0 if k == 4 else 0.5}, "contact_map": {"max_mm": 1.0},
+         # frame 7: the deformation left the contours 20 % farther from the masks than it found them
+         "energies": {"silhouette": 120.0 if k == 7 else 90.0}, "energies_initial": {"silhouette": 100.0},
+         # frame 8: scaled back to what the tracked hand supports
+         "evidence": {"clamped": k == 8, "max_displacement_mm": 30.0, "allowed_mm": 20.0}}
         for k in range(n)]})
     rows = {r["frame"]: set(r["flags"]) for r in quality_flags(tmp_path, QualityOptions())}
     assert rows[0] == set()
@@ -277,6 +281,7 @@ def test_quality_flags_from_stage_reports(tmp_path):
     assert rows[3] == {"object_jitter"}
     assert rows[4] == {"residual_penetration", "object_jitter"}
     assert rows[5] == {"hand_hidden"} and rows[6] == {"no_pose"}
-    assert all(rows[k] == set() for k in range(7, n))
+    assert rows[7] == {"deform_mask_disagreement"} and rows[8] == {"deform_overshoot"}
+    assert all(rows[k] == set() for k in range(9, n))
     rep = write_report(tmp_path)  # no session: plots and the page, no overlays
-    assert rep["n_flagged"] == 6 and (tmp_path / "report" / "miou.png").is_file()
+    assert rep["n_flagged"] == 8 and (tmp_path / "report" / "miou.png").is_file()

@@ -184,7 +184,9 @@ def test_cli_bad_input_gives_one_line(case, tmp_path, capsys):
            ["evaluate"],
            ["evaluate", str(case["seq"]), "--suite", str(case["seqs"])],
            ["evaluate", "--suite", str(case["seqs"]), "--tables", "5"],
-           ["evaluate", "--suite", str(case["seqs"]), "--tracking", "500x3U"]]
+           ["evaluate", "--suite", str(case["seqs"]), "--tracking", "500x3U"],
+           ["evaluate", "--suite", str(case["seqs"]), "--table3-rows", "Initialization,E_nope"],
+           ["evaluate", "--suite", str(case["seqs"]), "--workers", "0"]]
     for argv in bad:
         assert main(argv) == 2, argv
         err = capsys.readouterr().err.strip().splitlines()

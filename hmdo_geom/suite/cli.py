@@ -45,7 +45,9 @@ def run_suite(args: argparse.Namespace, evaluate_options) -> int:
                         first_frame_settings=parse_settings(args.first_frame, "--first-frame", True),
                         tracking_settings=parse_settings(args.tracking, "--tracking", False),
                         resolve_full=args.resolve_full, evaluate=evaluate_options, workdir=args.workdir,
-                        workers=args.workers)
+                        workers=args.workers,
+                        table3_rows=tuple(r.strip() for r in args.table3_rows.split(",") if r.strip())
+                        if args.table3_rows else None)
     pairs = find_pairs(args.suite, args.truth_root)
     bar = tqdm(total=len(pairs) * len(opts.tables), desc="suite", unit="table",
                disable=not log.isEnabledFor(logging.INFO))
