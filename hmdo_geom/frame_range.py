@@ -46,10 +46,6 @@ class FrameRange:
             raise ValueError(f"--frames: {self} selects none of the available frames ({have})")
         return out
 
-    def bounds(self, n_frames: int) -> tuple[int, int]:
-        """(a, b) within a session of ``n_frames`` frames (open ends filled in)."""
-        return (self.start or 0, n_frames if self.stop is None else min(self.stop, n_frames))
-
 
 def parse_frames(text: str | None) -> FrameRange | None:
     """``--frames``: ``"a:b"`` (b excluded), ``"a:"``, ``":b"`` or ``"k"`` (one frame) → FrameRange; None → None.

@@ -17,7 +17,7 @@ def test_the_forms_of_a_range():
     assert parse_frames("7:") == FrameRange(7, None) and parse_frames("4") == FrameRange(4, 5)
     assert parse_frames(None) is None and parse_frames("  ") is None
     assert FrameRange(2, 5).select(range(10)) == [2, 3, 4] and FrameRange(8, None).select([9, 3, 8]) == [8, 9]
-    assert FrameRange(None, 20).bounds(12) == (0, 12) and str(FrameRange(3, None)) == "3:"
+    assert str(FrameRange(3, None)) == "3:" and 4 in FrameRange(None, 5) and 5 not in FrameRange(None, 5)
 
 
 def test_the_old_inclusive_form_warns_and_keeps_its_meaning(caplog):

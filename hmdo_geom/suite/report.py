@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 __all__ = ["PAPER_T1", "PAPER_T2", "PAPER_T3", "PAPER_T4", "pool_tables", "markdown_tables"]
 
 #: Table 1: views -> (mean, std) hand joint error, mm
@@ -169,8 +171,10 @@ def _per_sequence(sessions: list[dict]) -> list[str]:
              "shortfall, the rest is the pose's. Goals: ratio ≤ 0.5, no frame worse than rigid by > 0.5 mm, "
              "contact error ≤ 2 mm, intersection cut ≥ 90 %.", "",
              "| sequence | truth invalid | contact frames | deformed mm | rigid mm | ratio | pose bound mm "
-             "| bound ratio | worse frames | Inter. rigid → deformed cm³ | cut % | mIoU % | s/frame |",
+             "| bound ratio | worse frames | Inter. rigid → deformed cm³ | cut % | mIoU % | pipeline s/frame |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|"]
+    met = {"ratio ≤ 0.5": [], "no frame worse by > 0.5 mm": [], "contact error ≤ 2 mm": [], "cut ≥ 90 %": []}
+    ratios, bounds = [], []
     for s in sessions:
         t3 = s.get("tables", {}).get("3") or {}
         full, init = t3.get("+E_silh"), t3.get("Initialization")
@@ -186,6 +190,21 @@ def _per_sequence(sessions: list[dict]) -> list[str]:
                      f"| {_f(d)} | {_f(r)} | {_ratio(d, r)} | {_f(b)} | {_ratio(b, r)} "
                      f"| {full.get('contact_frames_worse_than_rigid', '–')} | {_f(i0)} → {_f(i1)} | {cut} "
                      f"| {_f(full.get('miou'), scale=100)} | {_f(sec)} |")
+        if isinstance(d, (int, float)) and isinstance(r, (int, float)) and r > 0:
+            ratios.append(d / r)
+            met["ratio ≤ 0.5"].append(d / r <= 0.5)
+            met["contact error ≤ 2 mm"].append(d <= 2.0)
+            if isinstance(b, (int, float)):
+                bounds.append(b / r)
+        if full.get("contact_frames_worse_than_rigid") is not None:
+            met["no frame worse by > 0.5 mm"].append(full["contact_frames_worse_than_rigid"] == 0)
+        if cut != "–":
+            met["cut ≥ 90 %"].append(float(cut) >= 90)
+    if ratios:
+        q = np.percentile(ratios, [0, 50, 100])
+        lines += ["", f"Deformed / rigid over {len(ratios)} sequences: median {q[1]:.2f} (range {q[0]:.2f}–{q[2]:.2f})"
+                  + (f"; the pose bound's median {np.median(bounds):.2f}" if bounds else "") + ". Goals met: "
+                  + "; ".join(f"{k}: {sum(v)} of {len(v)}" for k, v in met.items()) + "."]
     return lines
 
 
