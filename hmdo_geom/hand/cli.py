@@ -71,9 +71,10 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def select_frames(spec: str | None, available: np.ndarray) -> list[int] | None:
-    """Frames of ``available`` in ``--frames a:b`` (:func:`hmdo_geom.cli.parse_frames`); None for all.
+    """Frames of ``available`` in ``--frames a:b`` (:func:`hmdo_geom.frame_range.parse_frames`); None for all.
 
-    ValueError when none remains."""
+    Raises ValueError when none remains.
+    """
     from hmdo_geom.frame_range import parse_frames
 
     r = parse_frames(spec)
