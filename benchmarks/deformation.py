@@ -225,8 +225,11 @@ def speed_row(kind: str, seq: Sequence, iterations: int, seed: int, extra: dict,
         Timed.seconds = Timed.cpu = 0.0
         Timed.calls = 0
         c0 = time.process_time()
+        # Timed is a stand-in with only ``targets``: 'anchored' (the default) needs a ContactDiffuser and is
+        # refused, so the timed solve runs 'escalate' unless ``extra`` names another mode (as it always did)
+        opts = {"target_update": "escalate", **extra}
         res = deformer.deform(seq.poses[k], seq.hands[k], cameras=list(seq.rig), masks=seq.masks[k],
-                              diffuser=Timed(), options=DeformOptions(max_iterations=iterations, **extra))
+                              diffuser=Timed(), options=DeformOptions(max_iterations=iterations, **opts))
         times.append((time.process_time() - c0, res.seconds, Timed.cpu, Timed.seconds, Timed.calls,
                       res.n_iterations))
     best = min(times)  # least CPU time: the run least disturbed by other jobs

@@ -56,7 +56,7 @@ def make_session(root: Path, doll: str, form: str, seed: int, a: argparse.Namesp
 
 def moved_vertex_errors(session: Path, template_dir: Path, seq: Path, deformed_dir: Path) -> list[dict]:
     """Per frame: mean error (mm) over the truly moved vertices of the rigid template and of the deformation."""
-    from hmdo_geom.deform.track import read_poses
+    from hmdo_geom.dataset import read_object_poses as read_poses
     from hmdo_geom.fileio import read_json
     from hmdo_geom.mesh.io import load_mesh
 

@@ -5,7 +5,7 @@ For every doll × form (``hmdo_geom.synth.dolls.DOLL_KINDS`` × poke, pinch, squ
 1. a synthetic interaction session (``write_interaction_sequence``: the paper's rig, ``--cameras`` views at
    ``--scale``, ``--frames`` frames, its simulated-detector ``kp2d.json``, background plates and ``truth/``)
    into ``--cache`` (kept: a rerun reuses complete sessions, templates and sequences);
-2. its template as ``tools/capture_sequence.sh`` makes it: ``hmdo template repair --mesh S/truth/object.ply
+2. its template as ``tools/capture_sequence.sh`` makes it: ``hmdo template repair S/truth/object.ply
    --out T --no-remesh --graph-nodes 600`` (the doll's true shape and vertex order, a stand-in for a scanned
    template);
 3. ``hmdo reconstruct`` of all sessions (``hmdo_geom.scale.reconstruct_many``, serial or ``--workers N``):
@@ -79,12 +79,12 @@ def make_session(root: Path, doll: str, form: str, a: argparse.Namespace) -> tup
 
 
 def make_template(root: Path, session: Path, nodes: int) -> Path:
-    """``hmdo template repair --mesh S/truth/object.ply --out T --no-remesh --graph-nodes N`` (kept when present)."""
+    """``hmdo template repair S/truth/object.ply --out T --no-remesh --graph-nodes N`` (kept when present)."""
     from hmdo_geom.cli import main
 
     out = root / "templates" / session.name
     if not (out / "graph.npz").is_file():
-        rc = main(["template", "repair", "--mesh", str(session / "truth" / "object.ply"), "--out", str(out),
+        rc = main(["template", "repair", str(session / "truth" / "object.ply"), "--out", str(out),
                    "--no-remesh", "--graph-nodes", str(nodes)])
         if rc != 0:
             raise SystemExit(f"hmdo template repair failed for {session} (exit {rc})")

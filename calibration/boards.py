@@ -1,5 +1,8 @@
-"""Calibration boards (``board.json``, CONVENTIONS.md): ChArUco and chessboard definitions, their
-corner coordinates, OpenCV board objects and a printable PNG.
+"""Calibration boards (``board.json``, CONVENTIONS.md) and a printable PNG of one.
+
+The board itself (:class:`Board`, :class:`BoardType`, ``board.json`` I/O) lives in :mod:`hmdo_geom.board`,
+which the synthetic studio uses too; its names are re-exported here, so ``from calibration.boards import
+Board`` keeps working.
 
 Board frame: origin at the board's top-left outer corner as printed, x along the columns (right),
 y along the rows (down), z into the board (the printed face looks along −z), metres. Corner ids are
@@ -8,170 +11,11 @@ OpenCV's: inner chessboard corners row by row, x fastest, ``(cols − 1) × (row
 
 from __future__ import annotations
 
-import os
-from dataclasses import asdict, dataclass
-from enum import StrEnum
-from pathlib import Path
-
 import numpy as np
 
-from hmdo_geom.fileio import read_json, write_json
+from hmdo_geom.board import Board, BoardType, board_from_dict, load_board, save_board
 
-_DICTS = ("DICT_4X4_50", "DICT_4X4_100", "DICT_4X4_250", "DICT_4X4_1000", "DICT_5X5_50", "DICT_5X5_100",
-          "DICT_5X5_250", "DICT_5X5_1000", "DICT_6X6_50", "DICT_6X6_100", "DICT_6X6_250", "DICT_6X6_1000",
-          "DICT_7X7_50", "DICT_7X7_100", "DICT_7X7_250", "DICT_7X7_1000", "DICT_ARUCO_ORIGINAL")
-
-
-class BoardType(StrEnum):
-    CHARUCO = "charuco"
-    CHESSBOARD = "chessboard"
-
-
-@dataclass(frozen=True, kw_only=True)
-class Board:
-    """A planar calibration target.
-
-    Attributes
-    ----------
-    type : BoardType
-    squares_xy : (cols, rows) number of squares
-    square_size : float, metres
-    marker_size : float, metres (ChArUco only; 0 for a chessboard)
-    dictionary : str, ArUco dictionary name (ChArUco only)
-    legacy_pattern : bool, OpenCV < 4.6 ChArUco layout (boards with an even number of rows)
-    inverted : bool, white-on-black print
-    """
-
-    type: BoardType = BoardType.CHARUCO
-    squares_xy: tuple[int, int] = (7, 5)
-    square_size: float = 0.04
-    marker_size: float = 0.03
-    dictionary: str = "DICT_4X4_50"
-    legacy_pattern: bool = False
-    inverted: bool = False
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "type", BoardType(self.type))
-        object.__setattr__(self, "squares_xy", tuple(int(v) for v in self.squares_xy))
-        cols, rows = self.squares_xy
-        if cols < 3 or rows < 3:
-            raise ValueError(f"board squares_xy: expected at least 3×3 squares, got {self.squares_xy}")
-        if not self.square_size > 0:
-            raise ValueError(f"board square_size: expected a positive length in metres, got {self.square_size}")
-        if self.type is BoardType.CHARUCO:
-            if not 0 < self.marker_size < self.square_size:
-                raise ValueError(f"board marker_size: expected 0 < marker_size < square_size ({self.square_size}),"
-                                 f" got {self.marker_size}")
-            if self.dictionary not in _DICTS:
-                raise ValueError(f"board dictionary: expected one of {', '.join(_DICTS)}, got {self.dictionary!r}")
-            import cv2
-
-            n_markers = (cols * rows) // 2
-            dict_size = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary)).bytesList.shape[0]
-            if n_markers > dict_size:
-                raise ValueError(f"board dictionary: {self.dictionary} has {dict_size} markers, a {cols}×{rows} "
-                                 f"ChArUco board needs {n_markers}")
-
-    # -- geometry ---------------------------------------------------------------------------------
-    @property
-    def inner_xy(self) -> tuple[int, int]:
-        """(cols − 1, rows − 1) inner corners (OpenCV's ``patternSize``)."""
-        return self.squares_xy[0] - 1, self.squares_xy[1] - 1
-
-    @property
-    def n_corners(self) -> int:
-        return self.inner_xy[0] * self.inner_xy[1]
-
-    @property
-    def size_m(self) -> tuple[float, float]:
-        """(width, height) of the squared area, metres."""
-        return self.squares_xy[0] * self.square_size, self.squares_xy[1] * self.square_size
-
-    def corner_points(self) -> np.ndarray:
-        """(n_corners, 3) float64 corner positions in the board frame, metres, indexed by corner id."""
-        nx, ny = self.inner_xy
-        i = np.arange(nx * ny)
-        s = self.square_size
-        return np.stack([(i % nx + 1) * s, (i // nx + 1) * s, np.zeros(len(i))], axis=1)
-
-    def known_lengths(self) -> list[tuple[int, int, float]]:
-        """Pairs of corner ids with their true distance (metres): the board's two edges and diagonal."""
-        nx, ny = self.inner_xy
-        p = self.corner_points()
-        pairs = [(0, nx - 1), (0, (ny - 1) * nx), (0, nx * ny - 1)]
-        return [(a, b, float(np.linalg.norm(p[a] - p[b]))) for a, b in pairs]
-
-    def cv_board(self):
-        """The OpenCV ``CharucoBoard`` (ChArUco only)."""
-        import cv2
-
-        if self.type is not BoardType.CHARUCO:
-            raise ValueError(f"board type {self.type}: no ArUco board object for a chessboard")
-        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
-        b = cv2.aruco.CharucoBoard(self.squares_xy, self.square_size, self.marker_size, d)
-        b.setLegacyPattern(bool(self.legacy_pattern))
-        return b
-
-    # -- images -----------------------------------------------------------------------------------
-    def texture(self, px_per_square: int = 100, margin_squares: float = 0.5) -> tuple[np.ndarray, float]:
-        """Board image for rendering: (H, W) uint8 and the metres-per-pixel scale.
-
-        The image's pixel (0, 0) centre is at board coordinates ``(-margin + m/2, -margin + m/2)``
-        with ``m`` metres per pixel and margin ``margin_squares`` squares of white border.
-        """
-        cols, rows = self.squares_xy
-        mpx = self.square_size / px_per_square
-        margin = int(round(margin_squares * px_per_square))
-        w, h = cols * px_per_square, rows * px_per_square
-        if self.type is BoardType.CHARUCO:
-            img = self.cv_board().generateImage((w, h), marginSize=0, borderBits=1)
-        else:
-            yy, xx = np.mgrid[0:h, 0:w]
-            img = np.where(((xx // px_per_square) + (yy // px_per_square)) % 2 == 0, 0, 255).astype(np.uint8)
-        img = np.pad(img, margin, constant_values=255)
-        if self.inverted:
-            img = 255 - img
-        return np.ascontiguousarray(img), mpx
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["type"] = str(self.type)
-        d["squares_xy"] = list(self.squares_xy)
-        if self.type is BoardType.CHESSBOARD:
-            for k in ("marker_size", "dictionary", "legacy_pattern"):
-                d.pop(k)
-        return d
-
-
-def board_from_dict(d: dict, source: str = "board.json") -> Board:
-    """Validate a ``board.json`` object; errors name ``source`` and the field."""
-    if not isinstance(d, dict):
-        raise ValueError(f"{source}: expected a JSON object, got {type(d).__name__}")
-    kind = d.get("type")
-    if kind not in tuple(BoardType):
-        raise ValueError(f"{source}: type: expected 'charuco' or 'chessboard', got {kind!r}")
-    for key in ("squares_xy", "square_size") + (("marker_size", "dictionary") if kind == "charuco" else ()):
-        if key not in d:
-            raise ValueError(f"{source}: {key}: missing field")
-    sq = d["squares_xy"]
-    if not (isinstance(sq, list) and len(sq) == 2 and all(isinstance(v, int) for v in sq)):
-        raise ValueError(f"{source}: squares_xy: expected [cols, rows] integers, got {sq!r}")
-    known = {"type", "squares_xy", "square_size", "marker_size", "dictionary", "legacy_pattern", "inverted"}
-    extra = sorted(set(d) - known)
-    if extra:
-        raise ValueError(f"{source}: unknown fields {extra}; expected {sorted(known)}")
-    try:
-        return Board(**{k: v for k, v in d.items() if k in known})
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{source}: {exc}") from None
-
-
-def load_board(path: str | os.PathLike) -> Board:
-    return board_from_dict(read_json(path), source=str(path))
-
-
-def save_board(path: str | os.PathLike, board: Board) -> Path:
-    return write_json(path, board.to_dict())
+__all__ = ["Board", "BoardType", "board_from_dict", "load_board", "printable_board", "save_board"]
 
 
 def printable_board(board: Board, dpi: float = 300.0) -> np.ndarray:

@@ -20,91 +20,26 @@ points, a rig pose per frame, ``refine_sensor_from_rig``) is :mod:`calibration.c
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
-from enum import StrEnum
+from dataclasses import dataclass
 
 import numpy as np
 
 from calibration.boards import Board
+from calibration.bundle_types import (
+    BundleBackend,
+    BundleOptions,
+    BundleResult,
+    Observations,
+    Pose,
+    robust_sigma_px,
+)
+from calibration.colmap_ba import bundle_adjust_colmap
 from hmdo_geom.camera import Camera, distort_normalized
 from hmdo_geom.rig import Rig
 
 log = logging.getLogger(__name__)
 
-Pose = tuple[np.ndarray, np.ndarray]
 _NI = 9  # fx fy cx cy k1 k2 p1 p2 k3
-
-
-class BundleBackend(StrEnum):
-    PYCOLMAP = "pycolmap"  # pycolmap's bundle adjuster (Ceres), OPENCV cameras (k3 = 0): calibration.colmap_ba
-    SCIPY = "scipy"        # this module's Levenberg–Marquardt (k3 refined unless fix_k3)
-
-
-@dataclass(frozen=True, kw_only=True)
-class BundleOptions:
-    """Attributes
-    ----------
-    backend : BundleBackend, which solver runs the global adjustment (same model, same robust loss)
-    refine_intrinsics : bool, refine fx, fy, cx, cy and distortion per camera (else fixed)
-    fix_extrinsics : bool, keep every cam_from_rig fixed (only board poses, and intrinsics if asked, move):
-        checking a known rig against new board views
-    fix_k3 : bool, keep k3 at its initial value
-    loss : str, robust loss ('linear' or 'huber')
-    loss_scale_px : float or None, where the Huber loss starts to bend, pixels; None: automatic,
-        ``huber_sigmas`` × the robust residual std (see the module docstring)
-    huber_sigmas : float, the automatic threshold in robust standard deviations
-    outlier_px : float, after a first solve, observations above max(outlier_px, 4 × RMS) are dropped
-    max_iterations : int, Levenberg–Marquardt iterations per round
-    """
-
-    backend: BundleBackend = BundleBackend.PYCOLMAP
-    refine_intrinsics: bool = True
-    fix_extrinsics: bool = False
-    fix_k3: bool = False
-    loss: str = "huber"
-    loss_scale_px: float | None = None
-    huber_sigmas: float = 2.0
-    outlier_px: float = 1.0
-    max_iterations: int = 100
-
-
-@dataclass(kw_only=True)
-class Observations:
-    """Board-corner observations: flat arrays of one row per corner seen.
-
-    Attributes
-    ----------
-    cam : (M,) int64 camera index; frame : (M,) int64 frame number; point : (M,) int64 corner id
-    uv : (M, 2) float64 pixels, OpenCV origin
-    """
-
-    cam: np.ndarray
-    frame: np.ndarray
-    point: np.ndarray
-    uv: np.ndarray
-
-
-@dataclass(kw_only=True)
-class BundleResult:
-    """Attributes
-    ----------
-    rig : Rig, cam_from_world with world = the root camera's frame (rig frame)
-    rig_from_board : dict frame -> (R, t)
-    residuals_px : (M, 2) float64 final residuals of every observation (outliers included)
-    inlier : (M,) bool
-    rms_px : float over inliers; success : bool; message : str; nfev : int
-    """
-
-    rig: Rig
-    rig_from_board: dict[int, Pose]
-    observations: Observations
-    residuals_px: np.ndarray
-    inlier: np.ndarray
-    rms_px: float
-    success: bool
-    message: str
-    nfev: int = 0
-    metadata: dict = field(default_factory=dict)
 
 
 def _rotvecs_to_matrices(rv: np.ndarray) -> np.ndarray:
@@ -209,12 +144,6 @@ class _Problem:
         n = base_i + self.nc * self.ni
         J = coo_matrix((np.concatenate(vals), (np.concatenate(rr), np.concatenate(cols))), shape=(m2, n)).tocsr()
         return r0, J
-
-
-def robust_sigma_px(residuals: np.ndarray) -> float:
-    """Per-axis noise std from 2-D residuals, robust to outliers: median |r| / 1.1774 (the Rayleigh median)."""
-    e = np.linalg.norm(np.asarray(residuals, np.float64).reshape(-1, 2), axis=1)
-    return float(np.median(e) / np.sqrt(2 * np.log(2))) if len(e) else 0.0
 
 
 def _levenberg_marquardt(prob: _Problem, x0: np.ndarray, inlier: np.ndarray, o: BundleOptions, scale_px: float
@@ -359,8 +288,6 @@ def adjust_rig(cameras: list[Camera], cam_from_rig: dict[str, Pose], rig_from_bo
     """The global rig bundle adjustment by ``options.backend`` (arguments and result of :func:`bundle_adjust`)."""
     o = options or BundleOptions()
     if BundleBackend(o.backend) is BundleBackend.PYCOLMAP:
-        from calibration.colmap_ba import bundle_adjust_colmap
-
         return bundle_adjust_colmap(cameras, cam_from_rig, rig_from_board, obs, board, root=root, options=o,
                                     rig_name=rig_name)
     return bundle_adjust(cameras, cam_from_rig, rig_from_board, obs, board, root=root, options=o, rig_name=rig_name)

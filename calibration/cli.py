@@ -11,30 +11,63 @@ import numpy as np
 
 log = logging.getLogger("hmdo.calib")
 
+#: The board ``hmdo calib board`` prints by default: ChArUco 7×5 squares of 50 mm with 35 mm markers.
+DEFAULT_BOARD_SQUARES_XY = (7, 5)
+DEFAULT_SQUARE_M = 0.05
+DEFAULT_MARKER_M = 0.035
+
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command, add_group
+    from hmdo_geom.cli import add_group
 
     sub = add_group(groups, "calib", help="calibrate a camera rig (ChArUco/chessboard or features)",
                     description="Calibrate a multi-camera rig: board detection, intrinsics, extrinsics, one "
                                       "global rig bundle adjustment; diagnostics and format conversion.",
                     examples=[
-                        "hmdo calib board --out board.png --json board.json",
-                        "hmdo calib charuco session --board board.json --out rig.json",
+                        "hmdo calib board --out board.png --board-json board.json",
+                        "hmdo calib charuco session --board board.json --out rig.json --threads 2",
                     ])
+    _register_board(sub)
+    _register_board_calibrations(sub)
+    _register_check(sub)
+    _register_convert(sub)
+    _register_sfm(sub)
+
+
+def _register_board(sub: argparse._SubParsersAction) -> None:
+    import inspect
+
+    from calibration.boards import Board, printable_board
+    from hmdo_geom.cli import add_command, add_deprecated_alias
 
     p = add_command(sub, "board", cmd_board, help="write a printable board PNG (size printed on it) and its board.json",
-                    example="hmdo calib board --squares 7 5 --square 0.05 --marker 0.035 --dpi 300 --out board.png "
-                            "--json board.json")
+                    example="hmdo calib board --squares 7 5 --square-m 0.05 --marker-m 0.035 --dpi 300 "
+                            "--out board.png --board-json board.json")
     p.add_argument("--out", required=True, type=Path, help="PNG to write")
-    p.add_argument("--json", type=Path, help="board.json to write beside it")
-    p.add_argument("--type", default="charuco", choices=("charuco", "chessboard"))
-    p.add_argument("--squares", type=int, nargs=2, default=(7, 5), metavar=("COLS", "ROWS"))
-    p.add_argument("--square", type=float, default=0.05, help="square size, metres")
-    p.add_argument("--marker", type=float, default=0.035, help="marker size, metres (ChArUco)")
-    p.add_argument("--dictionary", default="DICT_4X4_50")
+    p.add_argument("--board-json", type=Path, help="board.json to write beside it")
+    add_deprecated_alias(p, "--json", "--board-json", dest="board_json", type=Path)
+    p.add_argument("--type", default=str(Board().type), choices=("charuco", "chessboard"))
+    p.add_argument("--squares", type=int, nargs=2, default=DEFAULT_BOARD_SQUARES_XY, metavar=("COLS", "ROWS"))
+    p.add_argument("--square-m", type=float, default=DEFAULT_SQUARE_M, help="square size, metres")
+    add_deprecated_alias(p, "--square", "--square-m", dest="square_m", type=float)
+    p.add_argument("--marker-m", type=float, default=DEFAULT_MARKER_M, help="marker size, metres (ChArUco)")
+    add_deprecated_alias(p, "--marker", "--marker-m", dest="marker_m", type=float)
+    p.add_argument("--dictionary", default=Board().dictionary)
     p.add_argument("--legacy", action="store_true", help="OpenCV < 4.6 ChArUco layout")
-    p.add_argument("--dpi", type=float, default=300.0)
+    p.add_argument("--dpi", type=float, default=inspect.signature(printable_board).parameters["dpi"].default)
+
+
+def _add_threads(p: argparse.ArgumentParser) -> None:
+    """``--threads N``: board-detection threads (``--workers``, the old spelling, kept as a hidden alias)."""
+    from calibration.detect import DetectOptions
+    from hmdo_geom.cli import add_deprecated_alias
+
+    p.add_argument("--threads", type=int, default=DetectOptions().workers, help="board-detection threads")
+    add_deprecated_alias(p, "--workers", "--threads", dest="threads", type=int)
+
+
+def _register_board_calibrations(sub: argparse._SubParsersAction) -> None:
+    from hmdo_geom.cli import add_command
 
     for name, func, helptext, example in (
             ("charuco", cmd_charuco, "calibrate a synchronised rig from board views (ChArUco or chessboard)",
@@ -46,7 +79,7 @@ def register(groups: argparse._SubParsersAction) -> None:
         p.add_argument("session", type=Path, help="capture session (or a folder of images per camera)")
         p.add_argument("--board", required=True, type=Path, help="board.json")
         p.add_argument("--out", required=True, type=Path, help="rig.json to write (report and coverage beside it)")
-        p.add_argument("--workers", type=int, default=2, help="detection threads")
+        _add_threads(p)
         p.add_argument("--fix-k3", action="store_true", help="keep k3 = 0")
         if name == "charuco":
             p.add_argument("--ba", default="pycolmap", choices=("pycolmap", "scipy"),
@@ -63,14 +96,18 @@ def register(groups: argparse._SubParsersAction) -> None:
                                 "centre, columns along x: it defines the world (origin at the board centre, +z up; "
                                 "calibration/world.py). Default: the best-connected camera's frame")
 
+
+def _register_check(sub: argparse._SubParsersAction) -> None:
+    from hmdo_geom.cli import add_command
+
     p = add_command(sub, "check", cmd_check, help="check a rig against a board session (rig held fixed): "
                                                   "reprojection per camera/frame, metric lengths",
-                    example="hmdo calib check rig.json session --board session/board.json")
+                    example="hmdo calib check rig.json session --board session/board.json --threads 2")
     p.add_argument("rig", type=Path)
     p.add_argument("session", type=Path)
     p.add_argument("--board", type=Path, help="board.json (default: SESSION/board.json)")
     p.add_argument("--out", type=Path, help="report JSON to write")
-    p.add_argument("--workers", type=int, default=2)
+    _add_threads(p)
     p.add_argument("--truth", type=Path, help="a true rig.json (synthetic sessions): compare, exit 1 when a "
                                               "tolerance is exceeded")
     p.add_argument("--max-rotation-deg", type=float, default=0.02)
@@ -78,17 +115,35 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--max-focal-pct", type=float, default=0.1)
     p.add_argument("--max-rms-px", type=float, default=0.3)
 
+
+def _register_convert(sub: argparse._SubParsersAction) -> None:
+    from hmdo_geom.cli import add_command
+
     p = add_command(sub, "convert", cmd_convert, help="convert rig.json ↔ EasyMocap intri/extri.yml ↔ COLMAP text",
                     example="hmdo calib convert rig.json --to easymocap --out easymocap/")
     p.add_argument("source", type=Path, help="rig.json, a folder with intri.yml + extri.yml, or a COLMAP text folder")
     p.add_argument("--to", required=True, choices=("rig", "easymocap", "colmap"))
     p.add_argument("--out", required=True, type=Path, help="rig.json (--to rig) or a folder")
 
-    try:
-        from calibration.sfm import register_sfm
-    except ImportError:  # the feature-based path is optional
-        return
-    register_sfm(sub)
+
+def _register_sfm(sub: argparse._SubParsersAction) -> None:
+    from hmdo_geom.cli import add_command, add_deprecated_alias, add_frames_argument
+
+    p = add_command(sub, "sfm", cmd_sfm, help="calibrate a rig from features (pycolmap SIFT + mapping, rig "
+                                              "configuration applied), metric from a distance or a board",
+                    example="hmdo calib sfm session --out rig.json --intrinsics intrinsics.json "
+                            "--known-distance-m cam_00 cam_01 0.52")
+    p.add_argument("session", type=Path, help="synchronised capture session (manifest.json)")
+    p.add_argument("--out", required=True, type=Path, help="rig.json to write")
+    p.add_argument("--work", type=Path, help="COLMAP working folder (default: beside --out)")
+    p.add_argument("--intrinsics", type=Path, help="rig.json with known intrinsics (kept fixed)")
+    p.add_argument("--known-distance-m", nargs=3, metavar=("CAM_A", "CAM_B", "METRES"),
+                   help="metric scale: the distance between two camera centres, metres")
+    add_deprecated_alias(p, "--known-distance", "--known-distance-m", dest="known_distance_m", nargs=3)
+    p.add_argument("--board-session", type=Path, help="a board session of the same rig for the metric scale")
+    p.add_argument("--board", type=Path, help="board.json for --board-session (default: its board.json)")
+    add_frames_argument(p, help="frames a:b to use (b excluded; either end may be omitted; default all); a bare N, "
+                           "the earlier 'first N frames', is read as :N with a deprecation warning")
 
 
 def _board(path: Path | None, session: Path):
@@ -97,7 +152,7 @@ def _board(path: Path | None, session: Path):
     return load_board(path if path is not None else session / "board.json")
 
 
-def _detect(session_root: Path, board, workers: int):
+def _detect(session_root: Path, board, threads: int):
     from tqdm import tqdm
 
     from calibration.detect import DetectOptions, detect_session
@@ -108,7 +163,7 @@ def _detect(session_root: Path, board, workers: int):
         def prog(done, total):
             bar.total = total
             bar.update(done - bar.n)
-        dets = detect_session(session, board, options=DetectOptions(workers=workers), progress=prog)
+        dets = detect_session(session, board, options=DetectOptions(workers=threads), progress=prog)
     n_ok = sum(len(dets.usable(c)) for c in dets.cameras)
     n_all = sum(len(v) for v in dets.views.values())
     if n_ok == 0:
@@ -140,13 +195,13 @@ def cmd_board(args: argparse.Namespace) -> int:
     from calibration.boards import Board, printable_board, save_board
     from hmdo_geom.fileio import write_png
 
-    kw = {"marker_size": args.marker, "dictionary": args.dictionary, "legacy_pattern": args.legacy} \
+    kw = {"marker_size": args.marker_m, "dictionary": args.dictionary, "legacy_pattern": args.legacy} \
         if args.type == "charuco" else {"marker_size": 0.0}
-    board = Board(type=args.type, squares_xy=tuple(args.squares), square_size=args.square, **kw)
+    board = Board(type=args.type, squares_xy=tuple(args.squares), square_size=args.square_m, **kw)
     img = printable_board(board, dpi=args.dpi)
     write_png(args.out, img)
-    if args.json:
-        save_board(args.json, board)
+    if args.board_json:
+        save_board(args.board_json, board)
     w, h = board.size_m
     log.info("wrote %s: %d×%d px at %g dpi (%.0f×%.0f mm board)", args.out, img.shape[1], img.shape[0], args.dpi,
              1000 * w, 1000 * h)
@@ -161,7 +216,7 @@ def cmd_charuco(args: argparse.Namespace) -> int:
     from hmdo_geom.rig import load_rig
 
     board = _board(args.board, args.session)
-    session, dets = _detect(args.session, board, args.workers)
+    session, dets = _detect(args.session, board, args.threads)
     if session.manifest is None:
         raise ValueError(f"{args.session}: no manifest.json: an unsynchronised session gives intrinsics only "
                          f"(use `hmdo calib intrinsics`)")
@@ -210,7 +265,7 @@ def cmd_intrinsics(args: argparse.Namespace) -> int:
     from hmdo_geom.rig import Rig
 
     board = _board(args.board, args.session)
-    _, dets = _detect(args.session, board, args.workers)
+    _, dets = _detect(args.session, board, args.threads)
     results = {n: calibrate_intrinsics(dets.usable(n), board, dets.size_wh[n], name=n,
                                        options=IntrinsicsOptions(fix_k3=args.fix_k3)) for n in dets.cameras}
     bad = [r.reason for r in results.values() if not r.ok]
@@ -234,7 +289,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
     rig = load_rig(args.rig)
     board = _board(args.board, args.session)
-    _, dets = _detect(args.session, board, args.workers)
+    _, dets = _detect(args.session, board, args.threads)
     res = check_rig(rig, dets, board)
     if res is None:
         raise ValueError(f"{args.session}: no board view usable for checking {args.rig}")
@@ -286,4 +341,58 @@ def cmd_convert(args: argparse.Namespace) -> int:
     else:
         write_colmap_text(args.out, rig)
     log.info("wrote %s (%s): %d cameras", args.out, args.to, len(rig))
+    return 0
+
+
+def _sfm_frames(spec: str | None, n_frames: int) -> tuple | None:
+    """``--frames a:b`` within the session; a bare integer N keeps its earlier meaning, the first N frames."""
+    from hmdo_geom.frame_range import parse_frames
+
+    if spec is not None and spec.strip().isdigit():
+        log.warning("calib sfm --frames %s: 'first N frames' is deprecated; write --frames :%s", spec, spec)
+        spec = f":{spec.strip()}"
+    selected = parse_frames(spec)
+    return None if selected is None else tuple(selected.select(range(n_frames)))
+
+
+def cmd_sfm(args: argparse.Namespace) -> int:
+    from calibration.sfm import SfmOptions, calibrate_sfm, scale_from_board
+    from hmdo_geom.dataset import provenance, read_session
+    from hmdo_geom.rig import Rig, load_rig, save_rig
+
+    session = read_session(args.session)
+    if session.manifest is None:
+        raise ValueError(f"{args.session}: no manifest.json: the SfM path needs synchronised frames")
+    kd = None
+    if args.known_distance_m:
+        a, b, d = args.known_distance_m
+        kd = (a, b, float(d))
+        for c in (a, b):
+            if c not in session.camera_names:
+                raise ValueError(f"--known-distance-m: no camera {c!r}; cameras are {session.camera_names}")
+    frames = _sfm_frames(args.frames, session.n_frames)
+    opts = SfmOptions(frames=frames, intrinsics=load_rig(args.intrinsics) if args.intrinsics else None,
+                      known_distance=kd)
+    res = calibrate_sfm(session, args.work or args.out.parent / "sfm_work", options=opts)
+    if not res.ok:
+        raise ValueError(res.reason)
+    rig = res.rig
+    if args.board_session and kd is None:
+        from calibration.boards import load_board
+        from calibration.detect import detect_session
+
+        board = load_board(args.board or args.board_session / "board.json")
+        s = scale_from_board(rig, detect_session(read_session(args.board_session), board), board)
+        if s is None:
+            raise ValueError(f"{args.board_session}: no board length seen by two cameras in one frame")
+        rig = Rig(cameras=tuple(c.with_pose(c.R, c.t * s) for c in rig), name=rig.name)
+        res.scale_source = "board"
+    rig = Rig(cameras=rig.cameras, name=session.manifest.rig_name, metadata={
+        "provenance": provenance("hmdo calib sfm", config={k: str(v) for k, v in vars(args).items() if k != "func"}),
+        "scale_source": res.scale_source, "colmap_mean_reprojection_px": res.rms_px})
+    save_rig(args.out, rig)
+    if res.scale_source == "none":
+        log.warning("no metric scale (give --known-distance-m or --board-session): %s is in COLMAP's unit", args.out)
+    log.info("wrote %s: %d cameras from %d images, %d points, mean reprojection %.3f px, scale: %s", args.out,
+             len(rig), res.n_registered_images, res.n_points, res.rms_px, res.scale_source)
     return 0

@@ -19,13 +19,14 @@ import logging
 import numpy as np
 
 from calibration.boards import Board
-from calibration.bundle import BundleOptions, BundleResult, Observations, Pose, robust_sigma_px
+from calibration.bundle_types import BundleOptions, BundleResult, Observations, Pose, robust_sigma_px
 from hmdo_geom.camera import Camera
+from hmdo_geom.conventions import colmap_from_opencv_pixels, colmap_K_from_opencv, opencv_K_from_colmap
 from hmdo_geom.rig import Rig
 
 log = logging.getLogger(__name__)
 
-_PX = 0.5  # COLMAP pixel coordinate = OpenCV pixel coordinate + 0.5
+__all__ = ["build_reconstruction", "bundle_adjust_colmap", "colmap_opencv_params", "opencv_intrinsics_from_colmap"]
 
 
 def _require_pycolmap():
@@ -44,6 +45,38 @@ def _pose(rigid) -> Pose:
     return np.asarray(rigid.rotation.matrix(), np.float64), np.asarray(rigid.translation, np.float64).reshape(3)
 
 
+def colmap_opencv_params(camera: Camera) -> np.ndarray:
+    """COLMAP ``OPENCV`` camera parameters of ``camera`` (its principal point moved to COLMAP's pixel origin).
+
+    Returns
+    -------
+    (8,) float64: fx, fy, cx, cy (pixels, COLMAP origin), k1, k2, p1, p2 (k3 and higher terms are dropped)
+    """
+    K = colmap_K_from_opencv(camera.K)
+    d = np.zeros(4)
+    d[: min(4, camera.dist.size)] = camera.dist[:4]
+    return np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *d], dtype=np.float64)
+
+
+def opencv_intrinsics_from_colmap(params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`colmap_opencv_params`.
+
+    Parameters
+    ----------
+    params : (8,) float64, COLMAP ``OPENCV`` parameters (fx, fy, cx, cy, k1, k2, p1, p2), COLMAP pixel origin
+
+    Returns
+    -------
+    K : (3, 3) float64, OpenCV pixel origin
+    dist : (5,) float64, OpenCV order (k1, k2, p1, p2, k3 = 0)
+    """
+    p = np.asarray(params, np.float64)
+    if p.shape != (8,):
+        raise ValueError(f"params: expected the 8 OPENCV parameters (fx, fy, cx, cy, k1, k2, p1, p2), got {p.shape}")
+    K = opencv_K_from_colmap(np.array([[p[0], 0, p[2]], [0, p[1], p[3]], [0, 0, 1.0]]))
+    return K, np.array([*p[4:8], 0.0])
+
+
 def build_reconstruction(cameras: list[Camera], cam_from_rig: dict[str, Pose], rig_from_board: dict[int, Pose],
                          obs: Observations, board: Board, *, root: str, mask: np.ndarray | None = None):
     """A pycolmap Reconstruction of the board-calibration problem (see the module docstring).
@@ -60,11 +93,8 @@ def build_reconstruction(cameras: list[Camera], cam_from_rig: dict[str, Pose], r
     names = [c.name for c in cameras]
     sensors = []
     for i, c in enumerate(cameras):
-        d = np.zeros(5)
-        d[: min(5, c.dist.size)] = c.dist[:5]
-        params = [c.K[0, 0], c.K[1, 1], c.K[0, 2] + _PX, c.K[1, 2] + _PX, *d[:4]]
         cam = pycolmap.Camera(model="OPENCV", width=int(c.size_wh[0]), height=int(c.size_wh[1]),
-                              params=np.asarray(params, np.float64), camera_id=i + 1)
+                              params=colmap_opencv_params(c), camera_id=i + 1)
         rec.add_camera(cam)
         sensors.append(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, i + 1))
     r = names.index(root)
@@ -91,7 +121,7 @@ def build_reconstruction(cameras: list[Camera], cam_from_rig: dict[str, Pose], r
         images = []
         for ci in np.unique(obs.cam[sel]):
             rows = sel[obs.cam[sel] == ci]
-            img = pycolmap.Image(name=f"{names[ci]}/{int(fnum):06d}", keypoints=obs.uv[rows] + _PX,
+            img = pycolmap.Image(name=f"{names[ci]}/{int(fnum):06d}", keypoints=colmap_from_opencv_pixels(obs.uv[rows]),
                                  camera_id=int(ci) + 1, image_id=next_image)
             img.frame_id = frame.frame_id
             frame.add_data_id(img.data_id)
@@ -113,11 +143,10 @@ def _read_back(rec, cameras: list[Camera], frames: list[int], root: str, rig_nam
     rig_c = rec.rig(1)
     out = []
     for i, c in enumerate(cameras):
-        p = np.asarray(rec.camera(i + 1).params, np.float64)
-        K = np.array([[p[0], 0, p[2] - _PX], [0, p[1], p[3] - _PX], [0, 0, 1.0]])
+        K, dist = opencv_intrinsics_from_colmap(rec.camera(i + 1).params)
         sid = pycolmap.sensor_t(pycolmap.SensorType.CAMERA, i + 1)
         R, t = (np.eye(3), np.zeros(3)) if c.name == root else _pose(rig_c.sensor_from_rig(sid))
-        out.append(Camera(name=c.name, size_wh=c.size_wh, K=K, dist=np.array([*p[4:8], 0.0]), R=R, t=t,
+        out.append(Camera(name=c.name, size_wh=c.size_wh, K=K, dist=dist, R=R, t=t,
                           serial=c.serial))
     rfb = {f: _pose(rec.frame(f + 1).rig_from_world) for f in frames if rec.exists_frame(f + 1)}
     return Rig(cameras=tuple(out), name=rig_name), rfb

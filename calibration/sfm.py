@@ -13,7 +13,6 @@ Pixel origins are converted through :mod:`hmdo_geom.conventions` only (via :mod:
 
 from __future__ import annotations
 
-import argparse
 import logging
 import os
 from dataclasses import dataclass, field
@@ -220,76 +219,3 @@ def scale_from_board(rig: Rig, detections, board) -> float | None:
 
     pairs = board_lengths(rig, observations_from_detections(detections, rig.names), board)
     return float(np.median([true / measured for measured, true in pairs])) if pairs else None
-
-
-# -- CLI ---------------------------------------------------------------------------------------------
-
-def register_sfm(sub: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command, add_frames_argument
-
-    p = add_command(sub, "sfm", cmd_sfm, help="calibrate a rig from features (pycolmap SIFT + mapping, rig "
-                                              "configuration applied), metric from a distance or a board",
-                    example="hmdo calib sfm session --out rig.json --intrinsics intrinsics.json "
-                            "--known-distance cam_00 cam_01 0.52")
-    p.add_argument("session", type=Path)
-    p.add_argument("--out", required=True, type=Path, help="rig.json to write")
-    p.add_argument("--work", type=Path, help="COLMAP working folder (default: beside --out)")
-    p.add_argument("--intrinsics", type=Path, help="rig.json with known intrinsics (kept fixed)")
-    p.add_argument("--known-distance", nargs=3, metavar=("CAM_A", "CAM_B", "METRES"))
-    p.add_argument("--board-session", type=Path, help="a board session of the same rig for the metric scale")
-    p.add_argument("--board", type=Path, help="board.json for --board-session (default: its board.json)")
-    add_frames_argument(p, help="frames a:b to use (b excluded; either end may be omitted; default all); a bare N, "
-                           "the earlier 'first N frames', is read as :N with a deprecation warning")
-
-
-def _sfm_frames(spec: str | None, n_frames: int) -> tuple | None:
-    """``--frames a:b`` within the session; a bare integer N keeps its earlier meaning, the first N frames."""
-    from hmdo_geom.frame_range import parse_frames
-
-    if spec is not None and spec.strip().isdigit():
-        log.warning("calib sfm --frames %s: 'first N frames' is deprecated; write --frames :%s", spec, spec)
-        spec = f":{spec.strip()}"
-    selected = parse_frames(spec)
-    return None if selected is None else tuple(selected.select(range(n_frames)))
-
-
-def cmd_sfm(args: argparse.Namespace) -> int:
-    from hmdo_geom.dataset import provenance, read_session
-    from hmdo_geom.rig import load_rig, save_rig
-
-    session = read_session(args.session)
-    if session.manifest is None:
-        raise ValueError(f"{args.session}: no manifest.json: the SfM path needs synchronised frames")
-    kd = None
-    if args.known_distance:
-        a, b, d = args.known_distance
-        kd = (a, b, float(d))
-        for c in (a, b):
-            if c not in session.camera_names:
-                raise ValueError(f"--known-distance: no camera {c!r}; cameras are {session.camera_names}")
-    frames = _sfm_frames(args.frames, session.n_frames)
-    opts = SfmOptions(frames=frames, intrinsics=load_rig(args.intrinsics) if args.intrinsics else None,
-                      known_distance=kd)
-    res = calibrate_sfm(session, args.work or args.out.parent / "sfm_work", options=opts)
-    if not res.ok:
-        raise ValueError(res.reason)
-    rig = res.rig
-    if args.board_session and kd is None:
-        from calibration.boards import load_board
-        from calibration.detect import detect_session
-
-        board = load_board(args.board or args.board_session / "board.json")
-        s = scale_from_board(rig, detect_session(read_session(args.board_session), board), board)
-        if s is None:
-            raise ValueError(f"{args.board_session}: no board length seen by two cameras in one frame")
-        rig = Rig(cameras=tuple(c.with_pose(c.R, c.t * s) for c in rig), name=rig.name)
-        res.scale_source = "board"
-    rig = Rig(cameras=rig.cameras, name=session.manifest.rig_name, metadata={
-        "provenance": provenance("hmdo calib sfm", config={k: str(v) for k, v in vars(args).items() if k != "func"}),
-        "scale_source": res.scale_source, "colmap_mean_reprojection_px": res.rms_px})
-    save_rig(args.out, rig)
-    if res.scale_source == "none":
-        log.warning("no metric scale (give --known-distance or --board-session): %s is in COLMAP's unit", args.out)
-    log.info("wrote %s: %d cameras from %d images, %d points, mean reprojection %.3f px, scale: %s", args.out,
-             len(rig), res.n_registered_images, res.n_points, res.rms_px, res.scale_source)
-    return 0

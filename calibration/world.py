@@ -13,7 +13,8 @@ world:
   +z into the print), y = z × x (the board's −y).
 
 ``hmdo calib charuco SESSION --board board.json --out rig.json --world-frame K`` applies it
-(:func:`rig_in_world`). The synthetic board session puts that shot at frame 0 with ``hmdo synth board
+(:func:`rig_in_world`; the board's pose is :func:`hmdo_geom.board.world_from_ground_board`, re-exported
+here). The synthetic board session puts that shot at frame 0 with ``hmdo synth board
 --ground-frame``.
 """
 
@@ -21,29 +22,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from hmdo_geom.board import world_from_ground_board
 from hmdo_geom.rig import Rig
 from hmdo_geom.transforms import compose, invert
 
 Pose = tuple[np.ndarray, np.ndarray]
 
 __all__ = ["rig_in_world", "world_from_ground_board"]
-
-
-def world_from_ground_board(board) -> Pose:
-    """world_from_board of a board lying face up on the table, centred on the world origin (see module).
-
-    Parameters
-    ----------
-    board : calibration.boards.Board (or anything with ``size_m`` = (width, height) of the squares, metres)
-
-    Returns
-    -------
-    (R (3, 3), t (3,)) float64, metres
-    """
-    w, h = board.size_m
-    R = np.diag([1.0, -1.0, -1.0])  # board x → world x, board z (into the print) → world −z
-    t = -R @ np.array([w / 2.0, h / 2.0, 0.0])
-    return R, t
 
 
 def rig_in_world(rig: Rig, rig_from_board: Pose, world_from_board: Pose) -> Rig:

@@ -97,8 +97,6 @@ def write_archive(seq_dir: str | os.PathLike, out_npz: str | os.PathLike, *, ses
     -------
     dict : the archive's metadata (also stored in it)
     """
-    from hmdo_geom.fileio import read_image
-
     seq = read_sequence(seq_dir)
     root = seq.layout.root
     if not seq.frames:
@@ -106,31 +104,93 @@ def write_archive(seq_dir: str | os.PathLike, out_npz: str | os.PathLike, *, ses
     frames = np.asarray(seq.frames, dtype=np.int64)
     parts = [seq[k] for k in seq.frames]
     arrays: dict[str, np.ndarray] = {"frames": frames}
+    object_arrays, first = _object_arrays(seq, parts)
+    arrays.update(object_arrays)
+    n_obj = 0 if first is None else len(first.vertices)
+    if template is not None:
+        template_vertices, template_faces = _template_arrays(template, first)
+        arrays["template_vertices"] = template_vertices
+        arrays.setdefault("object_faces", template_faces)
+    arrays.update(_pose_arrays(parts))
+    arrays.update(_contact_arrays(parts, n_obj, root))
+    hand_arrays, sides = _hand_arrays(parts)
+    arrays.update(hand_arrays)
+    meta_session = None
+    cams: list[str] = []
+    if session is not None:
+        meta_session = str(Path(session).resolve())
+        session_arrays, cams = _session_arrays(session, frames)
+        arrays.update(session_arrays)
+    mask_root = Path(masks) if masks is not None else (root / "masks" if (root / "masks").is_dir() else None)
+    if mask_root is not None:
+        mask_arrays, cams = _mask_arrays(mask_root, root, frames, cams, pack_masks)
+        arrays.update(mask_arrays)
+    elif pack_masks:
+        raise ValueError(f"pack_masks: no masks folder (give masks=, or write {root}/masks)")
+    meta = {"schema": ARCHIVE_SCHEMA, "version": ARCHIVE_VERSION, "mesh_frame": "world",
+            "pose_convention": "world_from_object: x_world = R @ x_object + t", "units": UNITS,
+            "frame_order": "ascending frame number along axis 0 of every per-frame array; NaN where missing",
+            "frames": [int(k) for k in frames], "hands": [_hand_label(s) for s in sides],
+            "sequence": str(root.resolve()), "session": meta_session, "cameras": cams,
+            "template": None if template is None else str(Path(template).resolve()),
+            "mask_root": None if mask_root is None else str(mask_root.resolve()),
+            "provenance": provenance("hmdo_geom.archive.write_archive",
+                                     config={"pack_masks": pack_masks},
+                                     inputs=[p for p in (seq.layout.poses, seq.layout.manifest) if p.is_file()])}
+    arrays["metadata"] = np.asarray(json.dumps(meta, sort_keys=True))
+    with atomic_path(Path(out_npz)) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, **arrays)
+    log.info("archived %d frames of %s into %s", len(frames), root, out_npz)
+    return meta
 
+
+def _object_arrays(seq, parts: list) -> tuple[dict[str, np.ndarray], object]:
+    """``object_faces`` (F, 3) int32 and ``object_vertices`` (T, N, 3) float32 (metres, world; NaN where a
+    frame has none), and the first object mesh (None: no frame has one).
+
+    Raises
+    ------
+    ValueError, when an object frame's topology differs from the first one's
+    """
     objs = [p.object for p in parts]
     first = next((m for m in objs if m is not None), None)
-    n_obj = 0
-    if first is not None:
-        n_obj = len(first.vertices)
-        for k, m in zip(seq.frames, objs, strict=True):
-            if m is not None and (len(m.vertices) != n_obj or not np.array_equal(m.faces, first.faces)):
-                raise ValueError(f"{seq.layout.object(k)}: topology differs from the first object frame "
-                                 f"({len(m.vertices)} vertices, expected {n_obj} and the same faces)")
-        arrays["object_faces"] = first.faces.astype(np.int32)
-        arrays["object_vertices"] = _stack([None if m is None else m.vertices for m in objs], (n_obj, 3), np.float32)
-    if template is not None:
-        from hmdo_geom.mesh.io import load_mesh
+    if first is None:
+        return {}, None
+    n_obj = len(first.vertices)
+    for k, m in zip(seq.frames, objs, strict=True):
+        if m is not None and (len(m.vertices) != n_obj or not np.array_equal(m.faces, first.faces)):
+            raise ValueError(f"{seq.layout.object(k)}: topology differs from the first object frame "
+                             f"({len(m.vertices)} vertices, expected {n_obj} and the same faces)")
+    return {"object_faces": first.faces.astype(np.int32),
+            "object_vertices": _stack([None if m is None else m.vertices for m in objs], (n_obj, 3), np.float32)}, first
 
-        tpath = Path(template)
-        tpath = tpath / "template.ply" if tpath.is_dir() else tpath
-        if not tpath.is_file():
-            raise FileNotFoundError(f"{tpath}: no template mesh")
-        tmesh = load_mesh(tpath)
-        if first is not None and not np.array_equal(tmesh.faces, first.faces):
-            raise ValueError(f"{tpath}: faces differ from the sequence's objects ({len(tmesh.vertices)} vertices, "
-                             f"{len(tmesh.faces)} faces; expected {n_obj} vertices, {len(first.faces)} faces)")
-        arrays["template_vertices"] = tmesh.vertices.astype(np.float64)
-        arrays.setdefault("object_faces", tmesh.faces.astype(np.int32))
+
+def _template_arrays(template: str | os.PathLike, first) -> tuple[np.ndarray, np.ndarray]:
+    """The template's rest vertices (N, 3) float64 (metres, object frame) and faces (F, 3) int32.
+
+    ``template`` is a folder holding ``template.ply`` or a mesh file; ``first`` the sequence's first object
+    mesh (or None), whose faces the template's must equal.
+
+    Raises
+    ------
+    FileNotFoundError, no template mesh; ValueError, faces that differ from the objects'
+    """
+    from hmdo_geom.mesh.io import load_mesh
+
+    tpath = Path(template)
+    tpath = tpath / "template.ply" if tpath.is_dir() else tpath
+    if not tpath.is_file():
+        raise FileNotFoundError(f"{tpath}: no template mesh")
+    tmesh = load_mesh(tpath)
+    if first is not None and not np.array_equal(tmesh.faces, first.faces):
+        raise ValueError(f"{tpath}: faces differ from the sequence's objects ({len(tmesh.vertices)} vertices, "
+                         f"{len(tmesh.faces)} faces; expected {len(first.vertices)} vertices, "
+                         f"{len(first.faces)} faces)")
+    return tmesh.vertices.astype(np.float64), tmesh.faces.astype(np.int32)
+
+
+def _pose_arrays(parts: list) -> dict[str, np.ndarray]:
+    """``world_from_object`` (T, 4, 4) float64 (metres; NaN where a frame has no pose), when any frame has one."""
     poses = []
     for p in parts:
         if p.world_from_object is None:
@@ -140,19 +200,33 @@ def write_archive(seq_dir: str | os.PathLike, out_npz: str | os.PathLike, *, ses
             T[:3, :3], T[:3, 3] = p.world_from_object
             poses.append(T)
     if any(T is not None for T in poses):
-        arrays["world_from_object"] = _stack(poses, (4, 4), np.float64)
+        return {"world_from_object": _stack(poses, (4, 4), np.float64)}
+    return {}
+
+
+def _contact_arrays(parts: list, n_obj: int, root: Path) -> dict[str, np.ndarray]:
+    """``contact_mm`` (T, N) float32 and, where the frames hold vectors, ``displacement_mm`` (T, N, 3) float32.
+
+    Raises
+    ------
+    ValueError, when the displacements do not have the object's ``n_obj`` vertices (0: no object)
+    """
     disp = [p.displacement_mm for p in parts]
     shape = _first_shape(disp)
-    if shape is not None:
-        if n_obj and shape[0] != n_obj:
-            raise ValueError(f"{root}/contact: displacement_mm has {shape[0]} vertices, the object {n_obj}")
-        if len(shape) == 1:  # magnitudes only
-            arrays["contact_mm"] = _stack(disp, shape, np.float32)
-        else:
-            d = _stack(disp, shape, np.float32)
-            arrays["displacement_mm"] = d
-            arrays["contact_mm"] = np.linalg.norm(d, axis=-1).astype(np.float32)
+    if shape is None:
+        return {}
+    if n_obj and shape[0] != n_obj:
+        raise ValueError(f"{root}/contact: displacement_mm has {shape[0]} vertices, the object {n_obj}")
+    if len(shape) == 1:  # magnitudes only
+        return {"contact_mm": _stack(disp, shape, np.float32)}
+    d = _stack(disp, shape, np.float32)
+    return {"displacement_mm": d, "contact_mm": np.linalg.norm(d, axis=-1).astype(np.float32)}
 
+
+def _hand_arrays(parts: list) -> tuple[dict[str, np.ndarray], list[str]]:
+    """Per hand side: faces, vertices (T, V, 3) float32 metres, theta / joints / keypoints float64, status;
+    and the sorted sides (an unnamed hand mesh with one tracked side is that side)."""
+    arrays: dict[str, np.ndarray] = {}
     mesh_sides = {s for p in parts for s in p.hands}
     state_sides = {s for p in parts for s in p.hand_state}
     # one unnamed hand mesh (hand/<frame>.ply) and one tracked side: the same hand
@@ -174,62 +248,72 @@ def write_archive(seq_dir: str | os.PathLike, out_npz: str | os.PathLike, *, ses
         if side in state_sides:
             arrays[f"hand_{lab}_status"] = np.asarray([str(p.hand_state.get(side, {}).get("status") or "")
                                                        for p in parts], dtype=str)
+    return arrays, sides
 
-    meta_session = None
-    cams: list[str] = []
-    if session is not None:
-        from hmdo_geom.dataset import read_session
 
-        ses = read_session(session)
-        meta_session = str(Path(session).resolve())
-        cams = list(ses.camera_names)
+def _session_arrays(session: str | os.PathLike, frames: np.ndarray) -> tuple[dict[str, np.ndarray], list[str]]:
+    """``cameras`` (C,) str and ``image_paths`` (C, T) str (relative to the session) of the capture session,
+    and its camera names."""
+    from hmdo_geom.dataset import read_session
+
+    ses = read_session(session)
+    cams = list(ses.camera_names)
+    return {"cameras": np.asarray(cams, dtype=str),
+            "image_paths": np.asarray([[str(ses.layout.image(c, int(k)).relative_to(ses.root)) for k in frames]
+                                       for c in cams], dtype=str)}, cams
+
+
+def _mask_arrays(mask_root: Path, root: Path, frames: np.ndarray, cams: list[str],
+                 pack_masks: bool) -> tuple[dict[str, np.ndarray], list[str]]:
+    """``mask_paths`` (C, T) str (relative to ``root``; "" where missing), ``cameras`` when ``cams`` is empty
+    (the mask folder's sub-folders), and with ``pack_masks`` ``masks_packed`` / ``masks_shape``; and the
+    camera names (``cams``, or those sub-folders).
+
+    Raises
+    ------
+    FileNotFoundError, no such masks folder; ValueError, masks of different shapes
+    """
+    if not mask_root.is_dir():
+        raise FileNotFoundError(f"{mask_root}: no such masks folder")
+    arrays: dict[str, np.ndarray] = {}
+    if not cams:
+        cams = sorted(p.name for p in mask_root.iterdir() if p.is_dir())
         arrays["cameras"] = np.asarray(cams, dtype=str)
-        arrays["image_paths"] = np.asarray(
-            [[str(ses.layout.image(c, int(k)).relative_to(ses.root)) for k in frames] for c in cams], dtype=str)
-    mask_root = Path(masks) if masks is not None else (root / "masks" if (root / "masks").is_dir() else None)
-    if mask_root is not None:
-        if not mask_root.is_dir():
-            raise FileNotFoundError(f"{mask_root}: no such masks folder")
-        if not cams:
-            cams = sorted(p.name for p in mask_root.iterdir() if p.is_dir())
-            arrays["cameras"] = np.asarray(cams, dtype=str)
-        paths = [[mask_root / c / f"{int(k):06d}.png" for k in frames] for c in cams]
-        arrays["mask_paths"] = np.asarray([[os.path.relpath(p, root) if p.is_file() else "" for p in row]
-                                           for row in paths], dtype=str)
-        if pack_masks:
-            stack = None
-            for ci, row in enumerate(paths):
-                for fi, p in enumerate(row):
-                    if not p.is_file():
-                        continue
-                    m = read_image(p, unchanged=True)
-                    m = (m[..., 0] if m.ndim == 3 else m) > 127
-                    if stack is None:
-                        stack = np.zeros((len(frames), len(cams)) + m.shape, dtype=bool)
-                    if m.shape != stack.shape[2:]:
-                        raise ValueError(f"{p}: mask of shape {m.shape}, expected {stack.shape[2:]}")
-                    stack[fi, ci] = m
-            if stack is not None:
-                arrays["masks_packed"] = np.packbits(stack.ravel())
-                arrays["masks_shape"] = np.asarray(stack.shape, dtype=np.int64)
-    elif pack_masks:
-        raise ValueError(f"pack_masks: no masks folder (give masks=, or write {root}/masks)")
+    paths = [[mask_root / c / f"{int(k):06d}.png" for k in frames] for c in cams]
+    arrays["mask_paths"] = np.asarray([[os.path.relpath(p, root) if p.is_file() else "" for p in row]
+                                       for row in paths], dtype=str)
+    if pack_masks:
+        stack = _read_masks(paths)
+        if stack is not None:
+            arrays["masks_packed"] = np.packbits(stack.ravel())
+            arrays["masks_shape"] = np.asarray(stack.shape, dtype=np.int64)
+    return arrays, cams
 
-    meta = {"schema": ARCHIVE_SCHEMA, "version": ARCHIVE_VERSION, "mesh_frame": "world",
-            "pose_convention": "world_from_object: x_world = R @ x_object + t", "units": UNITS,
-            "frame_order": "ascending frame number along axis 0 of every per-frame array; NaN where missing",
-            "frames": [int(k) for k in frames], "hands": [_hand_label(s) for s in sides],
-            "sequence": str(root.resolve()), "session": meta_session, "cameras": cams,
-            "template": None if template is None else str(Path(template).resolve()),
-            "mask_root": None if mask_root is None else str(mask_root.resolve()),
-            "provenance": provenance("hmdo_geom.archive.write_archive",
-                                     config={"pack_masks": pack_masks},
-                                     inputs=[p for p in (seq.layout.poses, seq.layout.manifest) if p.is_file()])}
-    arrays["metadata"] = np.asarray(json.dumps(meta, sort_keys=True))
-    with atomic_path(Path(out_npz)) as tmp, open(tmp, "wb") as f:
-        np.savez_compressed(f, **arrays)
-    log.info("archived %d frames of %s into %s", len(frames), root, out_npz)
-    return meta
+
+def _read_masks(paths: list[list[Path]]) -> np.ndarray | None:
+    """(T, C, H, W) bool masks (pixel > 127) of ``paths[camera][frame]``; False where a file is missing;
+    None when none exists.
+
+    Raises
+    ------
+    ValueError, a mask whose shape differs from the first one's
+    """
+    from hmdo_geom.fileio import read_image
+
+    stack = None
+    n_frames = len(paths[0]) if paths else 0
+    for ci, row in enumerate(paths):
+        for fi, p in enumerate(row):
+            if not p.is_file():
+                continue
+            m = read_image(p, unchanged=True)
+            m = (m[..., 0] if m.ndim == 3 else m) > 127
+            if stack is None:
+                stack = np.zeros((n_frames, len(paths)) + m.shape, dtype=bool)
+            if m.shape != stack.shape[2:]:
+                raise ValueError(f"{p}: mask of shape {m.shape}, expected {stack.shape[2:]}")
+            stack[fi, ci] = m
+    return stack
 
 
 def _check(path: Path, cond: bool, what: str) -> None:

@@ -12,6 +12,7 @@ import importlib.util
 import logging
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from hmdo_geom import __version__
 
@@ -34,9 +35,10 @@ COMMAND_GROUPS = (
 )
 
 
-def _module_exists(name: str) -> bool:
+def module_exists(name: str) -> bool:
+    """Whether module ``name`` (dotted) can be imported, without importing it (its parents are, as Python does)."""
     parent = name.rpartition(".")[0]
-    if parent and not _module_exists(parent):
+    if parent and not module_exists(parent):
         return False
     return importlib.util.find_spec(name) is not None
 
@@ -48,7 +50,11 @@ def add_frames_argument(p: argparse.ArgumentParser, help: str = "frames a:b (b e
 
 
 class _DeprecatedAlias(argparse.Action):
-    """A hidden old spelling of a flag: stores into the new flag's dest and warns once."""
+    """A hidden old spelling of a flag: stores into the new flag's dest and logs a deprecation warning.
+
+    ``nargs=0`` stores ``const`` (the old spelling of a ``store_true`` flag); ``nargs="?"`` stores
+    ``const`` when no value follows, as the new flag does.
+    """
 
     def __init__(self, option_strings, dest, new: str = "", **kw) -> None:
         self.new = new
@@ -56,13 +62,49 @@ class _DeprecatedAlias(argparse.Action):
 
     def __call__(self, parser, namespace, values, option_string=None) -> None:
         log.warning("%s is deprecated; use %s (the old spelling goes in the next release)", option_string, self.new)
-        setattr(namespace, self.dest, values)
+        setattr(namespace, self.dest, self.const if self.nargs == 0 else values)
 
 
-def add_deprecated_alias(p: argparse.ArgumentParser, old: str, new: str, *, dest: str, type=None) -> None:
-    """Accept ``old`` as a hidden alias of ``new`` (same ``dest``) that logs a deprecation warning."""
-    p.add_argument(old, dest=dest, type=type, action=_DeprecatedAlias, new=new, help=argparse.SUPPRESS,
-                   default=argparse.SUPPRESS)
+def add_deprecated_alias(p, old: str, new: str, *, dest: str, type=None, nargs=None, const=None,
+                         choices=None) -> None:
+    """Accept ``old`` as a hidden alias of ``new`` (same ``dest``) that logs a deprecation warning.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser or an argument group (a mutually exclusive group keeps the alias exclusive)
+    old, new : the old and the new spelling (``new`` only names the replacement in the warning)
+    dest : the new flag's ``dest``
+    type, nargs, const, choices : as the new flag's (``nargs=0, const=True`` for a ``store_true`` flag)
+    """
+    p.add_argument(old, dest=dest, type=type, nargs=nargs, const=const, choices=choices, action=_DeprecatedAlias,
+                   new=new, help=argparse.SUPPRESS, default=argparse.SUPPRESS)
+
+
+def add_input_argument(p: argparse.ArgumentParser, dest: str, *, old: str, help: str, type=Path,
+                       metavar: str | None = None) -> None:
+    """The input a command processes, positional; ``old`` (its earlier required flag) stays a hidden alias.
+
+    The positional is optional to argparse (``nargs="?"``) so that the old flag can stand in for it;
+    :func:`parse_args` then requires one of the two and fills ``dest`` from the old flag.
+    """
+    # no type here: argparse would convert the SUPPRESS default of an absent "?" positional; parse_args converts
+    p.add_argument(dest, nargs="?", help=help, metavar=metavar or dest.upper(), default=argparse.SUPPRESS)
+    add_deprecated_alias(p, old, metavar or dest.upper(), dest=f"_old_{dest}")
+    p.set_defaults(_inputs=(*(p.get_default("_inputs") or ()), (dest, old, metavar or dest.upper(), type)))
+
+
+def option_default(cls, name: str):
+    """The default of field ``name`` of dataclass ``cls``, without building one (for options with required fields)."""
+    import dataclasses
+
+    f = next((f for f in dataclasses.fields(cls) if f.name == name), None)
+    if f is None:
+        raise AttributeError(f"{cls.__name__}: no field {name!r}")
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    raise AttributeError(f"{cls.__name__}.{name}: no default")
 
 
 def add_n_frames_argument(p: argparse.ArgumentParser, *, default: int | None, help: str,
@@ -71,7 +113,12 @@ def add_n_frames_argument(p: argparse.ArgumentParser, *, default: int | None, he
     p.add_argument("--n-frames", type=int, default=default, required=False, help=help, metavar="N")
     add_deprecated_alias(p, "--frames", "--n-frames", dest="n_frames", type=int)
     if required:
-        p.set_defaults(_required_n_frames=True)
+        require_option(p, "n_frames", "--n-frames")
+
+
+def require_option(p: argparse.ArgumentParser, dest: str, flag: str) -> None:
+    """Make ``flag`` required in :func:`parse_args` rather than in argparse, so that a deprecated alias satisfies it."""
+    p.set_defaults(_required=(*(p.get_default("_required") or ()), (dest, flag)))
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
@@ -120,16 +167,36 @@ def build_parser() -> argparse.ArgumentParser:
     groups = parser.add_subparsers(dest="group", metavar="GROUP")
     groups.required = True
     for name in COMMAND_GROUPS:
-        if _module_exists(name):
+        if module_exists(name):
             importlib.import_module(name).register(groups)
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+def parse_args(argv: Sequence[str] | None = None, parser: argparse.ArgumentParser | None = None
+               ) -> argparse.Namespace:
+    """Parse ``argv`` (the whole ``hmdo`` line) and settle what argparse cannot: required inputs given by an old flag.
+
+    Exits 2 with argparse's usage line when a required input (a flag of :func:`require_option`, a
+    positional of :func:`add_input_argument`) is missing.
+    """
+    parser = parser or build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "_required_n_frames", False) and args.n_frames is None:
-        parser.error("the following arguments are required: --n-frames")
+    missing = [flag for dest, flag in vars(args).pop("_required", ()) if getattr(args, dest, None) is None]
+    if missing:
+        parser.error(f"the following arguments are required: {', '.join(missing)}")
+    for dest, old, metavar, convert in vars(args).pop("_inputs", ()):
+        given = vars(args).pop(f"_old_{dest}", None)
+        if getattr(args, dest, None) is not None and given is not None:
+            parser.error(f"{metavar}: given twice (positional and {old}); give it once")
+        value = getattr(args, dest, None) if given is None else given
+        if value is None:
+            parser.error(f"the following arguments are required: {metavar}")
+        setattr(args, dest, value if convert is None else convert(value))
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
     level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)
     logging.basicConfig(level=level, format="%(levelname).1s %(name)s: %(message)s")
     try:

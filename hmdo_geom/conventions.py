@@ -5,7 +5,8 @@ top-left pixel; image sizes are ``size_wh = (width, height)``; arrays are indexe
 
 COLMAP puts pixel (0, 0) at the top-left *corner* of the top-left pixel (so its principal point is
 ours + 0.5), and OpenGL/Blender cameras look down −z with y up. Converters call the functions below
-and nothing else does these flips.
+and nothing else does these flips. A shift by 0.5 px and back is exact in float64 unless ``x + 0.5``
+crosses a power of two (then it is off by at most one ulp, ~1e-14 px at 128 px).
 """
 
 from __future__ import annotations

@@ -77,6 +77,11 @@ class SessionLayout:
     def truth(self) -> Path:
         return self.root / "truth"
 
+    @property
+    def keypoints(self) -> Path:
+        """``kp2d.json``: 2D hand keypoints of the session (``hmdo hand detect``, or the synthetic world's)."""
+        return self.root / "kp2d.json"
+
     def image(self, camera: str, frame: int, ext: str = ".png") -> Path:
         return self.cams / camera / f"{frame:06d}{ext}"
 
@@ -388,6 +393,31 @@ class SequenceLayout:
     def manifest(self) -> Path:
         return self.root / "manifest.json"
 
+    @property
+    def keypoints(self) -> Path:
+        """``kp2d.json``: the 2D hand keypoints the reconstruction used (detected or copied)."""
+        return self.root / "kp2d.json"
+
+    @property
+    def hand_track(self) -> Path:
+        """``hand/track.json``: per hand and frame, the fit and its filter state."""
+        return self.root / "hand" / "track.json"
+
+    @property
+    def masks(self) -> Path:
+        """``masks/``: the object masks the pipeline segmented, ``masks/<camera>/<frame:06d>.png``."""
+        return self.root / "masks"
+
+    def stage_report(self, stage: str) -> Path:
+        """``reports/<stage>.json``: a stage's per-frame report (``hand``, ``object_pose``, ``deform``,
+        ``pipeline``, ``quality``)."""
+        return self.root / "reports" / f"{stage}.json"
+
+    @property
+    def evaluation(self) -> Path:
+        """``evaluation.json``: ``hmdo evaluate``'s metrics against a synthetic truth."""
+        return self.root / "evaluation.json"
+
 
 @dataclass(frozen=True, kw_only=True)
 class SequenceFrame:
@@ -505,6 +535,69 @@ class Sequence:
         return SequenceFrame(frame=frame, hands=hands, hand_state=hand_state,
                              object=load_mesh(obj_path) if obj_path.is_file() else None,
                              world_from_object=world_from_object, pose_state=pose, displacement_mm=disp)
+
+
+def write_poses(path: str | os.PathLike, records: Iterable[dict], config: dict) -> Path:
+    """Write a sequence's ``poses.json`` atomically: world_from_object per frame, metres.
+
+    Parameters
+    ----------
+    path : the file (``SequenceLayout.poses``)
+    records : dicts with ``frame`` (int) and, where the frame has a pose, ``R`` (3, 3) and ``t`` (3,) metres,
+        plus the stage's own fields (raw pose, mIoU, seconds…); written in frame order
+    config : the options that produced them (a rerun with other options recomputes)
+    """
+    doc = {"frame_of": "world_from_object", "units": "metres", "config": config,
+           "frames": sorted(records, key=lambda r: r["frame"])}
+    return write_json(path, doc)
+
+
+def read_poses_document(path: str | os.PathLike) -> dict:
+    """The ``poses.json`` document as :func:`write_poses` wrote it (``frame_of``, ``config``, ``frames``).
+
+    ``path`` is the file or its SEQ folder. ``FileNotFoundError``/``ValueError`` name the file and field.
+    """
+    p = Path(path)
+    if p.is_dir():
+        p = SequenceLayout(p).poses
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no object poses (expected SEQ/poses.json from `hmdo object pose`)")
+    d = read_json(p)
+    if not isinstance(d, dict):
+        raise ValueError(f"{p}: expected a JSON object with frame_of and frames, got {type(d).__name__}")
+    if d.get("frame_of", "world_from_object") != "world_from_object":
+        raise ValueError(f"{p}: frame_of: got {d.get('frame_of')!r}, expected 'world_from_object'")
+    if not isinstance(d.get("frames"), list):
+        raise ValueError(f"{p}: frames: expected a list of {{frame, R, t}}, got {type(d.get('frames')).__name__}")
+    for i, f in enumerate(d["frames"]):
+        if not isinstance(f, dict) or not isinstance(f.get("frame"), int):
+            raise ValueError(f"{p}: frames[{i}]: expected an object with an integer 'frame'")
+    return d
+
+
+def read_object_poses(path: str | os.PathLike) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """``{frame: (R (3, 3), t (3,) metres)}`` world_from_object from a ``poses.json`` (file or SEQ folder).
+
+    Frames without a pose (``R``/``t`` null: the search failed) are left out; a malformed pose raises
+    ``ValueError`` naming the file and the record.
+    """
+    d = read_poses_document(path)
+    where = Path(path) if not Path(path).is_dir() else SequenceLayout(path).poses
+    out = {}
+    for i, f in enumerate(d["frames"]):
+        if f.get("R") is None or f.get("t") is None:
+            continue
+        try:
+            R = np.asarray(f["R"], dtype=np.float64)
+            t = np.asarray(f["t"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: frames[{i}]: R and t must be numbers") from None
+        if R.shape != (3, 3) or t.shape != (3,):
+            raise ValueError(f"{where}: frames[{i}]: R {R.shape} / t {t.shape}, expected (3, 3) and (3,)")
+        if abs(np.linalg.det(R) - 1) > 1e-3:
+            raise ValueError(f"{where}: frames[{i}]: R has determinant {np.linalg.det(R):.4f}, expected a rotation")
+        out[int(f["frame"])] = (R, t)
+    return out
 
 
 def read_sequence(root: str | os.PathLike) -> Sequence:

@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hmdo_geom.dataset import SequenceLayout, SessionLayout
+
 log = logging.getLogger(__name__)
 
 __all__ = ["DemoOptions", "Step", "demo_steps", "run_demo", "shell_script", "summarise"]
@@ -127,23 +129,23 @@ def demo_steps(o: DemoOptions) -> list[Step]:
                    "--rig", s(out / "rig_true.json"), "--scale", s(o.scale), "--seed", s(o.seed), "--out", s(world)],
              done=(world / "manifest.json",)),
         Step(name="scan", what="an RGB-D scan of the doll (synthetic depth camera orbiting it)",
-             argv=["synth", "scan", "--mesh", s(out / "doll.ply"), "--n-frames", s(o.scan_frames), "--size", "320",
+             argv=["synth", "scan", "--mesh", s(out / "doll.ply"), "--n-frames", s(o.scan_frames), "--size-px", "320",
                    "240", "--seed", s(o.seed), "--out", s(out / "scan")]),
         Step(name="fuse", what="TSDF fusion of the scan",
-             argv=["template", "fuse", "--scan", s(out / "scan"), "--out", s(out / "fused.ply"), "--voxel", "0.003"],
+             argv=["template", "fuse", s(out / "scan"), "--out", s(out / "fused.ply"), "--voxel-m", "0.003"],
              done=(out / "fused.ply",)),
         Step(name="repair", what="repair: watertight, genus 0, isotropic remesh",
-             argv=["template", "repair", "--mesh", s(out / "fused.ply"), "--out", s(tpl), "--vertices",
+             argv=["template", "repair", s(out / "fused.ply"), "--out", s(tpl), "--vertices",
                    s(o.template_vertices), "--graph-nodes", "0"], done=(tpl / "template.ply",)),
         Step(name="graph", what="the embedded deformation graph",
-             argv=["template", "graph", "--template", s(tpl), "--nodes", s(o.graph_nodes)],
+             argv=["template", "graph", s(tpl), "--graph-nodes", s(o.graph_nodes)],
              done=(tpl / "graph.npz",)),
         Step(name="template-check", what="the template's topology check",
-             argv=["template", "check", "--template", s(tpl), "--json", s(tpl / "check.json")],
+             argv=["template", "check", s(tpl), "--json", s(tpl / "check.json")],
              done=(tpl / "check.json",)),
         Step(name="board", what="a ChArUco board shown to the cameras, frame 0 flat on the table",
              argv=["synth", "board", "--rig", s(out / "rig_true.json"), "--n-frames", s(o.board_frames), "--scale",
-                   s(o.scale), "--face-cameras", "--spread", "0.3", "--max-tilt", "40", "--ground-frame",
+                   s(o.scale), "--face-cameras", "--spread-m", "0.3", "--max-tilt-deg", "40", "--ground-frame",
                    "--workers", s(o.workers), "--seed", s(o.seed), "--out", s(board)]),
         Step(name="calibrate", what="rig calibration (detection, intrinsics, extrinsics, pycolmap rig BA), "
                                     "world from the ground board",
@@ -156,12 +158,13 @@ def demo_steps(o: DemoOptions) -> list[Step]:
              ok_codes=(0, 1)),  # 1: out of the demo's tolerances, reported in the summary, not fatal
         Step(name="plates", what="capture: the empty studio (background plates) through the emulated trigger",
              argv=["capture", "record", "--rig", s(calib / "rig.json"), "--trigger", "emulate", "--cameras", "sim",
-                   "--replay", s(world / "background"), "--n-frames", "1", "--rate", "10", "--out", s(out / "plates")],
+                   "--replay", s(world / "background"), "--n-frames", "1", "--rate-hz", "10",
+                   "--out", s(out / "plates")],
              done=(out / "plates" / "manifest.json",)),
         Step(name="capture", what=f"capture: the take, {o.frames} frames at {o.rate_hz:g} Hz through the emulated "
                                   "trigger (simulated cameras replay the world)",
              argv=["capture", "record", "--rig", s(calib / "rig.json"), "--trigger", "emulate", "--cameras", "sim",
-                   "--replay", s(world), "--n-frames", s(o.frames), "--rate", f"{o.rate_hz:g}", "--out",
+                   "--replay", s(world), "--n-frames", s(o.frames), "--rate-hz", f"{o.rate_hz:g}", "--out",
                    s(out / "session")], done=(out / "session" / "manifest.json",)),
         Step(name="audit", what="the capture audit (frames, gaps, skew, jitter against the trigger log)",
              # the emulated generator's pulses are timed by this machine's scheduler, not a crystal: a loaded
@@ -170,10 +173,11 @@ def demo_steps(o: DemoOptions) -> list[Step]:
              ok_codes=(0, 1)),
         Step(name="reconstruct", what="reconstruction: hand tracking, masks, object pose, deformation, report",
              argv=["reconstruct", s(out / "session"), "--rig", s(calib / "rig.json"), "--template", s(tpl),
-                   "--background", s(out / "plates"), "--keypoints", s(world / "kp2d.json"), "--out",
+                   "--background", s(out / "plates"), "--keypoints", s(SessionLayout(world).keypoints), "--out",
                    s(out / "seq"), "--seed", s(o.seed)]),
         Step(name="evaluate", what="every accuracy metric against the synthetic world's truth",
-             argv=["evaluate", s(out / "seq"), "--truth", s(world), "--json", s(out / "seq" / "evaluation.json")]),
+             argv=["evaluate", s(out / "seq"), "--truth", s(world), "--json",
+                   s(SequenceLayout(out / "seq").evaluation)]),
         Step(name="export", what="the dataset archive and one PLY per frame (Blender, MeshLab)",
              argv=["export", s(out / "seq"), "--session", s(out / "session"), "--template", s(tpl), "--archive",
                    s(out / "seq" / "archive.npz"), "--ply", s(out / "seq" / "export")],
@@ -299,10 +303,10 @@ def summarise(o: DemoOptions) -> dict:
                         "cameras": len(audit.get("cameras") or []), "trigger pulses": audit.get("trigger_pulses"),
                         "max skew ms": (audit.get("skew_max_s") or 0.0) * 1e3,
                         "problems": _problems(audit.get("problems") or [])}
-    ev = _read(out / "seq" / "evaluation.json")
+    ev = _read(SequenceLayout(out / "seq").evaluation)
     if ev is not None:
         s["reconstruction"] = {k: ev.get(k) for k in ("seq", "truth", "n_frames", "summary")}
-    run = _read(out / "seq" / "reports" / "pipeline.json")
+    run = _read(SequenceLayout(out / "seq").stage_report("pipeline"))
     if run is not None:
         s["timings"] = {st: {k: v for k, v in rec.items() if k in ("seconds", "frames", "seconds_per_frame")}
                         for st, rec in (run.get("latest") or {}).items()}

@@ -29,7 +29,7 @@ from __future__ import annotations
 import logging
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -144,10 +144,7 @@ def evaluate_sequence(seq: str | os.PathLike, truth_session: str | os.PathLike,
     ------
     FileNotFoundError / ValueError for a missing sequence or truth folder, or a sequence with no output.
     """
-    from hmdo_geom import metrics
     from hmdo_geom.dataset import SequenceLayout
-    from hmdo_geom.mesh.io import load_mesh
-    from hmdo_geom.rig import load_rig
 
     o = options or EvaluateOptions()
     seq_root, session = Path(seq), Path(truth_session)
@@ -157,12 +154,90 @@ def evaluate_sequence(seq: str | os.PathLike, truth_session: str | os.PathLike,
     if not seq_root.is_dir():
         raise FileNotFoundError(f"{seq_root}: no such sequence folder")
     layout = SequenceLayout(seq_root)
+    poses, track, frames = _read_sequence(seq_root, layout)
+    man = session / "manifest.json"
+    fps = float(read_json(man).get("fps", 110.0)) if man.is_file() else 110.0
+    ev = _load_inputs(seq_root, layout, truth, poses, track, o)
+    available = {"hand": bool(track), "poses": layout.poses.is_file(),
+                 "object": layout.object(0).parent.is_dir(), "masks_truth": (truth / "masks").is_dir()}
+    series = _Series()
+    rows = [_frame_row(ev, k, series) for k in frames]
+    summary = _summarise(rows, ev.rig, fps, series.kp_pred, series.kp_true, series.v_pred, series.v_true,
+                         series.seq_objects, series.seq_hands, series.true_objects, series.true_hands, o, truth)
+    corr = ev.corr
+    if corr is not None:
+        summary["truth_correspondence"] = {
+            "kind": "closest point on the true rest shape (the template's vertices are not the truth's)",
+            "mean_mm": float(corr.distance.mean() * 1e3), "max_mm": float(corr.distance.max() * 1e3)}
+    return {"seq": str(seq_root), "truth": str(session), "fps": fps, "available": available,
+            "n_frames": len(rows), "summary": summary, "frames": rows}
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _Inputs:
+    """What every frame's evaluation reads: the sequence's outputs and the truth.
+
+    Attributes
+    ----------
+    seq_root : Path, the sequence folder; layout : SequenceLayout of it
+    truth : Path, the session's ``truth/`` folder
+    poses : dict frame -> poses.json entry (with R (3, 3) and t (3,), metres)
+    track : dict side -> read_track's arrays (frames, keypoints (F, 21, 3), joints (F, 16, 3) metres, status)
+    rig : Rig or None, the truth's rig
+    t_hands : dict side -> frame -> truth hand entry; t_poses : dict frame -> (R (3, 3), t (3,) metres)
+    template : TriMesh or None, the reconstruction's template (object frame, metres)
+    true_rest : TriMesh or None, the true rest shape; corr : its correspondence to the template, or None
+    options : EvaluateOptions
+    """
+
+    seq_root: Path
+    layout: object
+    truth: Path
+    poses: dict
+    track: dict
+    rig: object
+    t_hands: dict
+    t_poses: dict
+    template: object
+    true_rest: object
+    corr: object
+    options: EvaluateOptions
+
+
+@dataclass(frozen=True, eq=False)
+class _Series:
+    """Per-frame arrays gathered for the sequence-level metrics, in frame order.
+
+    ``kp_pred`` / ``kp_true``: (frame, (21, 3) keypoints, metres) of the first tracked hand;
+    ``v_pred`` / ``v_true``: (frame, (N, 3) object vertices, metres); ``seq_objects`` / ``seq_hands`` and
+    ``true_objects`` / ``true_hands``: the world-frame meshes of the frames with both a hand and an object.
+    """
+
+    kp_pred: list = field(default_factory=list)
+    kp_true: list = field(default_factory=list)
+    v_pred: list = field(default_factory=list)
+    v_true: list = field(default_factory=list)
+    seq_objects: list = field(default_factory=list)
+    seq_hands: list = field(default_factory=list)
+    true_objects: list = field(default_factory=list)
+    true_hands: list = field(default_factory=list)
+
+
+def _read_sequence(seq_root: Path, layout) -> tuple[dict, dict, list[int]]:
+    """The sequence's poses (frame -> entry with R and t), hand track and sorted frames.
+
+    Raises
+    ------
+    ValueError, when the sequence holds no frame
+    """
+    from hmdo_geom.dataset import read_poses_document
+
     poses = {}
     if layout.poses.is_file():
-        poses = {int(f["frame"]): f for f in read_json(layout.poses).get("frames", [])
+        poses = {int(f["frame"]): f for f in read_poses_document(layout.poses)["frames"]
                  if f.get("R") is not None and f.get("t") is not None}
     track = {}
-    if (seq_root / "hand" / "track.json").is_file():
+    if layout.hand_track.is_file():
         from hmdo_geom.hand.track import read_track
 
         track = read_track(seq_root)
@@ -174,109 +249,135 @@ def evaluate_sequence(seq: str | os.PathLike, truth_session: str | os.PathLike,
     frames = sorted(frames)
     if not frames:
         raise ValueError(f"{seq_root}: the sequence holds no frame (no hand/, poses.json or object/)")
-    man = session / "manifest.json"
-    fps = float(read_json(man).get("fps", 110.0)) if man.is_file() else 110.0
+    return poses, track, frames
+
+
+def _load_inputs(seq_root: Path, layout, truth: Path, poses: dict, track: dict, o: EvaluateOptions) -> _Inputs:
+    """Read the truth (rig, hands, poses, rest shape) and the template, and match their vertices."""
+    from hmdo_geom.mesh.io import load_mesh
+    from hmdo_geom.rig import load_rig
+
     rig = load_rig(truth / "rig.json") if (truth / "rig.json").is_file() else None
     t_hands = _truth_hands(truth)
     t_poses = _truth_poses(truth)
     template = _template(seq_root, truth)
     true_rest = load_mesh(truth / "object.ply") if (truth / "object.ply").is_file() else None
-    corr = _correspondence(template, true_rest)
-    rows: list[dict] = []
-    seq_objects, seq_hands, true_objects, true_hands = [], [], [], []
-    kp_pred, kp_true, v_pred, v_true = [], [], [], []
-    available = {"hand": bool(track), "poses": layout.poses.is_file(),
-                 "object": (seq_root / "object").is_dir(), "masks_truth": (truth / "masks").is_dir()}
-    for k in frames:
-        row: dict = {"frame": k}
-        pose = poses.get(k)
-        world_from_object = None if pose is None else (np.asarray(pose["R"], float), np.asarray(pose["t"], float))
-        seq_obj = load_mesh(layout.object(k)) if layout.object(k).is_file() else None
-        # -- hands
-        for side, tr in track.items():
-            idx = np.flatnonzero(tr["frames"] == k)
-            truth_f = t_hands.get(side, {}).get(k)
-            if idx.size and truth_f is not None and np.isfinite(tr["keypoints"][idx[0]]).all():
-                kp, jt = tr["keypoints"][idx[0]], tr["joints"][idx[0]]
-                tk, tj = np.asarray(truth_f["keypoints"], float), np.asarray(truth_f["joints"], float)
-                row.setdefault("hand", {})[side] = {
-                    "keypoint_error_mm": metrics.joint_error_mm(kp, tk)["mean"],
-                    "joint_error_mm": metrics.joint_error_mm(jt, tj)["mean"], "status": tr["status"][idx[0]]}
-                if side == next(iter(track)):
-                    kp_pred.append((k, kp))
-                    kp_true.append((k, tk))
-        # -- object pose
-        tp = t_poses.get(k)
-        if world_from_object is not None and tp is not None:
-            R, t = world_from_object
-            row["pose"] = {"rotation_error_deg": rotation_error_deg(R, tp[0]),
-                           "translation_error_mm": float(np.linalg.norm(t - tp[1]) * 1e3)}
-        # -- object shape
-        obj = seq_obj
-        if obj is None and world_from_object is not None and template is not None:
-            obj = template.transformed(*world_from_object)
-            row["object_source"] = "rigid template"
-        elif obj is not None:
-            row["object_source"] = "deformed"
-        t_obj_path = truth / "object" / f"{k:06d}.ply"
-        true_world = true_object = None
-        if tp is not None and t_obj_path.is_file():
-            true_object = load_mesh(t_obj_path)
-            true_world = true_object.transformed(*tp)
-        true_pts, true_rest_pts = _true_points(obj, true_world, true_rest, tp, corr)
-        if true_pts is not None:
-            region = None
-            if true_rest_pts is not None:
-                region = metrics.displaced_region(true_rest_pts, true_pts, threshold_mm=o.region_threshold_mm)
-            shape = {"vertex_error_mm": metrics.vertex_error_mm(obj.vertices, true_pts)["mean"]}
-            if region is not None and region.size:
-                shape["contact_vertex_error_mm"] = metrics.vertex_error_mm(obj.vertices, true_pts, region)["mean"]
-                shape["n_contact_vertices"] = int(region.size)
-            if (seq_obj is not None and world_from_object is not None and template is not None
-                    and template.n_vertices == obj.n_vertices):
-                rigid = template.transformed(*world_from_object).vertices
-                shape["rigid_vertex_error_mm"] = metrics.vertex_error_mm(rigid, true_pts)["mean"]
-                if region is not None and region.size:
-                    shape["rigid_contact_vertex_error_mm"] = metrics.vertex_error_mm(rigid, true_pts, region)["mean"]
-            if region is not None and region.size and world_from_object is not None:
-                posed = _true_points(obj, true_object.transformed(*world_from_object), true_rest, tp, corr)[0]
-                if posed is not None:  # the true shape at the estimated pose: what a perfect deformation reaches
-                    shape["posed_truth_contact_vertex_error_mm"] = metrics.vertex_error_mm(posed, true_pts,
-                                                                                           region)["mean"]
-            row["shape"] = shape
-            v_pred.append((k, obj.vertices))
-            v_true.append((k, true_pts))
-        # -- masks
-        hand = _hand_meshes(seq_root / "hand", k)
-        if obj is not None and rig is not None:
-            masks = _load_masks(truth, list(rig), k)
-            if masks is not None:
-                iou = metrics.mask_iou(obj, list(rig), masks, occluder=hand)
-                row["iou"] = {c.name: (float(v) if np.isfinite(v) else None) for c, v in zip(rig, iou, strict=True)}
-        # -- interaction
-        if obj is not None and hand is not None:
-            row["interaction"] = {
-                "intersection_cm3": metrics.intersection_volume_cm3(obj, hand, voxel_mm=o.voxel_mm),
-                "penetration_mm": metrics.penetration_depth_mm(obj, hand)}
-            seq_objects.append(obj)
-            seq_hands.append(hand)
-            t_hand = _hand_meshes(truth / "hand", k)
-            if true_world is not None and t_hand is not None:
-                true_objects.append(true_world)
-                true_hands.append(t_hand)
-                row["interaction"].update({
-                    "intersection_truth_cm3": metrics.intersection_volume_cm3(true_world, t_hand,
-                                                                              voxel_mm=o.voxel_mm),
-                    "penetration_truth_mm": metrics.penetration_depth_mm(true_world, t_hand)})
-        rows.append(row)
-    summary = _summarise(rows, rig, fps, kp_pred, kp_true, v_pred, v_true, seq_objects, seq_hands, true_objects,
-                         true_hands, o, truth)
-    if corr is not None:
-        summary["truth_correspondence"] = {
-            "kind": "closest point on the true rest shape (the template's vertices are not the truth's)",
-            "mean_mm": float(corr.distance.mean() * 1e3), "max_mm": float(corr.distance.max() * 1e3)}
-    return {"seq": str(seq_root), "truth": str(session), "fps": fps, "available": available,
-            "n_frames": len(rows), "summary": summary, "frames": rows}
+    return _Inputs(seq_root=seq_root, layout=layout, truth=truth, poses=poses, track=track, rig=rig,
+                   t_hands=t_hands, t_poses=t_poses, template=template, true_rest=true_rest,
+                   corr=_correspondence(template, true_rest), options=o)
+
+
+def _frame_row(ev: _Inputs, k: int, series: _Series) -> dict:
+    """Frame ``k``'s metrics (hands, object pose, object shape, masks, interaction; each where it can be
+    measured); appends what the sequence-level metrics need to ``series``."""
+    from hmdo_geom.mesh.io import load_mesh
+
+    row: dict = {"frame": k}
+    pose = ev.poses.get(k)
+    world_from_object = None if pose is None else (np.asarray(pose["R"], float), np.asarray(pose["t"], float))
+    seq_obj = load_mesh(ev.layout.object(k)) if ev.layout.object(k).is_file() else None
+    _hand_errors(ev, k, row, series)
+    tp = ev.t_poses.get(k)
+    if world_from_object is not None and tp is not None:
+        R, t = world_from_object
+        row["pose"] = {"rotation_error_deg": rotation_error_deg(R, tp[0]),
+                       "translation_error_mm": float(np.linalg.norm(t - tp[1]) * 1e3)}
+    obj = seq_obj
+    if obj is None and world_from_object is not None and ev.template is not None:
+        obj = ev.template.transformed(*world_from_object)
+        row["object_source"] = "rigid template"
+    elif obj is not None:
+        row["object_source"] = "deformed"
+    t_obj_path = ev.truth / "object" / f"{k:06d}.ply"
+    true_world = true_object = None
+    if tp is not None and t_obj_path.is_file():
+        true_object = load_mesh(t_obj_path)
+        true_world = true_object.transformed(*tp)
+    true_pts, true_rest_pts = _true_points(obj, true_world, ev.true_rest, tp, ev.corr)
+    if true_pts is not None:
+        row["shape"] = _shape_errors(ev, obj, seq_obj, world_from_object, true_pts, true_rest_pts, true_object, tp)
+        series.v_pred.append((k, obj.vertices))
+        series.v_true.append((k, true_pts))
+    hand = _hand_meshes(ev.seq_root / "hand", k)
+    if obj is not None and ev.rig is not None:
+        masks = _load_masks(ev.truth, list(ev.rig), k)
+        if masks is not None:
+            from hmdo_geom import metrics
+
+            iou = metrics.mask_iou(obj, list(ev.rig), masks, occluder=hand)
+            row["iou"] = {c.name: (float(v) if np.isfinite(v) else None) for c, v in zip(ev.rig, iou, strict=True)}
+    if obj is not None and hand is not None:
+        row["interaction"] = _interaction(ev, k, obj, hand, true_world, series)
+    return row
+
+
+def _hand_errors(ev: _Inputs, k: int, row: dict, series: _Series) -> None:
+    """Set ``row["hand"][side]``: keypoint and joint errors (mm) and status of each hand tracked at ``k``
+    with a finite estimate and a truth; the first hand's keypoints go to ``series`` (jitter, MPJPE)."""
+    from hmdo_geom import metrics
+
+    for side, tr in ev.track.items():
+        idx = np.flatnonzero(tr["frames"] == k)
+        truth_f = ev.t_hands.get(side, {}).get(k)
+        if idx.size and truth_f is not None and np.isfinite(tr["keypoints"][idx[0]]).all():
+            kp, jt = tr["keypoints"][idx[0]], tr["joints"][idx[0]]
+            tk, tj = np.asarray(truth_f["keypoints"], float), np.asarray(truth_f["joints"], float)
+            row.setdefault("hand", {})[side] = {
+                "keypoint_error_mm": metrics.joint_error_mm(kp, tk)["mean"],
+                "joint_error_mm": metrics.joint_error_mm(jt, tj)["mean"], "status": tr["status"][idx[0]]}
+            if side == next(iter(ev.track)):
+                series.kp_pred.append((k, kp))
+                series.kp_true.append((k, tk))
+
+
+def _shape_errors(ev: _Inputs, obj, seq_obj, world_from_object, true_pts: np.ndarray, true_rest_pts, true_object,
+                  tp) -> dict:
+    """The object shape's vertex errors (mm): overall, over the contact region (vertices the truth displaces
+    by more than ``region_threshold_mm``), and the rigid template's and the posed truth's for comparison.
+
+    ``true_pts`` / ``true_rest_pts``: (N, 3) metres, the truth at ``obj``'s vertices, deformed / at rest.
+    """
+    from hmdo_geom import metrics
+
+    template = ev.template
+    region = None
+    if true_rest_pts is not None:
+        region = metrics.displaced_region(true_rest_pts, true_pts, threshold_mm=ev.options.region_threshold_mm)
+    shape = {"vertex_error_mm": metrics.vertex_error_mm(obj.vertices, true_pts)["mean"]}
+    if region is not None and region.size:
+        shape["contact_vertex_error_mm"] = metrics.vertex_error_mm(obj.vertices, true_pts, region)["mean"]
+        shape["n_contact_vertices"] = int(region.size)
+    if (seq_obj is not None and world_from_object is not None and template is not None
+            and template.n_vertices == obj.n_vertices):
+        rigid = template.transformed(*world_from_object).vertices
+        shape["rigid_vertex_error_mm"] = metrics.vertex_error_mm(rigid, true_pts)["mean"]
+        if region is not None and region.size:
+            shape["rigid_contact_vertex_error_mm"] = metrics.vertex_error_mm(rigid, true_pts, region)["mean"]
+    if region is not None and region.size and world_from_object is not None:
+        posed = _true_points(obj, true_object.transformed(*world_from_object), ev.true_rest, tp, ev.corr)[0]
+        if posed is not None:  # the true shape at the estimated pose: what a perfect deformation reaches
+            shape["posed_truth_contact_vertex_error_mm"] = metrics.vertex_error_mm(posed, true_pts, region)["mean"]
+    return shape
+
+
+def _interaction(ev: _Inputs, k: int, obj, hand, true_world, series: _Series) -> dict:
+    """Intersection volume (cm³) and penetration depth (mm) of the object and hand meshes at ``k``, and the
+    truth's where it has both; the meshes go to ``series``."""
+    from hmdo_geom import metrics
+
+    o = ev.options
+    out = {"intersection_cm3": metrics.intersection_volume_cm3(obj, hand, voxel_mm=o.voxel_mm),
+           "penetration_mm": metrics.penetration_depth_mm(obj, hand)}
+    series.seq_objects.append(obj)
+    series.seq_hands.append(hand)
+    t_hand = _hand_meshes(ev.truth / "hand", k)
+    if true_world is not None and t_hand is not None:
+        series.true_objects.append(true_world)
+        series.true_hands.append(t_hand)
+        out.update({
+            "intersection_truth_cm3": metrics.intersection_volume_cm3(true_world, t_hand, voxel_mm=o.voxel_mm),
+            "penetration_truth_mm": metrics.penetration_depth_mm(true_world, t_hand)})
+    return out
 
 
 def _truth_invalid_frames(truth: Path) -> int | None:

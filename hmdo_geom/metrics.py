@@ -36,6 +36,7 @@ logger = logging.getLogger(__name__)
 
 __all__ = [
     "camera_rays",
+    "projection_roi",
     "render_silhouette",
     "mask_iou",
     "intersection_volume_cm3",
@@ -127,11 +128,21 @@ def camera_rays(cam: Camera) -> np.ndarray:
     return rays
 
 
-def _roi(meshes: list[TriMesh], cam: Camera, margin: float = 2.0) -> tuple[slice, slice] | None:
+def projection_roi(meshes: list[TriMesh], cam: Camera, margin: float = 2.0) -> tuple[slice, slice] | None:
     """Rows and columns holding the projection of every vertex (± ``margin`` px); None: use the whole image.
 
     Only when every vertex projects inside the image: beyond its border a distortion polynomial may fold
     back, and the vertices' bounding box would no longer hold their triangles' images.
+
+    Parameters
+    ----------
+    meshes : list of TriMesh, metres, world frame
+    cam : Camera
+    margin : float, pixels added on every side
+
+    Returns
+    -------
+    (rows, cols) : two slices into an ``(H, W)`` image, or None
     """
     pts = np.concatenate([m.vertices for m in meshes])
     uv, z = cam.project(pts)
@@ -152,7 +163,7 @@ def _silhouette(caster, meshes: list[TriMesh], cam: Camera) -> np.ndarray:
     """
     w, h = cam.size_wh
     out = np.zeros((h, w), dtype=bool)
-    roi = _roi(meshes, cam)
+    roi = projection_roi(meshes, cam)
     rows, cols = roi if roi is not None else (slice(0, h), slice(0, w))
     if rows.stop <= rows.start or cols.stop <= cols.start:
         return out

@@ -51,8 +51,8 @@ from hmdo_geom.fileio import read_json, write_json
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Detector", "STAGES", "ReconstructOptions", "ReconstructResult", "check_inputs", "hand_stage",
-           "hand_track_options", "reconstruct"]
+__all__ = ["Detector", "STAGES", "PipelineInputs", "ReconstructOptions", "ReconstructResult", "check_inputs",
+           "hand_stage", "hand_track_options", "reconstruct"]
 
 #: stage names, in run order (also the keys of ``reports/pipeline.json``)
 STAGES = ("keypoints", "hand", "masks", "object_pose", "deform")
@@ -128,11 +128,9 @@ class ReconstructOptions:
         """JSON-ready configuration (what the manifest records and compares on a rerun)."""
         d = {k: v for k, v in asdict(self).items() if k not in ("pose", "deform")}
         d = {k: (str(v) if isinstance(v, (Path, StrEnum)) else v) for k, v in d.items()}
-        from hmdo_geom.deform.track import _options_dict  # the deform driver's own record of its options
-
         d["pose"] = {k: (v if isinstance(v, (int, float, str, type(None), tuple, list)) else str(v))
                      for k, v in asdict(self.pose_options()).items()}
-        d["deform"] = _options_dict(self.deform_options())
+        d["deform"] = self.deform_options().to_dict()  # the deform driver's own record of its options
         return json.loads(json.dumps(d))
 
     def pose_options(self):
@@ -164,6 +162,37 @@ class ReconstructResult:
     reports: dict = field(default_factory=dict)
 
 
+@dataclass(frozen=True, kw_only=True, eq=False)
+class PipelineInputs:
+    """The checked inputs of one reconstruction, as :func:`check_inputs` returns them to every stage.
+
+    Attributes
+    ----------
+    session : hmdo_geom.dataset.Session, the capture session
+    rig : hmdo_geom.rig.Rig, cam_from_world per camera, at the images' scale
+    template_dir : Path, the template folder
+    template : hmdo_geom.mesh.Mesh, the watertight genus-0 template (object frame, metres)
+    graph : the template's deformation graph (``graph.npz``)
+    keypoints : hmdo_geom.hand.kp2d.Keypoints2D or None, the given keypoint file in rig order
+    frames : tuple of int, the selected frames (ascending, within the session)
+    fps : float, the frame rate, Hz (the hand filter's time step)
+    """
+
+    session: object
+    rig: object
+    template_dir: Path
+    template: object
+    graph: object
+    keypoints: object | None
+    frames: tuple[int, ...]
+    fps: float
+
+    @property
+    def span(self) -> list[int]:
+        """[first, last + 1] of the selected frames (the manifest's ``frames``)."""
+        return [self.frames[0], self.frames[-1] + 1]
+
+
 # ----------------------------------------------------------------------------------------- checks
 def _check_image(path: Path) -> None:
     with open(path, "rb") as f:
@@ -173,7 +202,7 @@ def _check_image(path: Path) -> None:
 
 
 def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.PathLike,
-                 options: ReconstructOptions) -> dict:
+                 options: ReconstructOptions) -> PipelineInputs:
     """Check every input before any work; return what the stages need.
 
     Raises ``ValueError``/``FileNotFoundError`` with one line naming the file and field: a session that does
@@ -183,8 +212,7 @@ def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.Pa
 
     Returns
     -------
-    dict with ``session``, ``rig``, ``template``, ``graph``, ``keypoints`` (Keypoints2D or None), ``frames``
-    (list of int) and ``fps``.
+    PipelineInputs
     """
     from hmdo_geom.deform.track import load_template_and_graph
     from hmdo_geom.fileio import read_image
@@ -255,8 +283,8 @@ def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.Pa
     fps = options.fps
     if fps is None:
         fps = session.manifest.fps if session.manifest is not None else 110.0
-    return {"session": session, "rig": rig, "template": template, "graph": graph, "keypoints": kp,
-            "frames": frames, "fps": float(fps)}
+    return PipelineInputs(session=session, rig=rig, template_dir=Path(template_dir), template=template, graph=graph,
+                          keypoints=kp, frames=tuple(frames), fps=float(fps))
 
 
 def _input_files(session_root: Path, rig_path, template_dir: Path, options: ReconstructOptions) -> list[Path]:
@@ -305,7 +333,7 @@ class _Timer:
     """Per-stage records of one run, written to ``reports/pipeline.json`` after every stage."""
 
     def __init__(self, layout: SequenceLayout, run: dict) -> None:
-        self.path = layout.root / "reports" / "pipeline.json"
+        self.path = layout.stage_report("pipeline")
         prior = read_json(self.path) if self.path.is_file() else {}
         self.runs = list(prior.get("runs", [])) if isinstance(prior, dict) else []
         self.run = {**run, "stages": {}, "status": "running"}
@@ -329,17 +357,17 @@ class _Timer:
         write_json(self.path, {"stages": list(STAGES), "latest": latest, "runs": self.runs})
 
 
-def _keypoints_stage(ctx: dict, layout: SequenceLayout, options: ReconstructOptions, detect, progress):
+def _keypoints_stage(inputs: PipelineInputs, layout: SequenceLayout, options: ReconstructOptions, detect, progress):
     """Keypoints2D in rig order: the given file, a kept ``SEQ/kp2d.json``, or a new detection."""
     from hmdo_geom.hand.kp2d import read_kp2d, write_kp2d
 
-    names = list(ctx["rig"].names)
-    if ctx["keypoints"] is not None:
-        return ctx["keypoints"], Path(options.keypoints), 0
-    path = layout.root / "kp2d.json"
+    names = list(inputs.rig.names)
+    if inputs.keypoints is not None:
+        return inputs.keypoints, Path(options.keypoints), 0
+    path = layout.keypoints
     if path.is_file():
         return read_kp2d(path, camera_names=names), path, 0
-    session = ctx["session"]
+    session = inputs.session
     if detect is not None:
         kp = detect(session.root)
     elif options.detector is Detector.MEDIAPIPE:
@@ -351,7 +379,7 @@ def _keypoints_stage(ctx: dict, layout: SequenceLayout, options: ReconstructOpti
         except ImportError as exc:  # names the extra to install (detect)
             raise ValueError(str(exc).splitlines()[0]) from None
         with backend:
-            kp = detect_images(backend, session, frames=ctx["frames"],
+            kp = detect_images(backend, session, frames=list(inputs.frames),
                                progress=None if progress is None else (lambda d, n: progress("keypoints", d, n)))
     else:
         raise ValueError(f"detector: {options.detector} needs a detector function (the simulated detector reads "
@@ -359,7 +387,7 @@ def _keypoints_stage(ctx: dict, layout: SequenceLayout, options: ReconstructOpti
     kp = kp.for_cameras(names)
     write_kp2d(path, kp, provenance=provenance("hmdo reconstruct: keypoints",
                                                config={"detector": str(options.detector)}))
-    return kp, path, len(ctx["frames"])
+    return kp, path, len(inputs.frames)
 
 
 def hand_track_options(options: ReconstructOptions, rig):
@@ -384,16 +412,18 @@ def hand_track_options(options: ReconstructOptions, rig):
                         fit=FitOptions(min_confidence=options.min_confidence, sigma_px=options.noise_px))
 
 
-def hand_stage(ctx: dict, layout: SequenceLayout, options: ReconstructOptions, kp, kp_path, prov: dict,
-               progress: Progress | None) -> tuple[dict, int]:
+def hand_stage(layout: SequenceLayout, options: ReconstructOptions, kp, kp_path, prov: dict,
+               progress: Progress | None, *, rig, frames, fps: float) -> tuple[dict, int]:
     """The hand stage of :func:`reconstruct`: every hand of ``kp`` tracked into ``layout`` (resuming).
 
     Parameters
     ----------
-    ctx : dict with ``rig`` (Rig), ``frames`` (list of int) and ``fps`` (Hz)
     layout : SequenceLayout of SEQ; kp : Keypoints2D in the rig's camera order; kp_path : its file (messages)
     options : ReconstructOptions (hand model, noise, confidence); prov : provenance of the run
     progress : Progress or None
+    rig : Rig, the cameras to track with (a subset in the suite's Table 1)
+    frames : sequence of int, the selected frames (those without keypoints are skipped)
+    fps : float, Hz
 
     Returns
     -------
@@ -402,32 +432,33 @@ def hand_stage(ctx: dict, layout: SequenceLayout, options: ReconstructOptions, k
     from hmdo_geom.hand.model import HandModel
     from hmdo_geom.hand.track import track_hands
 
-    rig = ctx["rig"]
-    frames = [int(f) for f in kp.frames if int(f) in set(ctx["frames"])]
+    selected = {int(k) for k in frames}
+    frames = [int(f) for f in kp.frames if int(f) in selected]
     if not frames:
         raise ValueError(f"{kp_path}: frames: no keypoints in the selected frames")
     if not kp.hands:
         raise ValueError(f"{kp_path}: hands: no hand detected in any frame")
     opts = hand_track_options(options, rig)
     model = HandModel.load(options.hand_model) if options.hand_model is not None else None
-    res = track_hands(list(rig), kp, layout.root, model=model, frames=frames, fps=ctx["fps"], options=opts,
+    res = track_hands(list(rig), kp, layout.root, model=model, frames=frames, fps=fps, options=opts,
                       provenance=prov, progress=None if progress is None else (lambda d, n: progress("hand", d, n)))
     kept = sum(h["resumed"] for h in res.hands.values())
     n = len(frames) * len(res.hands)
     return {"hands": res.hands, "frames": n}, n - kept
 
 
-def _masks_stage(ctx, layout, options, progress) -> tuple[Path, int, dict | None]:
+def _masks_stage(inputs: PipelineInputs, layout: SequenceLayout, options: ReconstructOptions,
+                 progress: Progress | None) -> tuple[Path, int, dict | None]:
     if options.masks is not None:
         return Path(options.masks), 0, None
     from hmdo_geom.segment.session import segment_session
 
-    out = layout.root / "masks"
-    rep = segment_session(ctx["session"].root, method=options.segment, out=out, model=options.segment_model,
-                          frames=ctx["frames"], background_dir=options.background,
-                          template=TemplateLayout(Path(ctx["template_dir"])).mesh,
+    out = layout.masks
+    rep = segment_session(inputs.session.root, method=options.segment, out=out, model=options.segment_model,
+                          frames=list(inputs.frames), background_dir=options.background,
+                          template=TemplateLayout(inputs.template_dir).mesh,
                           progress=None if progress is None else (lambda d, n: progress("masks", d, n)))
-    n_cams = max(len(ctx["rig"].names), 1)
+    n_cams = max(len(inputs.rig.names), 1)
     return out, int(np.ceil(rep["views_written"] / n_cams)), rep
 
 
@@ -454,31 +485,36 @@ def _complete_records(path: Path, key: str = "frames") -> dict[int, str]:
             if isinstance(r, dict) and "frame" in r}
 
 
-def _pose_stage(ctx, layout, options, masks_dir, progress) -> tuple[dict, int]:
+def _pose_stage(inputs: PipelineInputs, layout: SequenceLayout, options: ReconstructOptions, masks_dir: Path,
+                progress: Progress | None) -> tuple[dict, int]:
     from hmdo_geom.objpose.track import track_object
 
     before = _complete_records(layout.poses)
-    rep = track_object(ctx["session"].root, ctx["rig"], ctx["template"], masks_dir, out=layout.root,
+    rep = track_object(inputs.session.root, inputs.rig, inputs.template, masks_dir, out=layout.root,
                        hands_dir=layout.root, options=options.pose_options(), seed=options.seed,
-                       frames=ctx["frames"], smoothing=options.pose_smoothing, overlay_frames=options.overlay_frames,
+                       frames=list(inputs.frames), smoothing=options.pose_smoothing,
+                       overlay_frames=options.overlay_frames,
                        progress=None if progress is None else (lambda d, n: progress("object_pose", d, n)),
                        config={"tool": "hmdo reconstruct"})
     after = _complete_records(layout.poses)
-    computed = sum(1 for k in ctx["frames"] if k in after and before.get(k) != after[k])
+    computed = sum(1 for k in inputs.frames if k in after and before.get(k) != after[k])
     return rep, computed
 
 
-def _deform_stage(ctx, layout, options, masks_dir, progress) -> tuple[dict, int, int]:
-    from hmdo_geom.deform.track import deform_sequence, read_poses
+def _deform_stage(inputs: PipelineInputs, layout: SequenceLayout, options: ReconstructOptions, masks_dir: Path,
+                  progress: Progress | None) -> tuple[dict, int, int]:
+    from hmdo_geom.dataset import read_object_poses
+    from hmdo_geom.deform.track import deform_sequence
 
-    report_path = layout.root / "reports" / "deform.json"
+    report_path = layout.stage_report("deform")
     before = _complete_records(report_path)
     o = options.deform_options()
-    posed = sorted(k for k in read_poses(layout.poses) if k in set(ctx["frames"]))
+    posed = sorted(k for k in read_object_poses(layout.poses) if k in set(inputs.frames))
     if not posed:
         raise ValueError(f"{layout.poses}: no frame has an object pose; nothing to deform")
-    args = (ctx["session"].root, ctx["rig"], ctx["template_dir"], layout.root, layout.root, layout.root)
-    rep = deform_sequence(*args, options=replace(o, frames=tuple(posed)), masks_dir=masks_dir,
+    rep = deform_sequence(inputs.session.root, inputs.rig, inputs.template_dir, poses_path=layout.poses,
+                          hands_dir=layout.root, out=layout.root, options=replace(o, frames=tuple(posed)),
+                          masks_dir=masks_dir,
                           progress=None if progress is None else (lambda d, n: progress("deform", d, n)))
     after = _complete_records(report_path)
     computed = sum(1 for k in posed if k in after and before.get(k) != after[k])
@@ -515,53 +551,53 @@ def reconstruct(session_root: str | os.PathLike, rig, template_dir: str | os.Pat
         rig_file = rig_path
     else:
         rig_file = Path(rig)
-    ctx = check_inputs(session_root, rig, template_dir, options)
-    ctx["template_dir"] = template_dir
+    inputs = check_inputs(session_root, rig, template_dir, options)
     layout = SequenceLayout(Path(out))
-    inputs = _input_files(session_root, rig_file, template_dir, options)
+    files = _input_files(session_root, rig_file, template_dir, options)
     prov = provenance("hmdo reconstruct", config={**options.to_dict(), "session": str(session_root),
                                                   "template_dir": str(template_dir), **(config or {})},
-                      seed=options.seed, inputs=inputs)
+                      seed=options.seed, inputs=files)
     _check_manifest(layout, prov)
     layout.root.mkdir(parents=True, exist_ok=True)
-    frames = ctx["frames"]
+    frames = list(inputs.frames)
     prov["versions"] = _versions()
-    write_json(layout.manifest, {"stage": "reconstruct", "complete": False, "frames": [frames[0], frames[-1] + 1],
+    write_json(layout.manifest, {"stage": "reconstruct", "complete": False, "frames": inputs.span,
                                  "provenance": prov})
-    timer = _Timer(layout, {"started_utc": prov["created_utc"], "frames": [frames[0], frames[-1] + 1]})
+    timer = _Timer(layout, {"started_utc": prov["created_utc"], "frames": inputs.span})
     reports: dict = {}
     try:
         t0 = time.perf_counter()
-        kp, kp_path, n_kp = _keypoints_stage(ctx, layout, options, detect, progress)
+        kp, kp_path, n_kp = _keypoints_stage(inputs, layout, options, detect, progress)
         timer.record("keypoints", time.perf_counter() - t0, len(frames), n_kp, file=str(kp_path),
                      given=options.keypoints is not None)
 
         t0 = time.perf_counter()
-        reports["hand"], n = hand_stage(ctx, layout, options, kp, kp_path, prov, progress)
+        reports["hand"], n = hand_stage(layout, options, kp, kp_path, prov, progress, rig=inputs.rig,
+                                        frames=inputs.frames, fps=inputs.fps)
         timer.record("hand", time.perf_counter() - t0, reports["hand"]["frames"], n,
-                     mean_fit_seconds=_stage_mean(layout.root / "reports" / "hand.json", "timings_ms", "fit", 1e-3))
+                     mean_fit_seconds=_stage_mean(layout.stage_report("hand"), "timings_ms", "fit", 1e-3))
 
         t0 = time.perf_counter()
-        masks_dir, n, reports["masks"] = _masks_stage(ctx, layout, options, progress)
+        masks_dir, n, reports["masks"] = _masks_stage(inputs, layout, options, progress)
         timer.record("masks", time.perf_counter() - t0, len(frames), n, folder=str(masks_dir),
                      given=options.masks is not None)
 
         t0 = time.perf_counter()
-        reports["object_pose"], n = _pose_stage(ctx, layout, options, masks_dir, progress)
+        reports["object_pose"], n = _pose_stage(inputs, layout, options, masks_dir, progress)
         rp = reports["object_pose"]
         timer.record("object_pose", time.perf_counter() - t0, len(frames), n, n_ok=rp["n_ok"],
                      miou_mean=rp["miou_mean"], seconds_first_frame=rp["seconds_initial_mean"],
                      seconds_tracking=rp["seconds_tracking_mean"])
 
         t0 = time.perf_counter()
-        reports["deform"], n_posed, n = _deform_stage(ctx, layout, options, masks_dir, progress)
+        reports["deform"], n_posed, n = _deform_stage(inputs, layout, options, masks_dir, progress)
         timer.record("deform", time.perf_counter() - t0, n_posed, n,
-                     mean_solve_seconds=_stage_mean(layout.root / "reports" / "deform.json", "seconds"))
+                     mean_solve_seconds=_stage_mean(layout.stage_report("deform"), "seconds"))
     except BaseException:
         timer.write("interrupted")
         raise
     timer.write("complete")
-    write_json(layout.manifest, {"stage": "reconstruct", "complete": True, "frames": [frames[0], frames[-1] + 1],
+    write_json(layout.manifest, {"stage": "reconstruct", "complete": True, "frames": inputs.span,
                                  "masks": str(masks_dir), "keypoints": str(kp_path), "provenance": prov})
     log.info("reconstructed %d frames into %s", len(frames), layout.root)
     return ReconstructResult(out=layout.root, frames=frames, stages=timer.run["stages"], reports=reports)

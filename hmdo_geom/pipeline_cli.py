@@ -18,16 +18,32 @@ log = logging.getLogger("hmdo.pipeline")
 RECONSTRUCT_EXAMPLE = ("hmdo reconstruct session/ --rig session/truth/rig.json --template template/ --out seq/ "
                        "--keypoints session/kp2d.json --segment classical\n"
                        "  hmdo reconstruct s1/ s2/ s3/ --rig '{session}/truth/rig.json' --template template/ "
-                       "--out-root seqs/ --workers 2\n"
+                       "--out-root seqs/ --dask-workers 2\n"
                        "  hmdo reconstruct s1/ --rig s1/truth/rig.json --template template/ --out seq/ "
-                       "--detector mediapipe --workers 2 --chunk 4")
+                       "--detector mediapipe --dask-workers 2 --chunk 4 --generations 20")
 EVALUATE_EXAMPLE = ("hmdo evaluate seq/ --truth session/ --json seq/evaluation.json\n"
                     "  hmdo evaluate --suite seqs/ --tables 1,2,3,4 --first-frame 100x20U,500x20O --tracking 500x3")
 
 
 def register(groups: argparse._SubParsersAction) -> None:
     """Add the top-level ``reconstruct`` and ``evaluate`` commands."""
-    from hmdo_geom.cli import add_command, add_frames_argument
+    _register_reconstruct(groups)
+    _register_evaluate(groups)
+
+
+def _register_reconstruct(groups: argparse._SubParsersAction) -> None:
+    import inspect
+
+    from hmdo_geom.cli import add_command, add_deprecated_alias, add_frames_argument, option_default
+    from hmdo_geom.deform.solver import DeformOptions
+    from hmdo_geom.objpose.estimate import PoseSearchOptions
+    from hmdo_geom.pipeline import ReconstructOptions
+    from hmdo_geom.scale import prefetch_session
+
+    pose = PoseSearchOptions()
+
+    def ro(name: str):  # ReconstructOptions needs keypoints or a detector to be built: read its field defaults
+        return option_default(ReconstructOptions, name)
 
     p = add_command(groups, "reconstruct", cmd_reconstruct,
                     help="reconstruct a session: hand tracking, masks, object pose and deformation per frame "
@@ -42,18 +58,20 @@ def register(groups: argparse._SubParsersAction) -> None:
     g.add_argument("--out", type=Path, help="sequence folder SEQ (complete frames are kept)")
     g.add_argument("--out-root", type=Path, help="many sessions: write DIR/<session name> per session")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=int, nargs="?", const=-1, metavar="N",
+    g.add_argument("--dask-workers", type=int, nargs="?", const=-1, metavar="N",
                    help="run the sessions (one session: its mediapipe detection and segmentation, in frame chunks) "
                         "as Dask tasks on a local cluster of N worker processes (no N: one per core, the faster "
                         "choice measured on 2 cores, see hmdo_geom/scale.py; extra: pip install 'hmdo-geom[scale]')")
+    add_deprecated_alias(g, "--workers", "--dask-workers", dest="dask_workers", type=int, nargs="?", const=-1)
     g.add_argument("--scheduler", metavar="ADDRESS",
                    help="the same on an existing Dask cluster (tcp://host:8786: `dask scheduler` + `dask worker`, "
                         "dask-jobqueue SLURMCluster or dask-kubernetes KubeCluster; shared paths; see "
                         "hmdo_geom/scale.py)")
     p.add_argument("--threads", type=int,
-                   help="library threads (OpenMP, BLAS, numba, Open3D) per local worker; unset: cores / workers")
-    p.add_argument("--chunk", type=int, default=4,
-                   help="frames per detection / segmentation task (one session with --workers or --scheduler)")
+                   help="library threads (OpenMP, BLAS, numba, Open3D) per local Dask worker; unset: cores / "
+                        "workers")
+    p.add_argument("--chunk", type=int, default=inspect.signature(prefetch_session).parameters["chunk"].default,
+                   help="frames per detection / segmentation task (one session with --dask-workers or --scheduler)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--keypoints", type=Path, help="kp2d.json of the session (default: SESSION/kp2d.json if present; "
                    "'{session}' as in --rig)")
@@ -62,7 +80,7 @@ def register(groups: argparse._SubParsersAction) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--masks", type=Path, help="object masks MASKS/<camera>/<frame:06d>.png (e.g. SESSION/truth/masks; "
                    "'{session}' as in --rig)")
-    g.add_argument("--segment", choices=("classical", "net"), default="classical",
+    g.add_argument("--segment", choices=("classical", "net"), default=ro("segment"),
                    help="segment the images into SEQ/masks when --masks is not given")
     p.add_argument("--segment-model", type=Path, help="ONNX network of --segment net")
     p.add_argument("--background", type=Path,
@@ -70,20 +88,29 @@ def register(groups: argparse._SubParsersAction) -> None:
                         "(its first frame per camera; default SESSION/background; '{session}' as in --rig)")
     add_frames_argument(p)
     p.add_argument("--hand-model", type=Path, help="hand model .npz (HandModel.save); default the open hand model")
-    p.add_argument("--noise-px", type=float, default=2.0, help="2D keypoint noise σ, pixels")
-    p.add_argument("--population", type=int, default=500, help="object pose: first-frame population")
-    p.add_argument("--iterations", type=int, default=20, help="object pose: first-frame generations")
-    p.add_argument("--tracking-population", type=int,
-                   help="object pose: later-frame population (default: PoseSearchOptions' own, 250; the paper's "
-                        "500 measured no better, benchmarks/object_pose.py)")
-    p.add_argument("--deform-iterations", type=int,
-                   help="deformation: outer iterations per frame (default: DeformOptions' own, 4)")
+    p.add_argument("--noise-px", type=float, default=ro("noise_px"), help="2D keypoint noise σ, pixels")
+    p.add_argument("--population", type=int, default=pose.population, help="object pose: first-frame population")
+    p.add_argument("--generations", type=int, default=pose.iterations, help="object pose: first-frame GA generations")
+    add_deprecated_alias(p, "--iterations", "--generations", dest="generations", type=int)
+    p.add_argument("--tracking-population", type=int, default=pose.tracking_population,
+                   help="object pose: later-frame population (the paper's 500 measured no better, "
+                        "benchmarks/object_pose.py)")
+    p.add_argument("--deform-iterations", type=int, default=DeformOptions().max_iterations,
+                   help="deformation: outer iterations of the solve per frame")
     p.add_argument("--no-deform-metrics", action="store_true",
                    help="skip the per-frame intersection volume of the deform report")
-    p.add_argument("--overlays", type=int, default=3, help="frames with mask/silhouette overlays of the pose stage")
+    p.add_argument("--overlays", type=int, default=ro("overlay_frames"),
+                   help="frames with mask/silhouette overlays of the pose stage")
     p.add_argument("--no-report", action="store_true", help="skip report.json / report.html")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=ro("seed"))
 
+
+def _register_evaluate(groups: argparse._SubParsersAction) -> None:
+    from hmdo_geom.cli import add_command
+    from hmdo_geom.evaluate import EvaluateOptions
+    from hmdo_geom.suite import SuiteOptions
+
+    suite = SuiteOptions()
     p = add_command(groups, "evaluate", cmd_evaluate,
                     help="every accuracy metric of a reconstructed sequence against a synthetic session's truth/ "
                          "(--suite: the paper's Tables 1-4 over many sequences)", example=EVALUATE_EXAMPLE)
@@ -91,20 +118,21 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--truth", type=Path, help="synthetic session folder (with truth/); required with SEQ")
     p.add_argument("--json", type=Path, help="write the metrics here (default SEQ/evaluation.json; --suite: "
                    "ROOT/suite.json)")
-    p.add_argument("--voxel-mm", type=float, default=1.0, help="voxel edge of the intersection volume, mm")
+    p.add_argument("--voxel-mm", type=float, default=EvaluateOptions().voxel_mm,
+                   help="voxel edge of the intersection volume, mm")
     g = p.add_argument_group("benchmark suite (Tables 1-4 of the pipeline's results beside the paper's)")
     g.add_argument("--suite", type=Path, metavar="ROOT",
                    help="every sequence ROOT/<name> made by `hmdo reconstruct S1 S2 ... --out-root ROOT`; writes "
                         "ROOT/suite.json and ROOT/suite.md")
     g.add_argument("--truth-root", type=Path, help="sessions TRUTH_ROOT/<name> (otherwise each sequence manifest's "
                    "session)")
-    g.add_argument("--tables", default="1,2,3,4", help="tables to compute, comma-separated")
-    g.add_argument("--views", default="4,6,8,10", help="Table 1: view counts")
+    g.add_argument("--tables", default=",".join(suite.tables), help="tables to compute, comma-separated")
+    g.add_argument("--views", default=",".join(map(str, suite.views)), help="Table 1: view counts")
     g.add_argument("--first-frame", default="", metavar="PxI[U|O],...",
-                   help="Table 2: reruns of the first-frame search, population x iterations and U(niform) or "
+                   help="Table 2: reruns of the first-frame search, population x generations and U(niform) or "
                         "O (normal) first generation, e.g. 100x20U,500x5U")
     g.add_argument("--tracking", default="", metavar="PxI,...",
-                   help="Table 4: tracking reruns, population x iterations, e.g. 500x3")
+                   help="Table 4: tracking reruns, population x generations, e.g. 500x3")
     g.add_argument("--resolve-full", action="store_true",
                    help="Table 3: re-solve the full model too (otherwise its row is the pipeline's own meshes when "
                         "it ran with every term)")
@@ -112,7 +140,7 @@ def register(groups: argparse._SubParsersAction) -> None:
                    help="Table 3: only these rows (default all), e.g. Initialization,+E_silh: the per-sequence "
                         "end-to-end rows without the ablation's re-solves")
     g.add_argument("--workdir", type=Path, help="keep the re-runs' outputs here (default: a temporary folder)")
-    g.add_argument("--workers", type=int, default=1, metavar="N",
+    g.add_argument("--workers", type=int, default=suite.workers, metavar="N",
                    help="sequences evaluated at once, one process and one thread each")
 
 
@@ -125,9 +153,9 @@ def parse_range(spec: str | None) -> tuple[int, int] | None:
 
 
 def _simulated_detector(seed: int):
-    from hmdo_geom.scale import _simulated
+    from hmdo_geom.scale import session_detector
 
-    return _simulated(seed)
+    return session_detector("simulated", seed)
 
 
 def _per_session(path: Path | None, session: Path) -> Path | None:
@@ -149,14 +177,11 @@ def _options(args: argparse.Namespace, session: Path, *, strict: bool = True):
         keypoints = session / "kp2d.json"
         if strict and not keypoints.is_file():
             raise FileNotFoundError(f"{keypoints}: no keypoints; pass --keypoints or --detector")
-    deform_iterations = DeformOptions().max_iterations if args.deform_iterations is None else args.deform_iterations
-    tracking_population = (PoseSearchOptions().tracking_population if args.tracking_population is None
-                           else args.tracking_population)
-    if deform_iterations < 1 or args.population < 2 or args.iterations < 1 or tracking_population < 2:
-        raise ValueError("--population/--tracking-population (>= 2), --iterations/--deform-iterations (>= 1)")
-    pose = PoseSearchOptions(population=args.population, iterations=args.iterations,
-                             tracking_population=tracking_population)
-    deform = SequenceDeformOptions(deform=DeformOptions(max_iterations=deform_iterations),
+    if args.deform_iterations < 1 or args.population < 2 or args.generations < 1 or args.tracking_population < 2:
+        raise ValueError("--population/--tracking-population (>= 2), --generations/--deform-iterations (>= 1)")
+    pose = PoseSearchOptions(population=args.population, iterations=args.generations,
+                             tracking_population=args.tracking_population)
+    deform = SequenceDeformOptions(deform=DeformOptions(max_iterations=args.deform_iterations),
                                    metrics=not args.no_deform_metrics)
     masks = _per_session(args.masks, session)
     if masks is not None and masks.resolve().parent.name == "truth":
@@ -169,23 +194,23 @@ def _options(args: argparse.Namespace, session: Path, *, strict: bool = True):
 
 
 def cmd_reconstruct(args: argparse.Namespace) -> int:
-    if args.workers is not None and args.workers < 1 and args.workers != -1:  # -1: --workers without N
-        raise ValueError(f"--workers: expected at least 1 worker, got {args.workers}")
+    if args.dask_workers is not None and args.dask_workers < 1 and args.dask_workers != -1:  # -1: no N given
+        raise ValueError(f"--dask-workers: expected at least 1 worker, got {args.dask_workers}")
     if args.threads is not None and args.threads < 1:
         raise ValueError(f"--threads: expected at least 1 library thread per worker, got {args.threads}")
     if args.chunk < 1:
         raise ValueError(f"--chunk: expected at least 1 frame per task, got {args.chunk}")
-    if args.workers is not None or args.scheduler is not None:
-        from hmdo_geom.scale import _distributed
+    if args.dask_workers is not None or args.scheduler is not None:
+        from hmdo_geom.scale import require_distributed
 
         try:
-            _distributed()
+            require_distributed()
         except ImportError as exc:  # one line naming the extra
             raise ValueError(str(exc)) from None
-        if args.workers == -1:  # --workers without N
+        if args.dask_workers == -1:  # --dask-workers without N
             from hmdo_geom.scale import default_workers
 
-            args.workers = default_workers()
+            args.dask_workers = default_workers()
     if args.out is not None:
         if len(args.session) > 1:
             raise ValueError(f"--out: {len(args.session)} sessions given; use --out-root DIR (DIR/<session name>)")
@@ -203,7 +228,7 @@ def _reconstruct_one(args: argparse.Namespace, session: Path) -> int:
     if not rig.is_file():
         raise FileNotFoundError(f"{rig}: no such rig file")
     opts = _options(args, session)
-    if args.workers is not None or args.scheduler is not None:
+    if args.dask_workers is not None or args.scheduler is not None:
         _prefetch_on_cluster(args, session, rig, opts)
     bars: dict = {}
 
@@ -244,29 +269,29 @@ def _prefetch_on_cluster(args: argparse.Namespace, session: Path, rig: Path, opt
     stages then keep. The simulated detector stays in the pipeline (one cheap pass). Skipped when SEQ already
     has a manifest (a resumed run: the pipeline fills what is missing, after it has compared the configuration).
     """
-    from hmdo_geom.dataset import TemplateLayout
+    from hmdo_geom.dataset import SequenceLayout, TemplateLayout
     from hmdo_geom.pipeline import Detector, check_inputs
     from hmdo_geom.scale import close_client, make_client, prefetch_session
 
     detect = opts.keypoints is None and opts.detector == Detector.MEDIAPIPE
     segment = opts.masks is None
-    if (args.out / "manifest.json").is_file() or not (detect or segment):
+    if SequenceLayout(args.out).manifest.is_file() or not (detect or segment):
         return
-    ctx = check_inputs(session, rig, args.template, opts)  # one line before any work, as reconstruct does
+    inputs = check_inputs(session, rig, args.template, opts)  # one line before any work, as reconstruct does
     if detect:
         from hmdo_geom.hand.detect.mediapipe_backend import mediapipe_available
 
-        if args.workers is not None and not mediapipe_available():  # the local workers share this environment
+        if args.dask_workers is not None and not mediapipe_available():  # the local workers share this environment
             raise ValueError("--detector mediapipe needs mediapipe 0.10.14: run `make detect`")
     t0 = time.perf_counter()
-    client = make_client(args.workers, args.scheduler, threads=args.threads)
+    client = make_client(args.dask_workers, args.scheduler, threads=args.threads)
     try:
-        rep = prefetch_session(client, session, args.out, ctx["frames"], detect=detect, segment=segment,
-                               cameras=list(ctx["rig"].names), chunk=args.chunk, method=opts.segment,
+        rep = prefetch_session(client, session, args.out, list(inputs.frames), detect=detect, segment=segment,
+                               cameras=list(inputs.rig.names), chunk=args.chunk, method=opts.segment,
                                model=opts.segment_model, template=TemplateLayout(args.template).mesh,
                                background=getattr(opts, "background", None))
     finally:
-        close_client(client, cluster=args.workers is not None)
+        close_client(client, cluster=args.dask_workers is not None)
     log.info("on the cluster: %d detection and %d segmentation tasks, %d views segmented (%.1f s)",
              rep["detect_tasks"], rep["segment_tasks"], rep["views_written"], time.perf_counter() - t0)
 
@@ -294,7 +319,7 @@ def _reconstruct_many(args: argparse.Namespace) -> int:
         log.info("[%d/%d] %s: %s", done, total, st.name, f"ok, {st.frames} frames in {st.seconds:.1f} s" if st.ok
                  else f"FAILED: {st.error}")
 
-    statuses = reconstruct_many(jobs, workers=args.workers, scheduler=args.scheduler, threads=args.threads,
+    statuses = reconstruct_many(jobs, workers=args.dask_workers, scheduler=args.scheduler, threads=args.threads,
                                 progress=progress)
     sys.stdout.write(status_table(statuses) + "\n")
     failed = [s.name for s in statuses if not s.ok]
@@ -309,6 +334,7 @@ def _reconstruct_many(args: argparse.Namespace) -> int:
 def cmd_evaluate(args: argparse.Namespace) -> int:
     import sys
 
+    from hmdo_geom.dataset import SequenceLayout
     from hmdo_geom.evaluate import EvaluateOptions, evaluate_sequence, markdown_table
     from hmdo_geom.fileio import write_json
 
@@ -323,7 +349,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.seq is None or args.truth is None:
         raise ValueError("evaluate: expected SEQ --truth SESSION (one sequence) or --suite ROOT (many)")
     res = evaluate_sequence(args.seq, args.truth, EvaluateOptions(voxel_mm=args.voxel_mm))
-    out = args.json if args.json is not None else args.seq / "evaluation.json"
+    out = args.json if args.json is not None else SequenceLayout(args.seq).evaluation
     write_json(out, res)
     sys.stdout.write(markdown_table(res) + "\n")
     log.info("wrote %s", out)

@@ -100,13 +100,13 @@ def quality_flags(seq: str | os.PathLike, options: QualityOptions | None = None)
     layout = SequenceLayout(Path(seq))
     root = layout.root
     hand = {}
-    for r in (read_json(root / "reports" / "hand.json").get("frames", [])
-              if (root / "reports" / "hand.json").is_file() else []):
+    for r in (read_json(layout.stage_report("hand")).get("frames", [])
+              if layout.stage_report("hand").is_file() else []):
         hand.setdefault(int(r["frame"]), []).append(r)
     pose = _rows(layout.poses)
-    deform = _rows(root / "reports" / "deform.json")
+    deform = _rows(layout.stage_report("deform"))
     kp = {}
-    if (root / "hand" / "track.json").is_file():
+    if layout.hand_track.is_file():
         from hmdo_geom.hand.track import read_track
 
         for tr in read_track(root).values():  # the first hand's keypoints (several hands: one flag per frame)
@@ -209,17 +209,13 @@ def plot_series(frames: list[int], values: list[float | None], *, title: str, un
 
 
 def _overlay(image: np.ndarray, obj_mask: np.ndarray, hand_mask: np.ndarray | None, label: str) -> np.ndarray:
-    import cv2
-
-    from hmdo_geom.viz import overlay_masks
+    from hmdo_geom.viz import draw_label, overlay_masks
 
     masks, colors = [obj_mask], [(255, 220, 0)]
     if hand_mask is not None:
         masks.append(hand_mask)
         colors.append((0, 220, 255))
-    out = overlay_masks(image, masks, colors, alpha=0.35)
-    cv2.putText(out, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
-    return out
+    return draw_label(overlay_masks(image, masks, colors, alpha=0.35), label, (6, 16), scale=0.45)
 
 
 def _write_overlays(layout: SequenceLayout, session_root: Path, rig, frames: list[int], n_cams: int) -> list[str]:
@@ -302,8 +298,7 @@ def write_report(seq: str | os.PathLike, session_root: str | os.PathLike | None 
     for r in rows:
         for f in r["flags"]:
             counts[f] = counts.get(f, 0) + 1
-    pipeline = read_json(layout.root / "reports" / "pipeline.json") if (layout.root / "reports"
-                                                                        / "pipeline.json").is_file() else {}
+    pipeline = read_json(layout.stage_report("pipeline")) if layout.stage_report("pipeline").is_file() else {}
     doc = {"frames": rows, "n_frames": len(rows), "n_flagged": sum(bool(r["flags"]) for r in rows),
            "flag_counts": counts, "thresholds": asdict(o), "stage_timings": pipeline.get("latest", {}),
            "images": images + overlays, "plots": images, "overlays": overlays}

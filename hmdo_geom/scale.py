@@ -90,12 +90,14 @@ log = logging.getLogger(__name__)
 
 __all__ = ["SessionJob", "SessionStatus", "close_client", "dask_setup", "default_threads", "default_workers",
            "detect_distributed", "limit_threads", "make_client", "merge_keypoints", "prefetch_session",
-           "reconstruct_many", "run_job", "segment_distributed", "status_table"]
+           "reconstruct_many", "require_distributed", "run_job", "segment_distributed", "session_detector",
+           "status_table"]
 
 EXTRA = "pip install 'hmdo-geom[scale]'"
 
 
-def _distributed():
+def require_distributed():
+    """The ``distributed`` module; ImportError naming the ``scale`` extra when it is not installed."""
     try:
         import distributed
     except ImportError as exc:
@@ -239,13 +241,32 @@ class SessionStatus:
         return asdict(self)
 
 
-def _simulated(seed: int) -> Callable[[Path], object]:
-    def detect(session_root: Path):
-        from hmdo_geom.synth.keypoints import simulate_session_keypoints
+def session_detector(name: str, seed: int) -> Callable[[Path], object]:
+    """The plug-in detector ``name`` (:data:`hmdo_geom.plugins.KEYPOINT_DETECTORS`) with its default options.
 
-        if not (Path(session_root) / "truth").is_dir():
-            raise ValueError(f"{session_root}: --detector simulated needs a synthetic session with truth/")
-        return simulate_session_keypoints(session_root, None, seed)
+    Parameters
+    ----------
+    name : str, the plug-in's name (``simulated``: the synthetic studio's detector)
+    seed : int, the detector's seed
+
+    Returns
+    -------
+    ``detect(session_root) -> Keypoints2D``, what :func:`hmdo_geom.pipeline.reconstruct` takes as ``detect``
+
+    Raises
+    ------
+    ValueError
+        No such plug-in (one line naming the installed ones); from ``detect``: a detector that reads the
+        ground truth, given a session without ``truth/``.
+    """
+    from hmdo_geom.plugins import KEYPOINT_DETECTORS, load_plugin
+
+    detector = load_plugin(KEYPOINT_DETECTORS, name)
+
+    def detect(session_root: Path):
+        if detector.needs_truth and not (Path(session_root) / "truth").is_dir():
+            raise ValueError(f"{session_root}: --detector {name} needs a synthetic session with truth/")
+        return detector.detect(session_root, None, seed)
 
     return detect
 
@@ -273,7 +294,7 @@ def run_job(job: SessionJob) -> SessionStatus:
     except (ImportError, ValueError):
         pass
     t0, c0 = time.perf_counter(), time.process_time()
-    detect = _simulated(job.simulated_seed) if job.simulated_seed is not None else None
+    detect = session_detector("simulated", job.simulated_seed) if job.simulated_seed is not None else None
     try:
         res = reconstruct(job.session, job.rig, job.template, job.out, job.options, detect=detect,
                           config=job.config)
@@ -325,7 +346,7 @@ def make_client(workers: int | None = None, scheduler: str | None = None, *, thr
     in a safe order, thread limits). The caller closes the client (``client.close()``; a local cluster also
     ``client.cluster.close()``: :func:`close_client` does both), or uses it as a context manager.
     """
-    distributed = _distributed()
+    distributed = require_distributed()
     if (workers is None) == (scheduler is None):
         raise ValueError(f"expected exactly one of workers or scheduler, got workers={workers}, scheduler={scheduler}")
     if scheduler is not None:
@@ -393,7 +414,7 @@ def reconstruct_many(jobs: Sequence[SessionJob], *, client=None, workers: int | 
             if progress is not None:
                 progress(out[-1], i + 1, len(jobs))
         return out
-    distributed = _distributed()
+    distributed = require_distributed()
     own = client is None
     if own:
         client = make_client(workers, scheduler, threads=threads)
@@ -457,7 +478,7 @@ def segment_distributed(client, session_root: str | os.PathLike, out: str | os.P
     one process; views already on disk are kept. ``background``: the plates folder (default
     ``SESSION/background``). Returns the number of views written.
     """
-    _distributed()
+    require_distributed()
     futs = submit_segment(client, session_root, out, frames, method=method, model=model, template=template,
                           background=background, chunk=chunk)
     return int(sum(client.gather(futs)))
@@ -561,7 +582,7 @@ def detect_distributed(client, session_root: str | os.PathLike, out_kp2d: str | 
     -------
     Keypoints2D, what was written
     """
-    _distributed()
+    require_distributed()
     futs = submit_detect(client, session_root, frames, chunk=chunk, cameras=cameras, options=options)
     return write_detected(out_kp2d, client.gather(futs), cameras, config={"chunk": int(chunk), "tasks": len(futs)})
 
@@ -576,12 +597,14 @@ def prefetch_session(client, session_root: str | os.PathLike, seq: str | os.Path
     keeps both (a ``SEQ/kp2d.json``, the views on disk); a ``SEQ/kp2d.json`` already there is kept here too.
     Returns ``{"kp2d": path or None, "detect_tasks", "segment_tasks", "views_written"}``.
     """
-    _distributed()
+    from hmdo_geom.dataset import SequenceLayout
+
+    require_distributed()
     seq = Path(seq)
-    kp_path = seq / "kp2d.json"
+    kp_path = SequenceLayout(seq).keypoints
     detect = detect and not kp_path.is_file()
     det = submit_detect(client, session_root, frames, chunk=chunk, cameras=cameras) if detect else []
-    seg = submit_segment(client, session_root, seq / "masks", frames, method=method, model=model,
+    seg = submit_segment(client, session_root, SequenceLayout(seq).masks, frames, method=method, model=model,
                          template=template, background=background, chunk=chunk) if segment else []
     if det:
         write_detected(kp_path, client.gather(det), cameras, config={"chunk": int(chunk), "tasks": len(det)})

@@ -33,8 +33,6 @@ def as_rgb(img: np.ndarray) -> np.ndarray:
 def contact_sheet(images: Sequence[np.ndarray], labels: Sequence[str] | None = None, *, cols: int = 5,
                   thumb_width: int = 320, pad: int = 4) -> np.ndarray:
     """Tile images into one (H, W, 3) uint8 RGB sheet with a label on each tile."""
-    import cv2
-
     if not images:
         raise ValueError("contact_sheet: no images")
     thumbs = [_resize(as_rgb(im), thumb_width) for im in images]
@@ -47,11 +45,28 @@ def contact_sheet(images: Sequence[np.ndarray], labels: Sequence[str] | None = N
         y, x = pad + r * (th + pad), pad + c * (thumb_width + pad)
         sheet[y:y + t.shape[0], x:x + t.shape[1]] = t
         if labels is not None:
-            cv2.putText(sheet, str(labels[i]), (x + 6, y + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3,
-                        cv2.LINE_AA)
-            cv2.putText(sheet, str(labels[i]), (x + 6, y + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
-                        (255, 255, 255), 1, cv2.LINE_AA)
+            draw_label(sheet, str(labels[i]), (x + 6, y + 18))
     return sheet
+
+
+def draw_label(image: np.ndarray, text: str, origin_xy: tuple[int, int], *, scale: float = 0.5) -> np.ndarray:
+    """Draw ``text`` once, white on a dark box, with its baseline starting at ``origin_xy`` (pixels); in place.
+
+    (An outline drawn as the same text at a greater thickness does not line up: OpenCV's Hershey glyphs
+    advance by their thickness, so the outline drifts right of the letters.)
+
+    Returns
+    -------
+    image : (H, W, 3) uint8, the same array
+    """
+    import cv2
+
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    (w, h), base = cv2.getTextSize(text, font, scale, 1)
+    x, y = int(origin_xy[0]), int(origin_xy[1])
+    cv2.rectangle(image, (x - 3, y - h - 3), (x + w + 3, y + base + 1), (0, 0, 0), -1)
+    cv2.putText(image, text, (x, y), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    return image
 
 
 def overlay_masks(image: np.ndarray, masks: Sequence[np.ndarray], colors: Sequence[tuple[int, int, int]],

@@ -21,54 +21,91 @@ def register(groups: argparse._SubParsersAction) -> None:
                     description="RGB-D scan → coarse mesh → watertight genus-0 template + deformation graph.",
                     examples=[
                         "hmdo synth scan --doll tiger --out scan",
-                        "hmdo template fuse --scan scan --out fused.ply",
-                        "hmdo template repair --mesh fused.ply --out template",
-                        "hmdo template check --template template",
+                        "hmdo template fuse scan --out fused.ply",
+                        "hmdo template repair fused.ply --out template",
+                        "hmdo template check template",
                     ])
+    _register_fuse(sub, add_command)
+    _register_repair(sub, add_command)
+    _register_graph(sub, add_command)
+    _register_check(sub, add_command)
 
+
+def _register_fuse(sub: argparse._SubParsersAction, add_command) -> None:
+    from hmdo_geom.cli import add_deprecated_alias, add_input_argument
+    from template_builder.fuse import FuseOptions
+
+    o = FuseOptions()
     p = add_command(sub, "fuse", cmd_fuse, help="TSDF-fuse an RGB-D scan folder into a coarse coloured mesh",
-                    example="hmdo template fuse --scan scan --out fused.ply --voxel 0.003")
-    p.add_argument("--scan", required=True, type=Path, help="folder with color/, depth/ (+ intrinsics.json, poses)")
+                    example="hmdo template fuse scan --out fused.ply --voxel-m 0.003 --depth-max-m 1.5")
+    add_input_argument(p, "scan", old="--scan", help="folder with color/, depth/ (+ intrinsics.json, poses)")
     p.add_argument("--out", required=True, type=Path, help="mesh to write (.ply); a .json report is written beside")
     p.add_argument("--estimate-poses", action="store_true", help="ignore given poses and estimate them")
-    p.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"),
-                   help="pinhole intrinsics when the folder has no intrinsics.json")
+    p.add_argument("--intrinsics-px", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"),
+                   help="pinhole intrinsics, pixels, when the folder has no intrinsics.json")
+    add_deprecated_alias(p, "--intrinsics", "--intrinsics-px", dest="intrinsics_px", type=float, nargs=4)
     p.add_argument("--depth-scale", type=float, help="depth units per metre (default: intrinsics.json or 1000)")
-    p.add_argument("--voxel", type=float, default=0.003, help="TSDF voxel size, metres")
-    p.add_argument("--depth-max", type=float, default=1.5, help="ignore depths beyond, metres")
-    p.add_argument("--weight-threshold", type=float, default=2.0, help="minimum TSDF weight on the surface")
-    p.add_argument("--crop-min", type=float, nargs=3, metavar=("X", "Y", "Z"), help="crop box corner, world, m")
-    p.add_argument("--crop-max", type=float, nargs=3, metavar=("X", "Y", "Z"), help="crop box corner, world, m")
+    for new, old, default, what in (("--voxel-m", "--voxel", o.voxel_size, "TSDF voxel size, metres"),
+                                    ("--depth-max-m", "--depth-max", o.depth_max, "ignore depths beyond, metres")):
+        p.add_argument(new, type=float, default=default, help=what)
+        add_deprecated_alias(p, old, new, dest=new[2:].replace("-", "_"), type=float)
+    p.add_argument("--weight-threshold", type=float, default=o.weight_threshold,
+                   help="minimum TSDF weight on the surface")
+    for new, old in (("--crop-min-m", "--crop-min"), ("--crop-max-m", "--crop-max")):
+        p.add_argument(new, type=float, nargs=3, metavar=("X", "Y", "Z"), help="crop box corner, world, metres")
+        add_deprecated_alias(p, old, new, dest=new[2:].replace("-", "_"), type=float, nargs=3)
     p.add_argument("--keep-table", action="store_true", help="do not remove the dominant plane")
     p.add_argument("--keep-all", action="store_true", help="keep every piece (not only the largest)")
 
+
+def _register_repair(sub: argparse._SubParsersAction, add_command) -> None:
+    from hmdo_geom.cli import add_deprecated_alias, add_input_argument
+    from template_builder.graph import GraphOptions
+    from template_builder.repair import RepairOptions
+
+    o = RepairOptions()
     p = add_command(sub, "repair", cmd_repair,
                     help="repair a mesh into a watertight genus-0 template (template.ply/json, graph.npz)",
-                    example="hmdo template repair --mesh fused.ply --out template --vertices 9000")
-    p.add_argument("--mesh", required=True, type=Path, help="input mesh (.ply, .obj, .off)")
+                    example="hmdo template repair fused.ply --out template --vertices 9000 --graph-nodes 600")
+    add_input_argument(p, "mesh", old="--mesh", help="input mesh (.ply, .obj, .off)")
     p.add_argument("--out", required=True, type=Path, help="template folder to write")
-    p.add_argument("--vertices", type=int, default=9000, help="target vertex count (paper: 6,000–13,000)")
-    p.add_argument("--edge-length", type=float, help="target edge length, metres (overrides --vertices)")
+    p.add_argument("--vertices", type=int, default=o.target_vertices, help="target vertex count (paper: 6,000–13,000)")
+    p.add_argument("--edge-length-m", type=float, help="target edge length, metres (overrides --vertices)")
+    add_deprecated_alias(p, "--edge-length", "--edge-length-m", dest="edge_length_m", type=float)
     p.add_argument("--no-remesh", action="store_true", help="keep the repaired connectivity")
     p.add_argument("--volumetric", action="store_true", help="always run the volumetric genus-0 pass")
-    p.add_argument("--voxels", type=int, default=128, help="voxels along the longest side (volumetric pass)")
-    p.add_argument("--graph-nodes", type=int, default=600, help="deformation-graph nodes (0: no graph.npz)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--voxels", type=int, default=o.voxel_resolution,
+                   help="voxels along the longest side (volumetric pass)")
+    p.add_argument("--graph-nodes", type=int, default=GraphOptions().n_nodes,
+                   help="deformation-graph nodes (0: no graph.npz)")
+    p.add_argument("--seed", type=int, default=GraphOptions().seed)
 
+
+def _register_graph(sub: argparse._SubParsersAction, add_command) -> None:
+    from hmdo_geom.cli import add_deprecated_alias, add_input_argument
+    from template_builder.graph import GraphOptions
+
+    o = GraphOptions()
     p = add_command(sub, "graph", cmd_graph, help="(re)build graph.npz for a template folder",
-                    example="hmdo template graph --template template --nodes 600")
-    p.add_argument("--template", required=True, type=Path, help="template folder (template.ply)")
-    p.add_argument("--nodes", type=int, default=600)
-    p.add_argument("--k", type=int, default=4, help="nodes per vertex")
-    p.add_argument("--seed", type=int, default=0)
+                    example="hmdo template graph template --graph-nodes 600")
+    add_input_argument(p, "template", old="--template", help="template folder (template.ply)")
+    p.add_argument("--graph-nodes", type=int, default=o.n_nodes, help="deformation-graph nodes")
+    add_deprecated_alias(p, "--nodes", "--graph-nodes", dest="graph_nodes", type=int)
+    p.add_argument("--k", type=int, default=o.k, help="nodes per vertex")
+    p.add_argument("--seed", type=int, default=o.seed)
+
+
+def _register_check(sub: argparse._SubParsersAction, add_command) -> None:
+    from hmdo_geom.cli import add_deprecated_alias, add_input_argument
+    from template_builder.repair import RepairOptions
 
     p = add_command(sub, "check", cmd_check,
                     help="print a template's validity report; exit 1 when it is not a valid template",
-                    example="hmdo template check --template template")
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--template", type=Path, help="template folder (template.ply)")
-    src.add_argument("--mesh", type=Path, help="any mesh file")
-    p.add_argument("--max-faces", type=int, default=25000)
+                    example="hmdo template check template --json template/check.json")
+    add_input_argument(p, "template", old="--template",
+                       help="template folder (its template.ply) or any mesh file")
+    add_deprecated_alias(p, "--mesh", "TEMPLATE", dest="_old_template")
+    p.add_argument("--max-faces", type=int, default=RepairOptions().max_faces)
     p.add_argument("--json", type=Path, help="write the report to this file (instead of stdout)")
 
 
@@ -89,12 +126,12 @@ def cmd_fuse(args: argparse.Namespace) -> int:
     from template_builder.fuse import FuseOptions, fuse_rgbd, read_rgbd_folder
 
     K = None
-    if args.intrinsics:
-        fx, fy, cx, cy = args.intrinsics
+    if args.intrinsics_px:
+        fx, fy, cx, cy = args.intrinsics_px
         K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
     seq = read_rgbd_folder(args.scan, K=K, depth_scale=args.depth_scale)
-    opts = FuseOptions(voxel_size=args.voxel, depth_max=args.depth_max, weight_threshold=args.weight_threshold,
-                       use_poses=not args.estimate_poses, crop_min=args.crop_min, crop_max=args.crop_max,
+    opts = FuseOptions(voxel_size=args.voxel_m, depth_max=args.depth_max_m, weight_threshold=args.weight_threshold,
+                       use_poses=not args.estimate_poses, crop_min=args.crop_min_m, crop_max=args.crop_max_m,
                        remove_plane=not args.keep_table, keep_largest=not args.keep_all)
     with tqdm(total=len(seq.color_paths), desc="fuse", unit="frame", disable=None) as bar:
         res = fuse_rgbd(seq, opts, progress=lambda i, n: bar.update(1))
@@ -122,7 +159,7 @@ def cmd_repair(args: argparse.Namespace) -> int:
     from template_builder.report import build_report
 
     mesh = _load(args.mesh)
-    opts = RepairOptions(target_vertices=args.vertices, target_edge_length=args.edge_length,
+    opts = RepairOptions(target_vertices=args.vertices, target_edge_length=args.edge_length_m,
                          remesh=not args.no_remesh, force_volumetric=args.volumetric,
                          voxel_resolution=args.voxels)
     t0 = time.perf_counter()
@@ -156,7 +193,7 @@ def cmd_graph(args: argparse.Namespace) -> int:
 
     layout = TemplateLayout(args.template)
     mesh = _load(layout.mesh)
-    g = build_deformation_graph(mesh, GraphOptions(n_nodes=args.nodes, k=args.k, seed=args.seed))
+    g = build_deformation_graph(mesh, GraphOptions(n_nodes=args.graph_nodes, k=args.k, seed=args.seed))
     with atomic_path(layout.graph) as tmp, open(tmp, "wb") as f:
         np.savez_compressed(f, **g.to_npz_dict())
     log.info("wrote %s: %d nodes, %d edges", layout.graph, len(g.nodes), len(g.edges))
@@ -167,10 +204,11 @@ def cmd_check(args: argparse.Namespace) -> int:
     from hmdo_geom.dataset import TemplateLayout
     from template_builder.repair import check_template
 
-    path = TemplateLayout(args.template).mesh if args.template else args.mesh
+    folder = args.template if args.template.is_dir() else None
+    path = TemplateLayout(folder).mesh if folder is not None else args.template
     chk = check_template(_load(path), max_faces=args.max_faces)
     out = {"mesh": str(path), **chk.to_dict()}
-    if args.template and TemplateLayout(args.template).graph.is_file():
+    if folder is not None and TemplateLayout(folder).graph.is_file():
         from template_builder.graph import DeformationGraph
 
         g = DeformationGraph.from_npz(TemplateLayout(args.template).graph)

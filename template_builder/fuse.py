@@ -251,7 +251,7 @@ def _icp_refine(src, dst, seq: RGBDSequence, options: FuseOptions, init: np.ndar
 
 
 def _isolate(mesh: TriMesh, poses: list[np.ndarray], options: FuseOptions) -> tuple[TriMesh, np.ndarray | None]:
-    from template_builder.repair import _compact, _largest_face_mask
+    from template_builder.repair import compact_vertices, largest_component_faces
 
     v, f = mesh.vertices, mesh.faces
     keep = np.ones(len(v), dtype=bool)
@@ -279,10 +279,10 @@ def _isolate(mesh: TriMesh, poses: list[np.ndarray], options: FuseOptions) -> tu
         return TriMesh(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), dtype=np.int64)), plane
     cols = mesh.vertex_colors
     if options.keep_largest:
-        fk = fk[_largest_face_mask(v, fk)]
+        fk = fk[largest_component_faces(v, fk)]
     used = np.zeros(len(v), dtype=bool)
     used[fk.reshape(-1)] = True
-    vv, ff = _compact(v, fk)
+    vv, ff = compact_vertices(v, fk)
     return TriMesh(vertices=vv, faces=ff, vertex_colors=None if cols is None else cols[used]), plane
 
 

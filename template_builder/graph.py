@@ -10,18 +10,8 @@ nodes on touching parts, e.g. two legs, stay apart). Each vertex is bound to its
 where ``d_max`` is the distance to the (k+1)-th nearest node. Two nodes are neighbours when some
 vertex is bound to both (Sumner's rule), which keeps the graph connected along the surface.
 
-``graph.npz`` arrays (all written by :meth:`DeformationGraph.to_npz_dict`):
-
-=====================  ==================  ==================================================
-``nodes``              (M, 3) float64      node positions, metres (template frame)
-``node_vertex``        (M,) int64          template vertex index of each node
-``vertex_nodes``       (N, k) int64        the k nodes each vertex is bound to (nearest first)
-``vertex_weights``     (N, k) float64      their weights, rows sum to 1
-``edges``              (E, 2) int64        node neighbour pairs, i < j, unique
-``node_radius``        (M,) float64        sampling radius: distance to the nearest other node, m
-``k``                  () int64            nodes per vertex
-``schema_version``     () int64            1
-=====================  ==================  ==================================================
+The graph type and its ``graph.npz`` file are :class:`hmdo_geom.deform.graph.DeformationGraph` (the
+deformation stage reads them without importing this package); they are re-exported here.
 """
 
 from __future__ import annotations
@@ -31,11 +21,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hmdo_geom.deform.graph import GRAPH_SCHEMA_VERSION, DeformationGraph
 from hmdo_geom.mesh.trimesh import TriMesh
 
 log = logging.getLogger(__name__)
 
-GRAPH_SCHEMA_VERSION = 1
+__all__ = ["GRAPH_SCHEMA_VERSION", "DeformationGraph", "GraphOptions", "build_deformation_graph",
+           "farthest_point_nodes"]
 
 
 @dataclass(kw_only=True)
@@ -62,51 +54,6 @@ class GraphOptions:
             raise ValueError(f"GraphOptions.k: got {self.k}, expected >= 1")
         if self.n_nodes < self.k + 1:
             raise ValueError(f"GraphOptions.n_nodes: got {self.n_nodes}, expected > k = {self.k}")
-
-
-@dataclass(kw_only=True)
-class DeformationGraph:
-    """A deformation graph bound to a template (see the module docstring for the arrays)."""
-
-    nodes: np.ndarray
-    node_vertex: np.ndarray
-    vertex_nodes: np.ndarray
-    vertex_weights: np.ndarray
-    edges: np.ndarray
-    node_radius: np.ndarray
-
-    @property
-    def k(self) -> int:
-        return int(self.vertex_nodes.shape[1])
-
-    def to_npz_dict(self) -> dict[str, np.ndarray]:
-        return {"nodes": self.nodes, "node_vertex": self.node_vertex, "vertex_nodes": self.vertex_nodes,
-                "vertex_weights": self.vertex_weights, "edges": self.edges, "node_radius": self.node_radius,
-                "k": np.int64(self.k), "schema_version": np.int64(GRAPH_SCHEMA_VERSION)}
-
-    @classmethod
-    def from_npz(cls, path) -> DeformationGraph:
-        """Read ``graph.npz``; raises ValueError naming a missing array."""
-        with np.load(path) as z:
-            need = ("nodes", "node_vertex", "vertex_nodes", "vertex_weights", "edges", "node_radius")
-            miss = [n for n in need if n not in z]
-            if miss:
-                raise ValueError(f"{path}: missing arrays {miss} (expected {list(need)})")
-            return cls(**{n: z[n] for n in need})
-
-    def apply(self, rotations: np.ndarray, translations: np.ndarray, vertices: np.ndarray) -> np.ndarray:
-        """Embedded deformation of ``vertices`` (N, 3): ``sum_j w_j [R_j (v - g_j) + g_j + t_j]``.
-
-        Parameters
-        ----------
-        rotations : (M, 3, 3) float64
-        translations : (M, 3) float64, metres
-        vertices : (N, 3) float64, metres (the template vertices this graph was built on)
-        """
-        g = self.nodes[self.vertex_nodes]  # (N, k, 3)
-        local = vertices[:, None, :] - g
-        moved = np.einsum("nkij,nkj->nki", rotations[self.vertex_nodes], local) + g + translations[self.vertex_nodes]
-        return np.einsum("nk,nki->ni", self.vertex_weights, moved)
 
 
 def _edge_graph(mesh: TriMesh):

@@ -157,8 +157,19 @@ def _from_ms(ms) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(m.vertex_matrix(), dtype=np.float64).copy(), np.asarray(m.face_matrix(), dtype=np.int64).copy()
 
 
-def _compact(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Drop unreferenced vertices (renumbering faces)."""
+def compact_vertices(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drop unreferenced vertices (renumbering faces; the kept vertices keep their order).
+
+    Parameters
+    ----------
+    v : (N, 3) float64, metres
+    f : (F, 3) int64, indices into ``v``
+
+    Returns
+    -------
+    v : (M, 3) float64, the referenced vertices
+    f : (F, 3) int64, indices into the new ``v``
+    """
     used = np.zeros(len(v), dtype=bool)
     used[f.reshape(-1)] = True
     new = np.cumsum(used) - 1
@@ -169,8 +180,18 @@ def _face_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
 
 
-def _largest_face_mask(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(F,) bool: the faces of the edge-connected component of largest area."""
+def largest_component_faces(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """The faces of the edge-connected component of largest area.
+
+    Parameters
+    ----------
+    v : (N, 3) float64, metres
+    f : (F, 3) int64
+
+    Returns
+    -------
+    (F,) bool, True for the faces of that component (all True for a connected mesh)
+    """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -194,10 +215,10 @@ def _largest_face_mask(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 def _largest_piece(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """Keep the edge-connected face component of largest area; returns (v, f, number of faces dropped)."""
-    keep = _largest_face_mask(v, f)
+    keep = largest_component_faces(v, f)
     if keep.all():
         return v, f, 0
-    v2, f2 = _compact(v, f[keep])
+    v2, f2 = compact_vertices(v, f[keep])
     return v2, f2, int((~keep).sum())
 
 
@@ -532,7 +553,7 @@ def _drop_degenerate(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarr
     cross = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     longest2 = np.max([((tri[:, (k + 1) % 3] - tri[:, k]) ** 2).sum(axis=1) for k in range(3)], axis=0)
     bad = (cross <= 1e-10 * longest2) | (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
-    return _compact(v, f[~bad]) if bad.any() else (v, f)
+    return compact_vertices(v, f[~bad]) if bad.any() else (v, f)
 
 
 def _remove_self_intersections(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -603,7 +624,7 @@ def _remesh(v: np.ndarray, f: np.ndarray, options: RepairOptions) -> tuple[np.nd
         ms = _to_ms(v, f)
         ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(4 * target_v), preservetopology=True,
                                                     preservenormal=True, qualitythr=0.3)
-        v1, f1 = _compact(*_from_ms(ms))
+        v1, f1 = compact_vertices(*_from_ms(ms))
         if _valid_surface(v1, f1):
             v, f = v1, f1
     for _ in range(3):
@@ -612,7 +633,7 @@ def _remesh(v: np.ndarray, f: np.ndarray, options: RepairOptions) -> tuple[np.nd
                                                 targetlen=ml.PureValue(length), featuredeg=180.0,
                                                 maxsurfdist=ml.PureValue(length))
         v2, f2 = _from_ms(ms)
-        v2, f2 = _compact(v2, f2)
+        v2, f2 = compact_vertices(v2, f2)
         if options.target_edge_length is not None or abs(len(v2) / target_v - 1.0) < 0.12:
             if len(f2) <= options.max_faces:
                 break
@@ -629,7 +650,7 @@ def _transfer_colors(v: np.ndarray, src: TriMesh) -> np.ndarray | None:
         return None
     import igl
 
-    v0, f0 = _compact(src.vertices, src.faces)
+    v0, f0 = compact_vertices(src.vertices, src.faces)
     used = np.zeros(len(src.vertices), dtype=bool)
     used[src.faces.reshape(-1)] = True
     col = src.vertex_colors[used].astype(np.float64)
@@ -690,7 +711,7 @@ def repair_mesh(mesh: TriMesh, options: RepairOptions | None = None) -> RepairRe
     need_volume = opts.force_volumetric or bool(left) or n_si > 0
     if need_volume:
         t = time.perf_counter()
-        src_v, src_f = _compact(*_clean(mesh.vertices, mesh.faces, diag))
+        src_v, src_f = compact_vertices(*_clean(mesh.vertices, mesh.faces, diag))
         try:
             mv, mf, info = volumetric_genus0(src_v, src_f, opts)
         except ValueError as exc:  # a failed pass is reported in the result, not raised

@@ -78,3 +78,131 @@ def test_add_group_shares_one_group_between_packages():
     assert parser.parse_args(["object", "segment"]).func(None) == 3
     assert parser.parse_args(["object", "pose"]).func(None) == 4
     assert "hmdo object pose S" in groups.choices["object"].epilog
+
+
+# -- one surface: every renamed flag keeps its old spelling as a hidden, warning alias -------------------------
+
+HAND = ("--rig", "r.json", "--out", "o")
+RECORD = ("--rig", "r.json", "--trigger", "emulate", "--cameras", "sim", "--n-frames", "3", "--out", "o")
+POSE = ("S", "--rig", "r.json", "--template", "t", "--masks", "m", "--out", "o")
+DEFORM = ("S", "--rig", "r.json", "--template", "t", "--poses", "p", "--hands", "h", "--out", "o")
+RECONSTRUCT = ("S", "--rig", "r.json", "--template", "t", "--out", "o")
+
+#: (command, the rest of a valid command line, old spelling and values, new spelling and values)
+RENAMED = [
+    (("hand", "track"), ("S", *HAND), ("--model", "m.npz"), ("--hand-model", "m.npz")),
+    (("hand", "personalise"), ("S", *HAND), ("--model", "m.npz"), ("--hand-model", "m.npz")),
+    (("synth", "hand"), ("--out", "h.ply"), ("--model", "m.npz"), ("--hand-model-out", "m.npz")),
+    (("object", "segment"), ("S", "--out", "m"), ("--model", "n.onnx"), ("--segment-model", "n.onnx")),
+    (("object", "train-segmenter"), ("--template", "t", "--backgrounds", "b", "--out", "n.onnx"),
+     ("--hands", "crops"), ("--hand-crops", "crops")),
+    (("object", "train-segmenter"), ("--template", "t", "--backgrounds", "b", "--out", "n.onnx"),
+     ("--size", "64"), ("--size-px", "64")),
+    (("capture", "emulate-trigger"), (), ("--model", "X-1"), ("--trigger-model", "X-1")),
+    (("capture", "emulate-trigger"), (), ("--duration", "5"), ("--duration-s", "5")),
+    (("capture", "record"), RECORD, ("--rate", "30"), ("--rate-hz", "30")),
+    (("capture", "record"), (*RECORD, "--rate-hz", "30"), ("--writers", "3"), ("--writer-threads", "3")),
+    (("capture", "record"), (*RECORD, "--rate-hz", "30"), ("--timeout", "1"), ("--timeout-s", "1")),
+    (("template", "fuse"), ("--out", "f.ply"), ("--scan", "scan"), ("scan",)),
+    (("template", "fuse"), ("scan", "--out", "f.ply"), ("--voxel", "0.004"), ("--voxel-m", "0.004")),
+    (("template", "fuse"), ("scan", "--out", "f.ply"), ("--depth-max", "1"), ("--depth-max-m", "1")),
+    (("template", "fuse"), ("scan", "--out", "f.ply"), ("--crop-min", "0", "0", "0"), ("--crop-min-m", "0", "0", "0")),
+    (("template", "fuse"), ("scan", "--out", "f.ply"), ("--crop-max", "1", "1", "1"), ("--crop-max-m", "1", "1", "1")),
+    (("template", "fuse"), ("scan", "--out", "f.ply"), ("--intrinsics", "1", "2", "3", "4"),
+     ("--intrinsics-px", "1", "2", "3", "4")),
+    (("template", "repair"), ("--out", "t"), ("--mesh", "m.ply"), ("m.ply",)),
+    (("template", "repair"), ("m.ply", "--out", "t"), ("--edge-length", "0.004"), ("--edge-length-m", "0.004")),
+    (("template", "graph"), (), ("--template", "t"), ("t",)),
+    (("template", "graph"), ("t",), ("--nodes", "30"), ("--graph-nodes", "30")),
+    (("template", "check"), (), ("--template", "t"), ("t",)),
+    (("template", "check"), (), ("--mesh", "m.ply"), ("m.ply",)),
+    (("object", "pose"), POSE, ("--iterations", "5"), ("--generations", "5")),
+    (("object", "pose"), POSE, ("--tracking-iterations", "2"), ("--tracking-generations", "2")),
+    (("object", "deform"), DEFORM, ("--iterations", "3"), ("--deform-iterations", "3")),
+    (("reconstruct",), RECONSTRUCT, ("--iterations", "5"), ("--generations", "5")),
+    (("reconstruct",), RECONSTRUCT, ("--workers", "2"), ("--dask-workers", "2")),
+    (("reconstruct",), RECONSTRUCT, ("--workers",), ("--dask-workers",)),
+    (("calib", "board"), ("--out", "b.png"), ("--json", "b.json"), ("--board-json", "b.json")),
+    (("calib", "board"), ("--out", "b.png"), ("--square", "0.04"), ("--square-m", "0.04")),
+    (("calib", "board"), ("--out", "b.png"), ("--marker", "0.03"), ("--marker-m", "0.03")),
+    (("calib", "charuco"), ("S", "--board", "b.json", "--out", "r.json"), ("--workers", "3"), ("--threads", "3")),
+    (("calib", "intrinsics"), ("S", "--board", "b.json", "--out", "r.json"), ("--workers", "3"), ("--threads", "3")),
+    (("calib", "check"), ("r.json", "S"), ("--workers", "3"), ("--threads", "3")),
+    (("calib", "sfm"), ("S", "--out", "r.json"), ("--known-distance", "a", "b", "0.5"),
+     ("--known-distance-m", "a", "b", "0.5")),
+    (("synth", "rig"), ("--out", "r.json"), ("--size", "640", "480"), ("--size-px", "640", "480")),
+    (("synth", "rig"), ("--out", "r.json"), ("--radius", "0.6", "0.7"), ("--radius-m", "0.6", "0.7")),
+    (("synth", "render"), ("--rig", "r.json", "--kind", "tiger", "--out", "s"), ("--noise", "3"), ("--noise-dn", "3")),
+    (("synth", "board"), ("--rig", "r.json", "--out", "s"), ("--noise", "3"), ("--noise-dn", "3")),
+    (("synth", "board"), ("--rig", "r.json", "--out", "s"), ("--max-tilt", "40"), ("--max-tilt-deg", "40")),
+    (("synth", "board"), ("--rig", "r.json", "--out", "s"), ("--spread", "0.3"), ("--spread-m", "0.3")),
+    (("synth", "board"), ("--rig", "r.json", "--out", "s"), ("--min-height", "0.1"), ("--min-height-m", "0.1")),
+    (("synth", "scan"), ("--doll", "rat", "--out", "s"), ("--size", "96", "72"), ("--size-px", "96", "72")),
+    (("synth", "scan"), ("--doll", "rat", "--out", "s"), ("--radius", "0.4"), ("--radius-m", "0.4")),
+]
+
+
+@pytest.fixture(scope="module")
+def parser():
+    from hmdo_geom.cli import build_parser
+
+    return build_parser()
+
+
+@pytest.mark.parametrize("command, rest, old, new", RENAMED, ids=[f"{' '.join(c)} {o[0]}" for c, _, o, _ in RENAMED])
+def test_old_spelling_is_a_hidden_warning_alias(parser, caplog, capsys, command, rest, old, new):
+    import logging
+    import re
+
+    from hmdo_geom.cli import parse_args
+
+    with caplog.at_level(logging.WARNING, logger="hmdo"):
+        by_new = parse_args([*command, *rest, *new], parser)
+        assert not caplog.records
+        by_old = parse_args([*command, *rest, *old], parser)
+    assert vars(by_old) == vars(by_new)
+    assert any(old[0] in r.getMessage() and "deprecated" in r.getMessage() for r in caplog.records)
+    with pytest.raises(SystemExit):
+        parse_args([*command, "--help"], parser)
+    help_text = capsys.readouterr().out
+    assert re.search(rf"(?<![\w-]){re.escape(old[0])}(?![\w-])", help_text) is None
+    if new[0].startswith("--"):
+        assert new[0] in help_text
+    assert "example:" in help_text
+
+
+@pytest.mark.parametrize("argv", [["template", "graph"], ["template", "graph", "t", "--template", "t"]])
+def test_positional_input_or_its_old_flag_exactly_once(parser, capsys, argv):
+    from hmdo_geom.cli import parse_args
+
+    with pytest.raises(SystemExit) as exc:
+        parse_args(argv, parser)
+    assert exc.value.code == 2 and "TEMPLATE" in capsys.readouterr().err
+
+
+def _subcommands(p) -> list:
+    """The parsers of ``p``'s subcommands, depth first (``p`` itself when it has none)."""
+    import argparse
+
+    subs = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+    return [p] if not subs else [q for s in subs for c in s.choices.values() for q in _subcommands(c)]
+
+
+def test_examples_use_no_deprecated_spelling(parser, caplog, capsys):
+    """Every command's --help example parses without a deprecation warning."""
+    import logging
+    import shlex
+
+    from hmdo_geom.cli import parse_args
+
+    examples = [line.strip() for p in _subcommands(parser) for line in (p.epilog or "").splitlines()
+                if line.strip().startswith("hmdo ")]
+    assert len(examples) > 30
+    for example in examples:
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="hmdo"):
+            try:
+                parse_args(shlex.split(example.split("#")[0])[1:], parser)
+            except SystemExit:  # an example with a shell redirection or a placeholder
+                pass
+        assert not [r for r in caplog.records if "deprecated" in r.getMessage()], example

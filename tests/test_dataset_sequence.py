@@ -53,3 +53,30 @@ def test_sequence_rejects_bad_poses(tmp_path):
         read_sequence(root)
     with pytest.raises(FileNotFoundError, match="no such sequence folder"):
         read_sequence(tmp_path / "missing")
+
+
+def test_poses_round_trip_and_one_line_errors(tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    from hmdo_geom.dataset import read_object_poses, read_poses_document, write_poses
+
+    layout = SequenceLayout(tmp_path)
+    R = Rotation.from_rotvec([0.1, -0.2, 0.3]).as_matrix()
+    recs = [{"frame": 3, "R": R.tolist(), "t": [0.01, 0.02, 0.3], "miou": 0.9},
+            {"frame": 1, "R": None, "t": None, "failed": True}]
+    write_poses(layout.poses, recs, {"population": 8})
+    doc = read_poses_document(tmp_path)  # the SEQ folder or the file
+    assert [r["frame"] for r in doc["frames"]] == [1, 3] and doc["config"] == {"population": 8}
+    poses = read_object_poses(layout.poses)
+    assert list(poses) == [3]  # the failed frame has no pose
+    np.testing.assert_array_equal(poses[3][0], R)
+    np.testing.assert_array_equal(poses[3][1], [0.01, 0.02, 0.3])
+    write_json(layout.poses, {"frame_of": "world_from_object", "frames": [{"frame": 0, "R": np.eye(3).tolist(),
+                                                                           "t": [0, 0]}]})
+    with pytest.raises(ValueError, match=r"poses.json: frames\[0\]: R \(3, 3\) / t \(2,\)"):
+        read_object_poses(tmp_path)
+    write_json(layout.poses, {"frame_of": "cam_from_world", "frames": []})
+    with pytest.raises(ValueError, match="frame_of"):
+        read_poses_document(tmp_path)
+    with pytest.raises(FileNotFoundError, match="no object poses"):
+        read_poses_document(tmp_path / "missing")

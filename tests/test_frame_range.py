@@ -70,5 +70,5 @@ def test_counts_are_n_frames_and_the_old_spelling_still_works(tmp_path, caplog):
 def test_capture_record_requires_n_frames(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["capture", "record", "--rig", str(tmp_path / "rig.json"), "--trigger", "emulate", "--cameras", "sim",
-              "--rate", "30", "--out", str(tmp_path / "s")])
+              "--rate-hz", "30", "--out", str(tmp_path / "s")])
     assert e.value.code == 2 and "--n-frames" in capsys.readouterr().err

@@ -202,7 +202,7 @@ def test_reconstruct_cli_with_the_simulated_detector(case, tmp_path):
     out = tmp_path / "seq"
     argv = ["reconstruct", str(case["session"]), "--rig", str(case["rig"]), "--template", str(case["template"]),
             "--out", str(out), "--detector", "simulated", "--masks", str(case["session"] / "truth" / "masks"),
-            "--hand-model", str(case["hand_model"]), "--frames", "1:3", "--population", "40", "--iterations", "3",
+            "--hand-model", str(case["hand_model"]), "--frames", "1:3", "--population", "40", "--generations", "3",
             "--tracking-population", "30", "--deform-iterations", "1", "--no-deform-metrics"]
     assert main(argv) == 0
     # the same seed and options reproduce the session's own simulated keypoints
@@ -217,7 +217,7 @@ def test_reconstruct_cli_with_the_simulated_detector(case, tmp_path):
 def _cli_argv(case, out: Path) -> list[str]:
     return ["reconstruct", str(case["session"]), "--rig", str(case["rig"]), "--template", str(case["template"]),
             "--out", str(out), "--keypoints", str(case["keypoints"]), "--hand-model", str(case["hand_model"]),
-            "--population", "60", "--iterations", "5", "--tracking-population", "40", "--deform-iterations", "2",
+            "--population", "60", "--generations", "5", "--tracking-population", "40", "--deform-iterations", "2",
             "--no-deform-metrics", "--overlays", "1", "--no-report"]  # the options of _options()
 
 

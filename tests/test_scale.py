@@ -24,7 +24,7 @@ pytest.importorskip("distributed")
 from hmdo_geom.cli import main  # noqa: E402
 
 N_FRAMES = 2
-ARGS = ["--population", "40", "--iterations", "3", "--tracking-population", "30", "--deform-iterations", "1",
+ARGS = ["--population", "40", "--generations", "3", "--tracking-population", "30", "--deform-iterations", "1",
         "--no-deform-metrics", "--overlays", "1", "--no-report"]
 
 
@@ -164,9 +164,9 @@ def test_cli_rejects_bad_scale_arguments(case, tmp_path, capsys):
             str(case["template"])]
     assert main(base + ["--out", str(tmp_path / "seq")]) == 2
     assert "--out-root" in capsys.readouterr().err
-    assert main(base + ["--out-root", str(tmp_path / "r"), "--workers", "0"]) == 2
-    assert "--workers" in capsys.readouterr().err
-    assert main(base + ["--out-root", str(tmp_path / "r"), "--workers", "2", "--threads", "0"]) == 2
+    assert main(base + ["--out-root", str(tmp_path / "r"), "--dask-workers", "0"]) == 2
+    assert "--dask-workers" in capsys.readouterr().err
+    assert main(base + ["--out-root", str(tmp_path / "r"), "--dask-workers", "2", "--threads", "0"]) == 2
     assert "--threads" in capsys.readouterr().err
     dup = [str(case["sessions"][0])] * 2
     assert main(["reconstruct", *dup, "--rig", "x.json", "--template", str(case["template"]), "--out-root",
@@ -211,7 +211,7 @@ def test_cli_one_session_detects_and_segments_with_workers(case, tmp_path, same_
             "--detector", "mediapipe", "--hand-model", str(case["hand_model"]), *ARGS]
     assert main([*base, "--out", str(tmp_path / "serial")]) == 0
     assert _stages(tmp_path / "serial")["keypoints"]["computed"] == N_FRAMES
-    dask = [*base, "--out", str(tmp_path / "dask"), "--workers", "2", "--chunk", "1"]
+    dask = [*base, "--out", str(tmp_path / "dask"), "--dask-workers", "2", "--chunk", "1"]
     assert main(dask) == 0
     st = _stages(tmp_path / "dask")
     # every frame's keypoints and every view's mask came from the cluster's tasks; the pipeline kept them

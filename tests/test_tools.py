@@ -56,7 +56,7 @@ def tiny(tmp_path_factory):
 def test_reconstruct_sequence_script(tiny, tmp_path):
     from hmdo_geom.archive import read_archive
 
-    env = {**os.environ, "HMDO": _hmdo(tmp_path), "POPULATION": "60", "ITERATIONS": "5",
+    env = {**os.environ, "HMDO": _hmdo(tmp_path), "POPULATION": "60", "GENERATIONS": "5",
            "TRACKING_POPULATION": "40", "DEFORM_ITERATIONS": "2"}
     script = str(REPO / "tools" / "reconstruct_sequence.sh")
     seq = tmp_path / "seq"

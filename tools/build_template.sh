@@ -17,9 +17,9 @@ mkdir -p "$OUT"
 POSES=()
 if [[ "${ESTIMATE_POSES:-0}" == "1" ]]; then POSES=(--estimate-poses); fi
 
-"$HMDO" synth scan --doll "$DOLL" --out "$OUT/scan" --n-frames "$FRAMES" --size 320 240
-"$HMDO" template fuse --scan "$OUT/scan" --out "$OUT/fused.ply" --voxel 0.003 "${POSES[@]}"
-"$HMDO" template repair --mesh "$OUT/fused.ply" --out "$OUT/template" --vertices 9000 --graph-nodes 0
-"$HMDO" template graph --template "$OUT/template" --nodes 600
-"$HMDO" template check --template "$OUT/template" > "$OUT/template/check.json"
+"$HMDO" synth scan --doll "$DOLL" --out "$OUT/scan" --n-frames "$FRAMES" --size-px 320 240
+"$HMDO" template fuse "$OUT/scan" --out "$OUT/fused.ply" --voxel-m 0.003 "${POSES[@]}"
+"$HMDO" template repair "$OUT/fused.ply" --out "$OUT/template" --vertices 9000 --graph-nodes 0
+"$HMDO" template graph "$OUT/template" --graph-nodes 600
+"$HMDO" template check "$OUT/template" > "$OUT/template/check.json"
 echo "template: $OUT/template (check: $OUT/template/check.json)"

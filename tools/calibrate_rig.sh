@@ -8,7 +8,8 @@
 #   3. detection + intrinsics + extrinsics + one global rig bundle adjustment in pycolmap
 #                                                       -> OUT/calib/rig.json (+ report, coverage/, EasyMocap, COLMAP)
 #   4. the check against new views and the true rig     -> OUT/check.json; exit 1 when out of tolerance
-# Environment: FRAMES (100), SCALE (0.5), CAMERAS (10), WORKERS (2), BA (pycolmap | scipy);
+# Environment: FRAMES (100), SCALE (0.5), CAMERAS (10), WORKERS (2: board-rendering processes and detection
+# threads), BA (pycolmap | scipy);
 # tolerances through CHECK_ARGS.
 set -euo pipefail
 out=${1:-calibrate_rig_out}
@@ -19,10 +20,10 @@ workers=${WORKERS:-2}
 ba=${BA:-pycolmap}
 mkdir -p "$out"
 hmdo synth rig --cameras "$cameras" --out "$out/rig_true.json"
-hmdo synth board --rig "$out/rig_true.json" --n-frames "$frames" --scale "$scale" --face-cameras --spread 0.3 \
-  --max-tilt 40 --workers "$workers" --out "$out/session"
+hmdo synth board --rig "$out/rig_true.json" --n-frames "$frames" --scale "$scale" --face-cameras --spread-m 0.3 \
+  --max-tilt-deg 40 --workers "$workers" --out "$out/session"
 hmdo calib charuco "$out/session" --board "$out/session/board.json" --out "$out/calib/rig.json" --ba "$ba" \
-  --workers "$workers" --easymocap "$out/calib/easymocap" --colmap "$out/calib/colmap"
+  --threads "$workers" --easymocap "$out/calib/easymocap" --colmap "$out/calib/colmap"
 hmdo calib convert "$out/calib/easymocap" --to rig --out "$out/calib/rig_from_easymocap.json"
 # shellcheck disable=SC2086
 hmdo calib check "$out/calib/rig.json" "$out/session" --truth "$out/session/truth/rig.json" \

@@ -13,14 +13,14 @@ rm -rf "$out/session" "$out/session_fault" "$out/port.txt"
 mkdir -p "$out"
 hmdo synth rig --out "$out/rig.json"
 
-hmdo capture emulate-trigger --port-file "$out/port.txt" --duration 120 --serial DEMO0001 &
+hmdo capture emulate-trigger --port-file "$out/port.txt" --duration-s 120 --serial DEMO0001 &
 emu=$!
 trap 'kill $emu 2>/dev/null || true' EXIT
 for _ in $(seq 50); do [ -s "$out/port.txt" ] && break; sleep 0.1; done
 port=$(cat "$out/port.txt")
 echo "trigger emulator on $port"
 
-hmdo capture record --rig "$out/rig.json" --trigger "$port" --cameras sim --n-frames "$frames" --rate "$rate" \
+hmdo capture record --rig "$out/rig.json" --trigger "$port" --cameras sim --n-frames "$frames" --rate-hz "$rate" \
   --out "$out/session"
 audit_rc=0
 # shellcheck disable=SC2086  # DEMO_AUDIT_ARGS: extra tolerances, e.g. "--max-jitter-frac 0.5"
@@ -33,7 +33,7 @@ kill $emu 2>/dev/null || true
 
 echo
 echo "fault injection: cam_04 stops after 5 frames (record exits 1, the audit shows the gap)"
-hmdo capture record --rig "$out/rig.json" --trigger emulate --cameras sim --n-frames "$frames" --rate "$rate" \
+hmdo capture record --rig "$out/rig.json" --trigger emulate --cameras sim --n-frames "$frames" --rate-hz "$rate" \
   --out "$out/session_fault" --stop-camera-after cam_04=5 || echo "record exit $? (expected 1)"
 hmdo capture audit "$out/session_fault" || echo "audit exit $? (expected 1)"
 echo

@@ -36,7 +36,7 @@ mkdir -p "$OUT"
 "$HMDO" synth rig --cameras "$CAMERAS" --seed "$SEED" --out "$OUT/rig.json"
 "$HMDO" synth sequence --doll "$DOLL" --form "$FORM" --n-frames "$FRAMES" --rig "$OUT/rig.json" --scale "$SCALE" \
   --seed "$SEED" --material "${MATERIAL:-plush}" --out "$OUT/session"
-"$HMDO" template repair --mesh "$OUT/session/truth/object.ply" --out "$OUT/template" --no-remesh \
+"$HMDO" template repair "$OUT/session/truth/object.ply" --out "$OUT/template" --no-remesh \
   --graph-nodes "${GRAPH_NODES:-600}"
-"$HMDO" template check --template "$OUT/template" > "$OUT/template/check.json"
+"$HMDO" template check "$OUT/template" > "$OUT/template/check.json"
 echo "session: $OUT/session (rig at image scale: $OUT/session/truth/rig.json), template: $OUT/template"

@@ -16,8 +16,8 @@
 #   SESSION       capture session folder               RIG  rig.json at the images' scale
 #   TEMPLATE_DIR  template folder (template.ply + graph.npz)   OUT  sequence folder to write
 # Environment: DETECTOR (simulated if SESSION/truth exists, else mediapipe), KEYPOINTS (with DETECTOR=file),
-#   SEGMENT (classical | net), POPULATION (500), ITERATIONS (20), TRACKING_POPULATION (250),
-#   DEFORM_ITERATIONS (4), FRAMES (all; e.g. 0:4).
+#   SEGMENT (classical | net), POPULATION (500), GENERATIONS (20; ITERATIONS, the old name, still read),
+#   TRACKING_POPULATION (250), DEFORM_ITERATIONS (4), FRAMES (all; e.g. 0:4).
 set -euo pipefail
 if [[ $# -ne 4 ]]; then
   sed -n '2,20p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'
@@ -45,10 +45,10 @@ fi
 "$HMDO" object segment "$SESSION" --method "${SEGMENT:-classical}" --template "$TEMPLATE" \
   --out "$OUT/masks" "${FRAMES_ARG[@]}"
 "$HMDO" object pose "$SESSION" --rig "$RIG" --template "$TEMPLATE" --masks "$OUT/masks" \
-  --hands "$OUT" --out "$OUT" --population "${POPULATION:-500}" --iterations "${ITERATIONS:-20}" \
-  --tracking-population "${TRACKING_POPULATION:-250}" "${FRAMES_ARG[@]}"
+  --hands "$OUT" --out "$OUT" --population "${POPULATION:-500}" \
+  --generations "${GENERATIONS:-${ITERATIONS:-20}}" --tracking-population "${TRACKING_POPULATION:-250}" "${FRAMES_ARG[@]}"
 "$HMDO" object deform "$SESSION" --rig "$RIG" --template "$TEMPLATE" --poses "$OUT/poses.json" --hands "$OUT" \
-  --masks "$OUT/masks" --iterations "${DEFORM_ITERATIONS:-4}" --out "$OUT" "${FRAMES_ARG[@]}"
+  --masks "$OUT/masks" --deform-iterations "${DEFORM_ITERATIONS:-4}" --out "$OUT" "${FRAMES_ARG[@]}"
 if [[ -d "$SESSION/truth" ]]; then
   "$HMDO" evaluate "$OUT" --truth "$SESSION" --json "$OUT/evaluation.json"
 fi

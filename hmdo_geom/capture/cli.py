@@ -15,24 +15,41 @@ EMULATE = "emulate"
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command, add_group, add_n_frames_argument
+    from hmdo_geom.capture.audit import AuditOptions
+    from hmdo_geom.capture.backends.base import CameraConfig
+    from hmdo_geom.capture.client import ClientOptions
+    from hmdo_geom.capture.emulator import EmulatorOptions
+    from hmdo_geom.capture.recorder import ImageFormat, RecordOptions
+    from hmdo_geom.cli import (
+        add_command,
+        add_deprecated_alias,
+        add_group,
+        add_n_frames_argument,
+        option_default,
+        require_option,
+    )
+    from hmdo_geom.plugins import CAMERA_BACKENDS, load_plugin, plugin_names
 
     sub = add_group(groups, "capture", help="trigger generator, cameras, recording and audit",
                     description="Serial-triggered multi-camera capture (paper §3.1).",
                     examples=[
                         "hmdo synth rig --out rig.json",
-                        "hmdo capture record --rig rig.json --trigger emulate --cameras sim --n-frames 10 --rate 30 "
+                        "hmdo capture record --rig rig.json --trigger emulate --cameras sim --n-frames 10 --rate-hz 30 "
                         "--out session",
                         "hmdo capture audit session",
                     ])
 
     p = add_command(sub, "emulate-trigger", cmd_emulate,
                     help="run the trigger-generator emulator on a pty (or TCP) and print its port",
-                    example="hmdo capture emulate-trigger --port-file port.txt --duration 60")
+                    example="hmdo capture emulate-trigger --port-file port.txt --duration-s 60 "
+                            "--trigger-model HMDO-TRIG")
+    emu = EmulatorOptions()
     p.add_argument("--port-file", type=Path, help="also write the pty path to this file")
-    p.add_argument("--duration", type=float, default=0.0, help="seconds to run (0: until Ctrl-C)")
-    p.add_argument("--serial", default="EMU0001", help="serial number ID? answers")
-    p.add_argument("--model", default=None, help="model ID? answers (default HMDO-TRIG; others test clients)")
+    p.add_argument("--duration-s", type=float, default=0.0, help="seconds to run (0: until Ctrl-C)")
+    add_deprecated_alias(p, "--duration", "--duration-s", dest="duration_s", type=float)
+    p.add_argument("--serial", default=emu.serial, help="serial number ID? answers")
+    p.add_argument("--trigger-model", default=emu.model, help="model ID? answers (others test clients)")
+    add_deprecated_alias(p, "--model", "--trigger-model", dest="trigger_model")
     p.add_argument("--disconnect-after", type=int, help="fault injection: pull the cable after N pulses")
     p.add_argument("--no-pulse-reports", action="store_true", help="do not send PULSE lines")
     p.add_argument("--tcp", action="store_true", help="listen on socket://127.0.0.1:PORT instead of a pty")
@@ -40,27 +57,41 @@ def register(groups: argparse._SubParsersAction) -> None:
     p = add_command(sub, "record", cmd_record,
                     help="arm the cameras, run the trigger, write every frame, timestamps and manifest",
                     example="hmdo capture record --rig rig.json --trigger /dev/rfcomm0 --cameras sim "
-                            "--n-frames 100 --rate 30 --out session")
+                            "--n-frames 100 --rate-hz 30 --timeout-s 0.5 --writer-threads 2 --out session")
     p.add_argument("--rig", required=True, type=Path, help="rig.json (camera names and order)")
     p.add_argument("--trigger", required=True,
                    help=f"port or URL of the generator (/dev/ttyUSB0, /dev/rfcomm0, socket://h:p) or "
                         f"'{EMULATE}' for an in-process emulator wired to the cameras")
     p.add_argument("--cameras", required=True, choices=("sim", "opencv", "genicam"), help="camera backend")
     add_n_frames_argument(p, default=None, required=True, help="frames (trigger pulses) to capture")
-    p.add_argument("--rate", required=True, type=float, help="trigger rate, Hz (1–200)")
+    p.add_argument("--rate-hz", type=float, help="trigger rate, Hz (1–200; required)")
+    add_deprecated_alias(p, "--rate", "--rate-hz", dest="rate_hz", type=float)
+    require_option(p, "rate_hz", "--rate-hz")
     p.add_argument("--out", required=True, type=Path, help="session folder to create")
-    p.add_argument("--format", default="png", choices=("png", "jpg", "npy"), help="frame file format")
-    p.add_argument("--writers", type=int, default=2, help="writer threads")
-    p.add_argument("--queue", type=int, default=64, help="frames buffered before the writers")
+    client = ClientOptions()
+    p.add_argument("--format", default=str(option_default(RecordOptions, "image_format")),
+                   choices=[str(f) for f in ImageFormat], help="frame file format")
+    p.add_argument("--writer-threads", type=int, default=option_default(RecordOptions, "writers"),
+                   help="threads writing the frames")
+    add_deprecated_alias(p, "--writers", "--writer-threads", dest="writer_threads", type=int)
+    p.add_argument("--queue", type=int, default=option_default(RecordOptions, "queue_size"),
+                   help="frames buffered before the writers")
     p.add_argument("--no-fsync", action="store_true", help="rename without fsync (faster, less durable)")
-    p.add_argument("--exposure-ms", type=float, default=4.0, help="exposure time, milliseconds")
-    p.add_argument("--timeout", type=float, default=0.5, help="serial reply timeout, seconds")
-    p.add_argument("--retries", type=int, default=2, help="serial retries per command")
+    p.add_argument("--exposure-ms", type=float, default=1e3 * CameraConfig().exposure_s,
+                   help="exposure time, milliseconds")
+    p.add_argument("--timeout-s", type=float, default=client.timeout_s, help="serial reply timeout, seconds")
+    add_deprecated_alias(p, "--timeout", "--timeout-s", dest="timeout_s", type=float)
+    p.add_argument("--retries", type=int, default=client.retries, help="serial retries per command")
     g = p.add_argument_group("sim cameras")
-    g.add_argument("--scale", type=float, default=0.0625, help="image size relative to the rig's")
-    g.add_argument("--kind", default="tiger", help="doll kind to render")
+    # the sim cameras' defaults are SimOptions' (hmdo_geom.synth.camera_backend), found as a plug-in: capture
+    # may not import hmdo_geom.synth; without the plug-in (a stale install) `--cameras sim` says what to do
+    have_sim = "sim" in plugin_names(CAMERA_BACKENDS)
+    sim = load_plugin(CAMERA_BACKENDS, "sim").options_type() if have_sim else None
+    g.add_argument("--scale", type=float, default=None if sim is None else sim.scale,
+                   help="image size relative to the rig's")
+    g.add_argument("--kind", default=None if sim is None else sim.kind, help="doll kind to render")
     g.add_argument("--replay", type=Path, help="replay this session/folder instead of rendering")
-    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--seed", type=int, default=None if sim is None else sim.seed)
     g.add_argument("--stop-camera-after", action="append", default=[], metavar="NAME=K",
                    help="fault injection: camera NAME delivers only K frames")
     g.add_argument("--onboard", action="store_true",
@@ -76,9 +107,11 @@ def register(groups: argparse._SubParsersAction) -> None:
                     example="hmdo capture audit session --json audit.json --max-skew-ms 2")
     p.add_argument("session", type=Path, help="session folder")
     p.add_argument("--json", type=Path, help="also write the report as JSON")
-    p.add_argument("--max-skew-ms", type=float, default=2.0, help="inter-camera skew tolerance, ms")
-    p.add_argument("--max-jitter-frac", type=float, default=0.25, help="interval jitter tolerance, fraction of 1/fps")
-    p.add_argument("--max-trigger-residual-frac", type=float, default=0.25,
+    audit = AuditOptions()
+    p.add_argument("--max-skew-ms", type=float, default=1e3 * audit.max_skew_s, help="inter-camera skew tolerance, ms")
+    p.add_argument("--max-jitter-frac", type=float, default=audit.max_jitter_frac,
+                   help="interval jitter tolerance, fraction of 1/fps")
+    p.add_argument("--max-trigger-residual-frac", type=float, default=audit.max_trigger_residual_frac,
                    help="camera-vs-trigger-log residual tolerance, fraction of 1/fps")
     p.add_argument("--decode", action="store_true", help="decode every image (slower, catches corrupt files)")
 
@@ -89,15 +122,15 @@ def cmd_emulate(args: argparse.Namespace) -> int:
 
     kw = {"serial": args.serial, "disconnect_after": args.disconnect_after,
           "report_pulses": not args.no_pulse_reports}
-    if args.model:
-        kw["model"] = args.model
-    if args.duration < 0:
-        raise ValueError(f"--duration: expected >= 0 seconds, got {args.duration}")
+    if args.trigger_model:
+        kw["model"] = args.trigger_model
+    if args.duration_s < 0:
+        raise ValueError(f"--duration-s: expected >= 0 seconds, got {args.duration_s}")
     with TriggerEmulator(EmulatorOptions(**kw), tcp=args.tcp) as emu:
         if args.port_file:
             atomic_write_text(args.port_file, emu.port + "\n")
         print(emu.port, flush=True)
-        end = time.monotonic() + args.duration if args.duration else float("inf")
+        end = time.monotonic() + args.duration_s if args.duration_s else float("inf")
         try:
             while time.monotonic() < end:
                 time.sleep(0.1)
@@ -119,13 +152,16 @@ def _parse_stop_after(items: list[str]) -> dict[str, int]:
 def _make_cameras(args: argparse.Namespace, rig, progress):
     names = rig.names
     if args.cameras == "sim":
-        from hmdo_geom.capture.backends.sim import SimOptions, make_sim_cameras
+        from hmdo_geom.plugins import CAMERA_BACKENDS, load_plugin
+
+        backend = load_plugin(CAMERA_BACKENDS, "sim")  # the synthetic studio's cameras
 
         if args.replay is not None and not args.replay.is_dir():
             raise FileNotFoundError(f"--replay: {args.replay}: no such folder")
-        opts = SimOptions(scale=args.scale, kind=args.kind, seed=args.seed, fps=args.rate, replay=args.replay)
-        return make_sim_cameras(rig, opts, stop_after=_parse_stop_after(args.stop_camera_after),
-                                onboard_buffer=args.onboard, progress=progress)
+        opts = backend.options_type(scale=args.scale, kind=args.kind, seed=args.seed, fps=args.rate_hz,
+                                    replay=args.replay)
+        return backend.make_cameras(rig, opts, stop_after=_parse_stop_after(args.stop_camera_after),
+                                    onboard_buffer=args.onboard, progress=progress)
     if args.cameras == "opencv":
         from hmdo_geom.capture.backends.opencv import OpenCVCamera
 
@@ -151,14 +187,14 @@ def cmd_record(args: argparse.Namespace) -> int:
     from hmdo_geom.capture.recorder import ImageFormat, RecordOptions, record_session
     from hmdo_geom.rig import load_rig
 
-    check_rate(args.rate)
+    check_rate(args.rate_hz)
     check_count(args.n_frames)
     rig = load_rig(args.rig)
     if args.disconnect_after is not None and args.trigger != EMULATE:
         raise ValueError(f"--disconnect-after: only with --trigger {EMULATE}")
     mode = TriggerMode.SOFTWARE if args.cameras == "opencv" else TriggerMode.HARDWARE
-    options = RecordOptions(n_frames=args.n_frames, rate_hz=args.rate, image_format=ImageFormat(args.format),
-                            writers=args.writers, queue_size=args.queue, fsync=not args.no_fsync,
+    options = RecordOptions(n_frames=args.n_frames, rate_hz=args.rate_hz, image_format=ImageFormat(args.format),
+                            writers=args.writer_threads, queue_size=args.queue, fsync=not args.no_fsync,
                             camera=CameraConfig(trigger_mode=mode, exposure_s=args.exposure_ms * 1e-3))
     bar_render = tqdm(total=args.n_frames, desc="preparing cameras", unit="frame", disable=None, leave=False)
     cameras = _make_cameras(args, rig, lambda k, n: bar_render.update(k - bar_render.n))
@@ -171,7 +207,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     bar = tqdm(total=args.n_frames * len(cameras), desc="capture", unit="frame", disable=None)
     stop = threading.Event()
     try:
-        with TriggerClient(port, ClientOptions(timeout_s=args.timeout, retries=args.retries)) as trig:
+        with TriggerClient(port, ClientOptions(timeout_s=args.timeout_s, retries=args.retries)) as trig:
             result = record_session(args.out, cameras, trig, options, rig_name=args.rig.stem,
                                     pulse_source=emu.subscribe if emu is not None else None,
                                     progress=lambda k, n: bar.update(k - bar.n), stop_event=stop)

@@ -154,8 +154,14 @@ class RecordResult:
 
 
 class _State:
+    """Capture state shared by the grabber, writer and main threads (guarded by ``lock``).
+
+    ``t0`` is the host time (``time.perf_counter``, seconds) of the trigger's START; frame and pulse
+    times are written relative to it.
+    """
+
     def __init__(self, cameras: Sequence[CameraBackend]) -> None:
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()  # fault() takes it too, also from a writer already holding it
         self.stop = threading.Event()         # stop grabbing
         self.writer_failed = threading.Event()
         self.faults: list[str] = []
@@ -164,12 +170,37 @@ class _State:
         self.received: dict[str, list[int]] = {c.name: [] for c in cameras}
         self.last_frame_t = time.monotonic()
         self.dropped = 0
+        self.t0 = time.perf_counter()
 
     def fault(self, text: str) -> None:
         with self.lock:
             if text not in self.faults:
                 log.error("capture fault: %s", text)
                 self.faults.append(text)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _Capture:
+    """What the steps of one capture share: the session, its cameras and writer, the frame queue, the state.
+
+    Attributes
+    ----------
+    layout : SessionLayout, the session folder
+    cameras : sequence of CameraBackend, rig order
+    options : RecordOptions
+    writer : FrameWriter
+    st : _State, the mutable state the threads share
+    frames_q : queue.Queue of Frame or None, bounded (``options.queue_size``); None tells a writer to stop
+    ext : str, the image files' extension with its dot (".png", ".jpg", ".npy")
+    """
+
+    layout: SessionLayout
+    cameras: Sequence[CameraBackend]
+    options: RecordOptions
+    writer: FrameWriter
+    st: _State
+    frames_q: queue.Queue
+    ext: str
 
 
 def record_session(out: str | Path, cameras: Sequence[CameraBackend], trigger: TriggerClient,
@@ -197,6 +228,52 @@ def record_session(out: str | Path, cameras: Sequence[CameraBackend], trigger: T
     in ``faults``; ``KeyboardInterrupt`` is caught, the session finalised, ``interrupted`` set.
     """
     layout = SessionLayout(Path(out))
+    names = _check_session_args(layout, cameras)
+    writer = writer or FrameWriter(options)
+    st = _State(cameras)
+    n_exp = options.n_frames * len(cameras)
+    cap = _Capture(layout=layout, cameras=cameras, options=options, writer=writer, st=st,
+                   frames_q=queue.Queue(maxsize=options.queue_size), ext=f".{ImageFormat(options.image_format).value}")
+    t_start = time.monotonic()
+    interrupted = False
+    writers = [threading.Thread(target=_write_loop, args=(cap,), name=f"writer-{i}", daemon=True)
+               for i in range(options.writers)]
+    grabbers = [threading.Thread(target=_grab, args=(cap, c), name=f"grab-{c.name}", daemon=True) for c in cameras]
+    started = False
+    _open_cameras(cameras, trigger, options)
+    _make_session_folder(layout)
+    try:
+        _start_trigger(cap, trigger, pulse_source, writers + grabbers)
+        started = True
+        _acquire(cap, trigger, n_exp, progress, stop_event)
+    except KeyboardInterrupt:
+        interrupted = True
+        st.fault("interrupted (Ctrl-C)")
+    except TriggerError as exc:
+        st.fault(str(exc))
+    finally:
+        _shut_down(cap, trigger, started, grabbers, writers)
+        _finalise(layout, cameras, trigger, options, st, st.t0, rig_name, names)
+    written = {c: sorted(st.files[c]) for c in names}
+    complete = not st.faults and all(len(v) == options.n_frames for v in written.values())
+    log.info("capture %s: %d/%d frames written, faults: %s", "complete" if complete else "INCOMPLETE",
+             sum(len(v) for v in written.values()), n_exp, st.faults or "none")
+    return RecordResult(root=layout.root, complete=complete, faults=list(st.faults), written=written,
+                        pulses=len(trigger.pulses), duration_s=time.monotonic() - t_start,
+                        interrupted=interrupted)
+
+
+def _check_session_args(layout: SessionLayout, cameras: Sequence[CameraBackend]) -> list[str]:
+    """Refuse an output folder that holds a session or is a file, no cameras, or repeated camera names.
+
+    Returns
+    -------
+    list of str, the camera names in rig order
+
+    Raises
+    ------
+    ValueError, naming the folder or the cameras
+    """
     if layout.manifest.exists():
         raise ValueError(f"{layout.manifest}: the output folder already holds a session (choose a new --out)")
     if not cameras:
@@ -206,86 +283,15 @@ def record_session(out: str | Path, cameras: Sequence[CameraBackend], trigger: T
         raise ValueError(f"cameras: names must be unique, got {names}")
     if layout.root.exists() and not layout.root.is_dir():
         raise ValueError(f"{layout.root}: output exists and is not a folder")
-    writer = writer or FrameWriter(options)
-    st = _State(cameras)
-    n_exp = options.n_frames * len(cameras)
-    frames_q: queue.Queue[Frame | None] = queue.Queue(maxsize=options.queue_size)
-    ext = f".{ImageFormat(options.image_format).value}"
-    t0 = time.perf_counter()
-    t_start = time.monotonic()
-    interrupted = False
+    return names
 
-    def feed(index: int, host_time_s: float | None = None) -> None:
-        now = time.perf_counter() if host_time_s is None else host_time_s  # one edge time for every camera
-        for cam in cameras:
-            cam.on_pulse(index, now)
 
-    def on_report(p) -> None:
-        # The cameras see the electrical edge, not the report's arrival: the edge is at device time
-        # p.device_time_s after START, which the host sent at t0.
-        feed(p.index, t0 + p.device_time_s)
+def _open_cameras(cameras: Sequence[CameraBackend], trigger: TriggerClient, options: RecordOptions) -> None:
+    """Identify and configure the trigger, then open, configure and arm every camera.
 
-    def grab(cam: CameraBackend) -> None:
-        while True:
-            stopping = st.stop.is_set()  # once stopping, take what the camera already holds, then leave
-            try:
-                frame = cam.get_frame(0.0 if stopping else 0.05)
-            except Exception as exc:  # a camera failure ends that camera, not the capture loop
-                st.fault(f"camera {cam.name}: {exc}")
-                return
-            if frame is not None:
-                _put(frame)
-            elif stopping:
-                return
-
-    def _put(frame: Frame) -> None:
-        while True:
-            if st.writer_failed.is_set():
-                with st.lock:
-                    st.dropped += 1
-                return
-            try:
-                frames_q.put(frame, timeout=0.1)
-                return
-            except queue.Full:
-                continue
-
-    def write_loop() -> None:
-        while True:
-            frame = frames_q.get()
-            if frame is None:
-                return
-            if st.writer_failed.is_set():
-                with st.lock:
-                    st.dropped += 1
-                continue
-            path = layout.image(frame.camera, frame.index, ext)
-            try:
-                writer.write(path, frame.image)
-            except OSError as exc:
-                what = "disk full" if exc.errno == errno.ENOSPC else "cannot write"
-                st.fault(f"{path}: {what} ({exc}); stopping the capture")
-                st.writer_failed.set()
-                st.stop.set()
-                with st.lock:
-                    st.dropped += 1
-                continue
-            with st.lock:
-                if frame.index in st.files[frame.camera]:
-                    st.fault(f"camera {frame.camera}: duplicate frame index {frame.index}")
-                st.files[frame.camera][frame.index] = str(path.relative_to(layout.root))
-                st.received[frame.camera].append(frame.index)
-                st.rows.append((frame.index, frame.camera, frame.timestamp_s - t0))
-                st.last_frame_t = time.monotonic()
-
-    def streaming_done() -> bool:
-        with st.lock:
-            return all(len(st.files[c.name]) >= options.n_frames for c in cameras if not c.onboard_buffer)
-
-    writers = [threading.Thread(target=write_loop, name=f"writer-{i}", daemon=True) for i in range(options.writers)]
-    grabbers = [threading.Thread(target=grab, args=(c,), name=f"grab-{c.name}", daemon=True) for c in cameras]
-    started = False
-    # set-up errors (no device, wrong device, a camera missing) raise before anything is written
+    Set-up errors (no device, wrong device, a camera missing) raise before anything is written; a
+    camera failure closes every camera (close errors are only logged) and re-raises.
+    """
     trigger.identify()
     trigger.configure(rate_hz=options.rate_hz, count=options.n_frames)
     try:
@@ -300,85 +306,199 @@ def record_session(out: str | Path, cameras: Sequence[CameraBackend], trigger: T
             except Exception as exc:
                 log.debug("closing %s after a failed set-up: %s", cam.name, exc)
         raise
+
+
+def _make_session_folder(layout: SessionLayout) -> None:
+    """Create the session folder; an OSError becomes a ValueError naming it."""
     try:
         layout.root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ValueError(f"{layout.root}: cannot create the session folder ({exc.strerror})") from None
-    try:
-        if pulse_source is not None:
-            pulse_source(lambda k, _t_device: feed(k))
-        else:
-            trigger.on_pulse = on_report
-        for t in writers + grabbers:
-            t.start()
-        trigger.arm()
-        t0 = time.perf_counter()
-        trigger.start()
-        started = True
-        t_trigger = st.last_frame_t = time.monotonic()
-        budget = options.n_frames / options.rate_hz + 5.0 + options.settle_s
-        while True:
+
+
+def _start_trigger(cap: _Capture, trigger: TriggerClient,
+                   pulse_source: Callable[[Callable[[int, float], None]], None] | None,
+                   threads: Sequence[threading.Thread]) -> None:
+    """Wire the pulses to the cameras, start the writer and grabber threads, arm and start the trigger.
+
+    Sets ``cap.st.t0`` (``time.perf_counter`` seconds) to the host time of START.
+    """
+    cameras, st = cap.cameras, cap.st
+
+    def on_report(p) -> None:
+        # The cameras see the electrical edge, not the report's arrival: the edge is at device time
+        # p.device_time_s after START, which the host sent at t0.
+        _feed(cameras, p.index, st.t0 + p.device_time_s)
+
+    if pulse_source is not None:
+        pulse_source(lambda k, _t_device: _feed(cameras, k))
+    else:
+        trigger.on_pulse = on_report
+    for t in threads:
+        t.start()
+    trigger.arm()
+    st.t0 = time.perf_counter()
+    trigger.start()
+
+
+def _feed(cameras: Sequence[CameraBackend], index: int, host_time_s: float | None = None) -> None:
+    """Deliver trigger pulse ``index`` to every camera at one edge time (``host_time_s``, perf_counter
+    seconds; None: now)."""
+    now = time.perf_counter() if host_time_s is None else host_time_s  # one edge time for every camera
+    for cam in cameras:
+        cam.on_pulse(index, now)
+
+
+def _acquire(cap: _Capture, trigger: TriggerClient, n_exp: int, progress: Callable[[int, int], None] | None,
+             stop_event: threading.Event | None) -> None:
+    """The acquisition loop: poll every 20 ms until ``n_exp`` frames are on disk or the capture must end.
+
+    It ends on a stop (a failed writer, ``stop_event``), a lost trigger link, the trigger done with
+    streaming cameras silent for ``settle_s``, or the time budget (``n_frames / rate_hz + 5 + settle_s``
+    seconds) spent; each but a writer's stop and a complete take is recorded as a fault.
+    """
+    st, options, cameras = cap.st, cap.options, cap.cameras
+    t_trigger = st.last_frame_t = time.monotonic()
+    budget = options.n_frames / options.rate_hz + 5.0 + options.settle_s
+    while True:
+        with st.lock:
+            n_written = sum(len(v) for v in st.files.values())
+        if progress is not None:
+            progress(n_written, n_exp)
+        if n_written >= n_exp:
+            break
+        if st.stop.is_set() or (stop_event is not None and stop_event.is_set()):
+            if stop_event is not None and stop_event.is_set():
+                st.fault("stopped on request")
+            break
+        if trigger.disconnected.is_set():
+            st.fault(f"trigger link {trigger.port} lost after {len(trigger.pulses)} pulses")
+            break
+        idle = time.monotonic() - st.last_frame_t
+        if trigger.done.is_set() and cap.frames_q.empty() and (idle > options.settle_s or _streaming_done(cap)):
+            short = [c.name for c in cameras if not c.onboard_buffer and len(st.files[c.name]) < options.n_frames]
+            if short:
+                st.fault(f"trigger finished but cameras {short} stopped delivering")
+            break  # onboard buffers are downloaded in _shut_down
+        if time.monotonic() - t_trigger > budget:
+            st.fault(f"capture did not finish in {budget:.1f} s")
+            break
+        time.sleep(0.02)
+
+
+def _streaming_done(cap: _Capture) -> bool:
+    """Whether every camera without an onboard buffer has ``n_frames`` files on disk."""
+    st = cap.st
+    with st.lock:
+        return all(len(st.files[c.name]) >= cap.options.n_frames for c in cap.cameras if not c.onboard_buffer)
+
+
+def _shut_down(cap: _Capture, trigger: TriggerClient, started: bool, grabbers: Sequence[threading.Thread],
+               writers: Sequence[threading.Thread]) -> None:
+    """Stop grabbing and the trigger, download the onboard buffers, close the cameras, drain the writers.
+
+    Every failure here is recorded as a fault, none raised, so the session is always finalised.
+    """
+    st = cap.st
+    st.stop.set()
+    if started and not trigger.disconnected.is_set():
+        try:
+            trigger.stop()
+        except TriggerError as exc:
+            st.fault(f"trigger stop failed: {exc}")
+    for t in grabbers:
+        if t.is_alive():
+            t.join(timeout=2)
+    for cam in cap.cameras:
+        try:
+            for frame in cam.download():  # after the take: stop no longer applies, only a failed writer
+                _put(cap, frame)
+        except Exception as exc:
+            st.fault(f"camera {cam.name}: download failed: {exc}")
+        try:
+            cam.close()
+        except Exception as exc:
+            st.fault(f"camera {cam.name}: close failed: {exc}")
+    for _ in writers:
+        cap.frames_q.put(None)
+    for t in writers:
+        if t.is_alive():
+            t.join()
+
+
+def _grab(cap: _Capture, cam: CameraBackend) -> None:
+    """Grabber thread of ``cam``: queue its frames until stopped, then what it already holds.
+
+    A camera failure ends that camera's thread (recorded as a fault), not the capture.
+    """
+    st = cap.st
+    while True:
+        stopping = st.stop.is_set()  # once stopping, take what the camera already holds, then leave
+        try:
+            frame = cam.get_frame(0.0 if stopping else 0.05)
+        except Exception as exc:  # a camera failure ends that camera, not the capture loop
+            st.fault(f"camera {cam.name}: {exc}")
+            return
+        if frame is not None:
+            _put(cap, frame)
+        elif stopping:
+            return
+
+
+def _put(cap: _Capture, frame: Frame) -> None:
+    """Queue ``frame`` for the writers, waiting while the queue is full; count it dropped once a writer failed."""
+    st = cap.st
+    while True:
+        if st.writer_failed.is_set():
             with st.lock:
-                n_written = sum(len(v) for v in st.files.values())
-            if progress is not None:
-                progress(n_written, n_exp)
-            if n_written >= n_exp:
-                break
-            if st.stop.is_set() or (stop_event is not None and stop_event.is_set()):
-                if stop_event is not None and stop_event.is_set():
-                    st.fault("stopped on request")
-                break
-            if trigger.disconnected.is_set():
-                st.fault(f"trigger link {trigger.port} lost after {len(trigger.pulses)} pulses")
-                break
-            idle = time.monotonic() - st.last_frame_t
-            if trigger.done.is_set() and frames_q.empty() and (idle > options.settle_s or streaming_done()):
-                short = [c.name for c in cameras if not c.onboard_buffer and len(st.files[c.name]) < options.n_frames]
-                if short:
-                    st.fault(f"trigger finished but cameras {short} stopped delivering")
-                break  # onboard buffers are downloaded below
-            if time.monotonic() - t_trigger > budget:
-                st.fault(f"capture did not finish in {budget:.1f} s")
-                break
-            time.sleep(0.02)
-    except KeyboardInterrupt:
-        interrupted = True
-        st.fault("interrupted (Ctrl-C)")
-    except TriggerError as exc:
-        st.fault(str(exc))
-    finally:
+                st.dropped += 1
+            return
+        try:
+            cap.frames_q.put(frame, timeout=0.1)
+            return
+        except queue.Full:
+            continue
+
+
+def _write_loop(cap: _Capture) -> None:
+    """Writer thread: write queued frames until a None arrives; after a write failure, drop the rest."""
+    st = cap.st
+    while True:
+        frame = cap.frames_q.get()
+        if frame is None:
+            return
+        if st.writer_failed.is_set():
+            with st.lock:
+                st.dropped += 1
+            continue
+        _write_frame(cap, frame)
+
+
+def _write_frame(cap: _Capture, frame: Frame) -> None:
+    """Write one frame's file and list it (file, received index, timestamp row relative to ``st.t0``).
+
+    An OSError (ENOSPC: "disk full") is recorded as a fault and stops the capture; the frame counts
+    as dropped.
+    """
+    st, layout = cap.st, cap.layout
+    path = layout.image(frame.camera, frame.index, cap.ext)
+    try:
+        cap.writer.write(path, frame.image)
+    except OSError as exc:
+        what = "disk full" if exc.errno == errno.ENOSPC else "cannot write"
+        st.fault(f"{path}: {what} ({exc}); stopping the capture")
+        st.writer_failed.set()
         st.stop.set()
-        if started and not trigger.disconnected.is_set():
-            try:
-                trigger.stop()
-            except TriggerError as exc:
-                st.fault(f"trigger stop failed: {exc}")
-        for t in grabbers:
-            if t.is_alive():
-                t.join(timeout=2)
-        for cam in cameras:
-            try:
-                for frame in cam.download():  # after the take: stop no longer applies, only a failed writer
-                    _put(frame)
-            except Exception as exc:
-                st.fault(f"camera {cam.name}: download failed: {exc}")
-            try:
-                cam.close()
-            except Exception as exc:
-                st.fault(f"camera {cam.name}: close failed: {exc}")
-        for _ in writers:
-            frames_q.put(None)
-        for t in writers:
-            if t.is_alive():
-                t.join()
-        _finalise(layout, cameras, trigger, options, st, t0, rig_name, names)
-    written = {c: sorted(st.files[c]) for c in names}
-    complete = not st.faults and all(len(v) == options.n_frames for v in written.values())
-    log.info("capture %s: %d/%d frames written, faults: %s", "complete" if complete else "INCOMPLETE",
-             sum(len(v) for v in written.values()), n_exp, st.faults or "none")
-    return RecordResult(root=layout.root, complete=complete, faults=list(st.faults), written=written,
-                        pulses=len(trigger.pulses), duration_s=time.monotonic() - t_start,
-                        interrupted=interrupted)
+        with st.lock:
+            st.dropped += 1
+        return
+    with st.lock:
+        if frame.index in st.files[frame.camera]:
+            st.fault(f"camera {frame.camera}: duplicate frame index {frame.index}")
+        st.files[frame.camera][frame.index] = str(path.relative_to(layout.root))
+        st.received[frame.camera].append(frame.index)
+        st.rows.append((frame.index, frame.camera, frame.timestamp_s - st.t0))
+        st.last_frame_t = time.monotonic()
 
 
 def _finalise(layout: SessionLayout, cameras, trigger: TriggerClient, options: RecordOptions, st: _State,

@@ -23,7 +23,7 @@ Here Eq. 9–11 are read on the posed template ``v̂`` as the paper writes them,
 
 The targets therefore change only when a source is added, and a solve that follows them converges
 instead of drifting. :class:`AnchoredContacts` holds the sources of one frame; the solver builds one
-per frame through :meth:`ContactDiffuser.anchored`.
+per frame, ``AnchoredContacts(diffuser, posed_template, hand)``.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import logging
 
 import numpy as np
 
-from hmdo_geom.deform.contact import ContactDiffuser, ContactTargets, DiffusionDirection, Reduction, _vertex_normals
+from hmdo_geom.deform.contact import ContactDiffuser, ContactTargets, DiffusionDirection, diffused_targets
 from hmdo_geom.mesh.trimesh import TriMesh
 
 logger = logging.getLogger(__name__)
@@ -59,8 +59,8 @@ class AnchoredContacts:
         self.diffuser = diffuser
         self.reference = ref
         self.hand = hand
-        self.normals = _vertex_normals(ref, diffuser._F, diffuser._incidence)
-        self._query = diffuser._hand_query(hand)
+        self.normals = diffuser.vertex_normals(ref)
+        self._query = diffuser.hand_query(hand)
         self.sources = np.zeros(0, dtype=np.int64)  # sorted
         self.hits = np.zeros((0, 3))
         self._targets: ContactTargets | None = None
@@ -82,7 +82,7 @@ class AnchoredContacts:
             out[inside] = hq.targets(p[inside], d[inside])
         outside = np.flatnonzero(~inside)
         if outside.size:
-            hits = hq._caster.cast(p[outside], d[outside])
+            hits = hq.cast(p[outside], d[outside])
             t_in = np.where(hits.hit, hits.t_hit, np.inf)
             ok = t_in < self.diffuser.options.max_depth
             start[outside] = current[ids[outside]]
@@ -136,30 +136,15 @@ class AnchoredContacts:
         opts = dif.options
         n = dif.n_vertices
         src, hits, ref = self.sources, self.hits, self.reference
-        targets = ref.copy()
-        influence = np.zeros(n)
-        count = np.zeros(n, dtype=np.int64)
         if src.size == 0:
-            return ContactTargets(penetrating=src, hits=hits, depth=np.zeros(0), targets=targets, affected=src,
-                                  influence=influence, n_affecting=count)
+            return ContactTargets(penetrating=src, hits=hits, depth=np.zeros(0), targets=ref.copy(), affected=src,
+                                  influence=np.zeros(n), n_affecting=np.zeros(n, dtype=np.int64))
         depth = np.linalg.norm(hits - ref[src], axis=1)
-        scale = opts.unit_scale
         u = (hits - ref[src]) / np.maximum(depth, 1e-300)[:, None]
         influence, strongest, count, push = dif.spread(
             src, depth, u if opts.diffusion_direction == DiffusionDirection.PENETRATION else None)
-        moved = count > 0
-        amount = np.zeros(n)
-        if opts.reduction == Reduction.MEAN:
-            amount[moved] = influence[moved] / count[moved] / scale
-        else:
-            amount[moved] = strongest[moved] / scale
-        if opts.diffusion_direction == DiffusionDirection.VERTEX_NORMAL:
-            targets[moved] -= amount[moved, None] * self.normals[moved]
-        elif opts.reduction == Reduction.MEAN:  # (1/N) Σ I_i u_i, as ContactDiffuser.targets
-            targets[moved] += push[moved] / count[moved, None] / scale
-        else:  # the strongest influence along the influence-weighted mean penetration direction
-            w = push[moved]
-            targets[moved] += amount[moved, None] * w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-300)
+        targets, moved = diffused_targets(ref, self.normals, influence=influence, strongest=strongest, count=count,
+                                          push=push, options=opts)
         targets[src] = hits
         moved[src] = True
         return ContactTargets(penetrating=src, hits=hits, depth=depth, targets=targets,

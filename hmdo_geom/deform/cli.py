@@ -9,11 +9,12 @@ from pathlib import Path
 log = logging.getLogger("hmdo.object")
 
 EXAMPLE = ("hmdo object deform session --rig session/truth/rig.json --template template --poses seq "
-           "--hands seq --masks masks --out seq")
+           "--hands seq --masks masks --out seq --deform-iterations 4")
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command, add_frames_argument, add_group
+    from hmdo_geom.cli import add_command, add_deprecated_alias, add_frames_argument, add_group
+    from hmdo_geom.deform.energy import TERM_ORDER, EnergyWeights
     from hmdo_geom.deform.solver import DeformOptions
 
     sub = add_group(groups, "object", help="object segmentation, pose and deformation (§4.2–4.3)",
@@ -33,12 +34,14 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="SEQ folder to write (complete frames are kept)")
     p.add_argument("--masks", type=Path,
                    help="object masks MASKS/<camera>/<frame>.png for the silhouette term (off without it)")
-    p.add_argument("--terms", default="contact,silhouette,temporal,rigid,reg",
+    w = EnergyWeights()
+    p.add_argument("--terms", default=",".join(str(t) for t in DeformOptions().terms),
                    help="enabled terms, comma separated (for ablations)")
-    p.add_argument("--weights", default="5,5,1,1,2",
+    p.add_argument("--weights", default=",".join(f"{getattr(w, str(t)):g}" for t in TERM_ORDER),
                    help="λ1..λ5 of Eq. 8 in the paper's order: contact, silhouette, temporal, rigid, reg")
-    p.add_argument("--iterations", type=int, default=DeformOptions().max_iterations,
-                   help="outer iterations (contacts re-detected in each)")
+    p.add_argument("--deform-iterations", type=int, default=DeformOptions().max_iterations,
+                   help="outer iterations of the deformation solve (contacts re-detected in each)")
+    add_deprecated_alias(p, "--iterations", "--deform-iterations", dest="deform_iterations", type=int)
     add_frames_argument(p, help="frames a:b to deform (b excluded; either end may be omitted; default: every posed "
                            "frame)")
     p.add_argument("--no-metrics", action="store_true", help="skip the per-frame penetration depth in the report")
@@ -50,11 +53,11 @@ def register(groups: argparse._SubParsersAction) -> None:
 
 def _deform_frames(args: argparse.Namespace) -> tuple | None:
     """The posed frames within ``--frames a:b`` (None: every posed frame)."""
-    from hmdo_geom.deform.track import read_poses
+    from hmdo_geom.dataset import read_object_poses
     from hmdo_geom.frame_range import parse_frames
 
     selected = parse_frames(args.frames)
-    return None if selected is None else tuple(selected.select(read_poses(args.poses)))
+    return None if selected is None else tuple(selected.select(read_object_poses(args.poses)))
 
 
 def cmd_deform(args: argparse.Namespace) -> int:
@@ -78,8 +81,8 @@ def cmd_deform(args: argparse.Namespace) -> int:
     if args.masks is not None and not args.masks.is_dir():
         raise FileNotFoundError(f"{args.masks}: no such masks folder (expected MASKS/<camera>/<frame>.png)")
     weights = EnergyWeights(contact=lam[0], silhouette=lam[1], temporal=lam[2], rigid=lam[3], reg=lam[4])
-    opts = SequenceDeformOptions(deform=DeformOptions(weights=weights, terms=terms, max_iterations=args.iterations),
-                                 metrics=not args.no_metrics, intersection=args.intersection,
+    deform = DeformOptions(weights=weights, terms=terms, max_iterations=args.deform_iterations)
+    opts = SequenceDeformOptions(deform=deform, metrics=not args.no_metrics, intersection=args.intersection,
                                  frames=_deform_frames(args))
     bar = tqdm(total=None, unit="frame", desc="deform", disable=None)
 

@@ -31,7 +31,7 @@ Reading of the equations (the paper leaves these open; all are options):
 - Penetrating vertices keep their ray hit as target (Eq. 10 applies to "the remaining vertices").
 - ``G`` is the geodesic distance on the **template** (object frame; a rigid pose does not change it).
 - The solver re-detects contacts every iteration; by default it does so through
-  :meth:`ContactDiffuser.anchored` (:mod:`hmdo_geom.deform.anchored`), which keeps Eq. 9–11 on the
+  :class:`~hmdo_geom.deform.anchored.AnchoredContacts`, which keeps Eq. 9–11 on the
   rigidly posed template and lets the re-detection only add contact sources. :meth:`ContactDiffuser.targets`
   measures everything on the vertices it is given.
 
@@ -78,6 +78,9 @@ __all__ = [
     "ContactOptions",
     "ContactTargets",
     "ContactDiffuser",
+    "HandQuery",
+    "diffused_targets",
+    "vertex_normals",
     "contact_targets",
     "check_watertight",
     "reach_mm",
@@ -264,10 +267,18 @@ def check_watertight(mesh: TriMesh, what: str = "hand") -> None:
         )
 
 
-def _vertex_normals(vertices: np.ndarray, faces: np.ndarray, incidence: sp.csr_matrix) -> np.ndarray:
-    """(N, 3) area-weighted outward unit vertex normals (as TriMesh.compute_vertex_normals).
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray, incidence: sp.csr_matrix) -> np.ndarray:
+    """Area-weighted outward unit vertex normals (as TriMesh.compute_vertex_normals).
 
-    ``incidence`` is the (N, F) vertex–face incidence matrix (ones).
+    Parameters
+    ----------
+    vertices : (N, 3) float64, metres
+    faces : (F, 3) int64, counter-clockwise from outside
+    incidence : (N, F) sparse, the vertex–face incidence matrix (ones)
+
+    Returns
+    -------
+    (N, 3) float64, unit normals (zero for a vertex whose faces have no area)
     """
     tri = vertices[faces]
     vn = incidence @ np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -275,7 +286,7 @@ def _vertex_normals(vertices: np.ndarray, faces: np.ndarray, incidence: sp.csr_m
     return vn / np.where(norm > 0, norm, 1.0)
 
 
-class _HandQuery:
+class HandQuery:
     """Inside tests, rays and closest points against one hand mesh (one Embree scene each, cached)."""
 
     def __init__(self, hand: TriMesh, options: ContactOptions) -> None:
@@ -298,7 +309,12 @@ class _HandQuery:
             out[cand] = self._caster.occupancy(points[cand], nsamples=self._options.inside_samples)
         return out
 
+    def cast(self, origins: np.ndarray, directions: np.ndarray):
+        """First hits of rays (M, 3) from ``origins`` along unit ``directions`` (:meth:`RayCaster.cast`)."""
+        return self._caster.cast(origins, directions)
+
     def closest(self, points: np.ndarray) -> np.ndarray:
+        """(M, 3) float64, metres: the hand point closest to each of ``points`` (M, 3)."""
         if self._scene is None:
             from hmdo_geom.mesh.rays import build_scene
 
@@ -369,7 +385,7 @@ class ContactDiffuser:
         # vertex -> incident faces (CSR), for cutting patches out
         self._incidence = sp.csr_matrix((np.ones(F.size), (F.ravel(), np.repeat(np.arange(len(F)), 3))),
                                         shape=(template.n_vertices, len(F)))
-        self._hand: _HandQuery | None = None
+        self._hand: HandQuery | None = None
         self._memo: GeodesicMemo | None = None
 
     @property
@@ -383,17 +399,15 @@ class ContactDiffuser:
 
     # -- hand --------------------------------------------------------------------------------
 
-    def _hand_query(self, hand: TriMesh) -> _HandQuery:
+    def hand_query(self, hand: TriMesh) -> HandQuery:
+        """The inside tests and rays against ``hand`` (watertight, world frame), kept until another hand comes."""
         if self._hand is None or self._hand.hand is not hand:
-            self._hand = _HandQuery(hand, self.options)
+            self._hand = HandQuery(hand, self.options)
         return self._hand
 
-    def anchored(self, reference: np.ndarray, hand: TriMesh):
-        """Contact sources of one frame anchored on the rigidly posed ``reference`` (N, 3) world frame
-        (:class:`~hmdo_geom.deform.anchored.AnchoredContacts`; call its ``update`` per re-detection)."""
-        from hmdo_geom.deform.anchored import AnchoredContacts
-
-        return AnchoredContacts(self, reference, hand)
+    def vertex_normals(self, vertices: np.ndarray) -> np.ndarray:
+        """(N, 3) unit outward normals of the template's faces placed at ``vertices`` (N, 3) (template order)."""
+        return vertex_normals(vertices, self._F, self._incidence)
 
     # -- geodesics ---------------------------------------------------------------------------
 
@@ -524,7 +538,7 @@ class ContactDiffuser:
         if not np.all(np.isfinite(v)):
             raise ValueError("vertices: contains NaN or inf")
         opts = self.options
-        hq = self._hand_query(hand)
+        hq = self.hand_query(hand)
         n = self.n_vertices
         empty_i = np.zeros(0, dtype=np.int64)
         inside = hq.inside(v)
@@ -532,29 +546,16 @@ class ContactDiffuser:
         if pen.size == 0:
             return ContactTargets(penetrating=empty_i, hits=np.zeros((0, 3)), depth=np.zeros(0), targets=v.copy(),
                                   affected=empty_i, influence=np.zeros(n), n_affecting=np.zeros(n, dtype=np.int64))
-        normals = _vertex_normals(v, self._F, self._incidence)
+        normals = self.vertex_normals(v)
         hits = hq.targets(v[pen], -normals[pen])
         delta = hits - v[pen]
         depth = np.linalg.norm(delta, axis=1)
         u_pen = delta / np.where(depth > 0, depth, 1.0)[:, None]
 
-        scale = opts.unit_scale
         influence, strongest, count, push = self.spread(
             pen, depth, u_pen if opts.diffusion_direction == DiffusionDirection.PENETRATION else None)
-        targets = v.copy()
-        moved = count > 0
-        amount = np.zeros(n)  # metres
-        if opts.reduction == Reduction.MEAN:
-            amount[moved] = influence[moved] / count[moved] / scale
-        else:
-            amount[moved] = strongest[moved] / scale
-        if opts.diffusion_direction == DiffusionDirection.VERTEX_NORMAL:
-            targets[moved] -= amount[moved, None] * normals[moved]
-        elif opts.reduction == Reduction.MEAN:
-            targets[moved] += push[moved] / count[moved, None] / scale
-        else:
-            w = push[moved]
-            targets[moved] += amount[moved, None] * w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-300)
+        targets, moved = diffused_targets(v, normals, influence=influence, strongest=strongest, count=count,
+                                          push=push, options=opts)
         targets[pen] = hits
         moved[pen] = True
         logger.debug("contact: %d penetrating, %d affected, max depth %.2f mm",
@@ -562,6 +563,47 @@ class ContactDiffuser:
         return ContactTargets(penetrating=pen, hits=hits, depth=depth, targets=targets,
                               affected=np.flatnonzero(moved).astype(np.int64), influence=influence,
                               n_affecting=count)
+
+
+def diffused_targets(vertices: np.ndarray, normals: np.ndarray, *, influence: np.ndarray, strongest: np.ndarray,
+                     count: np.ndarray, push: np.ndarray, options: ContactOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 10: every vertex a contact reaches moves by the diffused contact displacement.
+
+    The sums come from :meth:`ContactDiffuser.spread`. With ``Reduction.MEAN`` and penetration directions
+    the displacement is ``(1/N) Σ_i I_i u_i``; with ``Reduction.MAX`` it is the strongest influence along the
+    influence-weighted mean direction; with ``DiffusionDirection.VERTEX_NORMAL`` the amount (mean or
+    strongest ``I``) goes along ``−n(v̂)``. The contacts' own targets are the caller's to set.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float64, metres, the positions ``v̂`` the displacements start from
+    normals : (N, 3) float64, unit outward vertex normals at ``vertices``
+    influence, strongest : (N,) float64, ``Σ_i I_i`` and ``max_i I_i`` (unit of ``options.unit_scale``)
+    count : (N,) int64, ``N(v̂)``, contacts affecting each vertex
+    push : (N, 3) float64, ``Σ_i I_i u_i`` (unused with vertex-normal directions)
+    options : ContactOptions
+
+    Returns
+    -------
+    targets : (N, 3) float64, metres, ``vertices`` moved (a new array; unreached vertices unchanged)
+    moved : (N,) bool, the vertices some contact reaches (``count > 0``)
+    """
+    targets = np.array(vertices, dtype=np.float64, copy=True)
+    moved = np.asarray(count) > 0
+    scale = options.unit_scale
+    amount = np.zeros(len(targets))  # metres
+    if options.reduction == Reduction.MEAN:
+        amount[moved] = influence[moved] / count[moved] / scale
+    else:
+        amount[moved] = strongest[moved] / scale
+    if options.diffusion_direction == DiffusionDirection.VERTEX_NORMAL:
+        targets[moved] -= amount[moved, None] * normals[moved]
+    elif options.reduction == Reduction.MEAN:
+        targets[moved] += push[moved] / count[moved, None] / scale
+    else:
+        w = push[moved]
+        targets[moved] += amount[moved, None] * w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-300)
+    return targets, moved
 
 
 def contact_targets(template: TriMesh, vertices: np.ndarray, hand: TriMesh,

@@ -126,13 +126,13 @@ def render_magnitude(mesh: TriMesh, values: np.ndarray, camera: Camera, vrange: 
     image : (H, W, 3) uint8 RGB, white background
     """
     from hmdo_geom.mesh.rays import RayCaster
-    from hmdo_geom.metrics import _roi
+    from hmdo_geom.metrics import projection_roi
 
     w, h = camera.size_wh
     img = np.full((h, w, 3), 255, np.uint8)
     pinhole = Camera(name=camera.name, size_wh=camera.size_wh, K=camera.K, dist=np.zeros(5), R=camera.R,
                      t=camera.t)
-    roi = _roi([mesh], pinhole)
+    roi = projection_roi([mesh], pinhole)
     rows, cols = roi if roi is not None else (slice(0, h), slice(0, w))
     if rows.stop <= rows.start or cols.stop <= cols.start:
         return img

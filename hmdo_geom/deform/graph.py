@@ -15,6 +15,21 @@ Parameters ``x`` are an (M, 12) float64 array, one row per node: ``A`` row-major
 first 9 columns) then ``t`` (3 entries, metres). :func:`identity_params` is the undeformed state.
 Flattened, node ``s``'s entries are ``x.ravel()[12 s : 12 s + 12]``; vertex coordinates are flattened
 ``[x0, y0, z0, x1, …]``.
+
+The graph itself (:class:`DeformationGraph`, built by :func:`template_builder.graph.build_deformation_graph`
+and written as ``graph.npz``) is defined here, so the deformation stage reads it without importing
+``template_builder``. ``graph.npz`` arrays (all written by :meth:`DeformationGraph.to_npz_dict`):
+
+=====================  ==================  ==================================================
+``nodes``              (M, 3) float64      node positions, metres (template frame)
+``node_vertex``        (M,) int64          template vertex index of each node
+``vertex_nodes``       (N, k) int64        the k nodes each vertex is bound to (nearest first)
+``vertex_weights``     (N, k) float64      their weights, rows sum to 1
+``edges``              (E, 2) int64        node neighbour pairs, i < j, unique
+``node_radius``        (M,) float64        sampling radius: distance to the nearest other node, m
+``k``                  () int64            nodes per vertex
+``schema_version``     () int64            1
+=====================  ==================  ==================================================
 """
 
 from __future__ import annotations
@@ -28,9 +43,56 @@ from hmdo_geom.mesh.trimesh import TriMesh
 
 log = logging.getLogger(__name__)
 
-__all__ = ["N_NODE_PARAMS", "EmbeddedDeformation", "identity_params", "check_graph"]
+__all__ = ["GRAPH_SCHEMA_VERSION", "N_NODE_PARAMS", "DeformationGraph", "EmbeddedDeformation", "identity_params",
+           "check_graph"]
 
 N_NODE_PARAMS = 12
+GRAPH_SCHEMA_VERSION = 1
+
+
+@dataclass(kw_only=True)
+class DeformationGraph:
+    """A deformation graph bound to a template (see the module docstring for the arrays)."""
+
+    nodes: np.ndarray
+    node_vertex: np.ndarray
+    vertex_nodes: np.ndarray
+    vertex_weights: np.ndarray
+    edges: np.ndarray
+    node_radius: np.ndarray
+
+    @property
+    def k(self) -> int:
+        return int(self.vertex_nodes.shape[1])
+
+    def to_npz_dict(self) -> dict[str, np.ndarray]:
+        return {"nodes": self.nodes, "node_vertex": self.node_vertex, "vertex_nodes": self.vertex_nodes,
+                "vertex_weights": self.vertex_weights, "edges": self.edges, "node_radius": self.node_radius,
+                "k": np.int64(self.k), "schema_version": np.int64(GRAPH_SCHEMA_VERSION)}
+
+    @classmethod
+    def from_npz(cls, path) -> DeformationGraph:
+        """Read ``graph.npz``; raises ValueError naming a missing array."""
+        with np.load(path) as z:
+            need = ("nodes", "node_vertex", "vertex_nodes", "vertex_weights", "edges", "node_radius")
+            miss = [n for n in need if n not in z]
+            if miss:
+                raise ValueError(f"{path}: missing arrays {miss} (expected {list(need)})")
+            return cls(**{n: z[n] for n in need})
+
+    def apply(self, rotations: np.ndarray, translations: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+        """Embedded deformation of ``vertices`` (N, 3): ``sum_j w_j [R_j (v - g_j) + g_j + t_j]``.
+
+        Parameters
+        ----------
+        rotations : (M, 3, 3) float64
+        translations : (M, 3) float64, metres
+        vertices : (N, 3) float64, metres (the template vertices this graph was built on)
+        """
+        g = self.nodes[self.vertex_nodes]  # (N, k, 3)
+        local = vertices[:, None, :] - g
+        moved = np.einsum("nkij,nkj->nki", rotations[self.vertex_nodes], local) + g + translations[self.vertex_nodes]
+        return np.einsum("nk,nki->ni", self.vertex_weights, moved)
 
 
 def identity_params(n_nodes: int) -> np.ndarray:
@@ -46,7 +108,7 @@ def check_graph(template: TriMesh, graph, *, source: str = "graph") -> None:
     Parameters
     ----------
     template : TriMesh, the template (object frame, metres)
-    graph : template_builder.graph.DeformationGraph
+    graph : DeformationGraph
     source : str, names the graph's file in the message
     """
     n = template.n_vertices

@@ -54,6 +54,8 @@ from enum import StrEnum
 
 import numpy as np
 
+from hmdo_geom.deform.anchored import AnchoredContacts
+from hmdo_geom.deform.contact import ContactDiffuser
 from hmdo_geom.deform.energy import (
     TERM_ORDER,
     EnergyWeights,
@@ -109,8 +111,9 @@ class DeformOptions:
         ``anchored`` (default; :mod:`hmdo_geom.deform.anchored`): the targets are Eq. 9–11 on the rigidly
         posed template; a re-detection only adds the vertices found inside the hand to the contact
         sources, so the targets stay put and the solve converges onto them; the contact weight of a
-        vertex still inside the hand escalates as with ``escalate``. It needs a ContactDiffuser (a
-        stand-in with only ``targets`` falls back to ``escalate``). The other modes re-detect on the
+        vertex still inside the hand escalates as with ``escalate``. It needs a ContactDiffuser:
+        :meth:`FrameDeformer.deform` raises a ValueError naming this field for a diffuser that is not one
+        (a stand-in with only ``targets`` must choose one of the other modes). The other modes re-detect on the
         current mesh: the regulariser holds a penetrating vertex short of its target; re-issuing the
         same target (``replace``) stalls there. ``escalate`` replaces the targets and multiplies the
         contact weight of each vertex still inside the hand by ``escalation`` (up to ``max_escalation``),
@@ -267,173 +270,130 @@ class FrameDeformer:
         previous : DeformResult of the previous frame or its (N, 3) object-frame vertices, optional
             (for E_temp)
         diffuser : ContactDiffuser (``targets(vertices_world, hand) -> ContactTargets``); required
-            unless ``hand`` is None
+            unless ``hand`` is None. A stand-in with only ``targets`` needs a ``target_update`` other
+            than ``anchored``.
         options : DeformOptions, optional (default: the constructor's)
+
+        Raises
+        ------
+        ValueError
+            no diffuser for a frame with a hand; ``DeformOptions.target_update`` ``anchored`` with a
+            diffuser that is not a ContactDiffuser; ``previous`` or ``masks`` of the wrong shape
         """
         o = options or self.options
         t0 = time.perf_counter()
         R = np.asarray(world_from_object[0], dtype=np.float64).reshape(3, 3)
         t = np.asarray(world_from_object[1], dtype=np.float64).reshape(3)
+        pose = _Pose(R=R, t=t, t0=t0)
         m = self.model
         x = m.identity()
         rest = m.rest
-
-        def finish(x, V, reason, it, e, e0, n_pen=0, n_aff=0, n_con=0):
-            return DeformResult(vertices=V @ R.T + t, vertices_object=V, params=x, energies=e, energies_initial=e0,
-                                n_iterations=it, seconds=time.perf_counter() - t0, reason=reason,
-                                n_penetrating=n_pen, n_affected=n_aff, n_contour=n_con)
-
         if hand is None:
-            return finish(x, rest.copy(), "no hand", 0, {}, {})
+            return pose.result(x, rest.copy(), "no hand", 0, {}, {})
         if diffuser is None:
             raise ValueError("deform: diffuser: got None, expected a ContactDiffuser for a frame with a hand")
+        _check_target_update(o.target_update, diffuser)
         if hasattr(diffuser, "clear_cache"):  # reuse within this frame only: a frame never depends on earlier calls
             diffuser.clear_cache()
-        unit = o.length_unit
-        prev = previous.vertices_object if isinstance(previous, DeformResult) else previous
-        if prev is not None:
-            prev = np.asarray(prev, dtype=np.float64)
-            if prev.shape != rest.shape:
-                raise ValueError(f"deform: previous: got shape {prev.shape}, expected {rest.shape}")
-        use_temp = o.on(Term.TEMPORAL) and prev is not None
-        cams_obj = contours = zones = occluder = None
-        rigid_scale = o.rigid_scale if o.rigid_scale is not None else self.mean_node_spacing / unit
-        Jv = self._jv(unit)
-        reg_J, _ = self._reg(unit)
-        pre = self._preconditioner(o, rigid_scale)
-        targets = rest.copy()
-        boost = np.ones(len(rest))  # contact weight factor per vertex (TargetUpdate.ESCALATE)
-        reached = np.zeros(len(rest), bool)
+        prev = _previous_vertices(previous, rest.shape)
+        p = self._problem(o, prev)
+        pre = self._preconditioner(o, p.rigid_scale)
         V = rest.copy()
-        mu = o.damping
-        e0: dict = {}
-        n_pen = n_con = 0
-        reason = "max iterations"
-        final = None
-        it = 0
-        sil = None
-        cids = None
-
-        def residuals(x, jac: bool):
-            """term -> (r, J or None) for the current targets and correspondences."""
-            out = {}
-            Vx = m.apply_linear(x)
-            if o.on(Term.CONTACT):
-                if cids is None:
-                    out[Term.CONTACT] = ((Vx - targets).ravel() / unit, Jv if jac else None)
-                elif jac:
-                    out[Term.CONTACT] = contact_residuals(m, x, targets, cids, unit=unit)
-                else:
-                    out[Term.CONTACT] = ((Vx[cids] - targets[cids]).ravel() / unit, None)
-                up = np.flatnonzero(boost > 1)
-                if len(up):  # the escalated part of the weights: sqrt(boost − 1) on top of the base term
-                    sw = np.repeat(np.sqrt(boost[up] - 1.0), 3)
-                    r_up = sw * (Vx[up] - targets[up]).ravel() / unit
-                    J_up = None
-                    if jac:
-                        from scipy.sparse import diags
-
-                        J_up = (diags(sw / unit) @ position_rows(m, up)[0]).tocsr()
-                    out[_CONTACT_BOOST] = (r_up, J_up)
-            if sil is not None and len(sil[0]):
-                if jac:
-                    out[Term.SILHOUETTE] = silhouette_residuals(m, x, sil[0], sil[1], cams_obj, sil[2],
-                                                                factored=True)
-                else:
-                    out[Term.SILHOUETTE] = (_project(cams_obj, Vx, sil) - sil[1].ravel(), None)
-            if use_temp:
-                out[Term.TEMPORAL] = ((Vx - prev).ravel() / unit, Jv if jac else None)
-            if o.on(Term.RIGID):
-                out[Term.RIGID] = rigid_residuals(x, scale=rigid_scale) if jac else (
-                    _rigid_values(x) * rigid_scale, None)
-            if o.on(Term.REG):
-                out[Term.REG] = (m.node_predictions(x).ravel() / unit, reg_J if jac else None)
-            return out
-
-        def weighted(terms):
-            e = {str(k): o.weights.of(_term_of(k)) * _dot(r, r) for k, (r, _) in terms.items()}
-            if _CONTACT_BOOST in e:
-                e[str(Term.CONTACT)] = e.get(str(Term.CONTACT), 0.0) + e.pop(_CONTACT_BOOST)
-            return e
-
+        n_pen = 0
         warm = o.warm_start and isinstance(previous, DeformResult) and previous.n_iterations > 0
         if warm:  # the rule "no contact -> identity" is decided on the rigidly posed template
             from hmdo_geom.mesh.rays import RayCaster
 
             n_pen = int(RayCaster(hand).occupancy(rest @ R.T + t).sum())
             if n_pen == 0:
-                return finish(x, rest.copy(), "no contact", 0, {}, {})
+                return pose.result(x, rest.copy(), "no contact", 0, {}, {})
             x = np.asarray(previous.params, dtype=np.float64).copy()
             V = m.apply_linear(x)
-        mode = o.target_update
         anchored = None
-        if mode == TargetUpdate.ANCHORED:
-            if hasattr(diffuser, "anchored"):
-                anchored = diffuser.anchored(rest @ R.T + t, hand)
-            else:
-                log.debug("deform: the diffuser has no anchored contacts; target_update 'escalate' instead")
-                mode = TargetUpdate.ESCALATE
+        if o.target_update == TargetUpdate.ANCHORED:
+            anchored = AnchoredContacts(diffuser, rest @ R.T + t, hand)
+        detect = anchored.update if anchored is not None else (lambda v_world: diffuser.targets(v_world, hand))
+        out = self._iterate(p, pose, x, V, detect, hand, cameras, masks, pre, n_pen=n_pen if warm else None)
+        if out is None:
+            return pose.result(x, rest.copy(), "no contact", 0, {}, {})
+        return out
+
+    def _problem(self, o: DeformOptions, prev: np.ndarray | None) -> _Problem:
+        """The frame's constant blocks and fresh target arrays (rest-position targets, unit weights)."""
+        m = self.model
+        unit = o.length_unit
+        rest = m.rest
+        rigid_scale = o.rigid_scale if o.rigid_scale is not None else self.mean_node_spacing / unit
+        Jv = self._jv(unit)
+        reg_J, _ = self._reg(unit)
+        return _Problem(model=m, options=o, unit=unit, prev=prev, use_temp=o.on(Term.TEMPORAL) and prev is not None,
+                        rigid_scale=rigid_scale, Jv=Jv, reg_J=reg_J, targets=rest.copy(),
+                        boost=np.ones(len(rest)), reached=np.zeros(len(rest), bool))
+
+    def _iterate(self, p: _Problem, pose: _Pose, x: np.ndarray, V: np.ndarray, detect, hand: TriMesh, cameras,
+                 masks, pre, *, n_pen: int | None) -> DeformResult | None:
+        """The outer iterations: re-detect the contacts (and contours), take one LM step, until converged.
+
+        Parameters
+        ----------
+        p : _Problem, updated in place (targets, weights, reached vertices)
+        pose : _Pose
+        x : (M, 12) float64, the starting node parameters; V : (N, 3) float64, metres, their object-frame mesh
+        detect : callable((N, 3) world vertices, metres) -> ContactTargets, the contact re-detection
+        hand, cameras, masks, pre : as in :meth:`deform` / the preconditioner
+        n_pen : int, the penetrating count found by a warm start; None: count it at the first detection
+
+        Returns
+        -------
+        DeformResult, or None when the first detection finds no penetrating vertex ("no contact")
+        """
+        o, R, t = p.options, pose.R, pose.t
+        cams_obj = contours = zones = occluder = None
+        mu = o.damping
+        e0: dict = {}
+        n_con = 0
+        reason = "max iterations"
+        final = None
+        it = 0
+        sil = None
+        cids = None
         for it in range(1, o.max_iterations + 1):
-            ct = anchored.update(V @ R.T + t) if anchored is not None else diffuser.targets(V @ R.T + t, hand)
+            ct = detect(V @ R.T + t)
             pen = np.asarray(ct.penetrating, dtype=np.int64)
             if it == 1:
-                if not warm:
+                if n_pen is None:
                     n_pen = len(pen)
                     if n_pen == 0:
-                        return finish(x, rest.copy(), "no contact", 0, {}, {})
+                        return None
                 cams_obj, contours, zones, occluder = self._silhouette_setup(o, R, t, hand, cameras, masks)
-            aff = np.union1d(pen, np.asarray(ct.affected, dtype=np.int64))
-            if len(aff):
-                new = (np.asarray(ct.targets, dtype=np.float64)[aff] - t) @ R
-                if it > 1 and mode == TargetUpdate.INTEGRATE:  # push on by what is missing
-                    targets[aff] += o.integral_gain * (new - V[aff])
-                elif it > 1 and mode == TargetUpdate.KEEP:  # only vertices without a target yet
-                    fresh = ~reached[aff]
-                    targets[aff[fresh]] = new[fresh]
-                else:
-                    targets[aff] = new
-                if it > 1 and mode in (TargetUpdate.ANCHORED, TargetUpdate.ESCALATE, TargetUpdate.KEEP) and len(pen):
-                    boost[pen] = np.minimum(boost[pen] * o.escalation, o.max_escalation)
-                reached[aff] = True
+            _update_targets(p, ct, pen, it, V, pose)
             if contours is not None and (it - 1) % o.contour_interval == 0:
                 sil = contour_correspondences(V, self.faces, self._edges4, cams_obj, contours, zones, occluder,
                                               o.silhouette)
                 n_con = len(sil[0])
-            cids = None if o.contact_all_vertices else np.flatnonzero(reached)
-            terms = residuals(x, True)
-            energies = weighted(terms)
+            cids = None if o.contact_all_vertices else np.flatnonzero(p.reached)
+            view = _View(cids=cids, sil=sil, cams_obj=cams_obj)
+            terms = _residuals(p, view, x, True)
+            energies = _weighted(o, terms)
             if it == 1:
                 e0 = dict(energies)
             E = sum(energies.values())
-            system = self._normal_equations(terms, o, cids)
-            g = system[2]
-            accepted = False
-            for _ in range(6):
-                dx = _solve(system, g, mu, pre, o.cg_tolerance)
-                x_new = x + dx.reshape(x.shape)
-                trial = weighted(residuals(x_new, False))
-                E_new = sum(trial.values())
-                log.debug("deform: iteration %d, mu %.1e, E %.6g -> %.6g", it, mu, E, E_new)
-                if E_new <= E:
-                    accepted = True
-                    mu = max(mu / 3.0, 1e-9)
-                    break
-                mu *= 8.0
-            if not accepted:
+            step = _damped_step(p, view, self._normal_equations(terms, o, cids), x, E, mu, pre, it)
+            if step is None:
                 reason = "no decrease"
                 final = None
                 break
-            V_new = m.apply_linear(x_new)
+            x_new, final, mu = step  # final: the energies at x_new for this iteration's targets and correspondences
+            V_new = p.model.apply_linear(x_new)
             moved = float(np.abs(V_new - V).max())
             x, V = x_new, V_new
-            final = trial  # the energies at x for the targets, weights and correspondences of this iteration
             if moved < o.step_tolerance:
                 reason = "converged"
                 break
         if final is None:
-            final = weighted(residuals(x, False))
+            final = _weighted(o, _residuals(p, _View(cids=cids, sil=sil, cams_obj=cams_obj), x, False))
         log.debug("deform: %d iterations, %s, E %.4g -> %.4g", it, reason, sum(e0.values()), sum(final.values()))
-        return finish(x, V, reason, it, final, e0, n_pen, int(reached.sum()), n_con)
+        return pose.result(x, V, reason, it, final, e0, n_pen, int(p.reached.sum()), n_con)
 
     def _normal_equations(self, terms, o: DeformOptions, cids):
         """The Gauss–Newton system as ``(H_const, variable, g, diag(H_const))``: ``H = H_const + Σ λ JᵀJ`` over
@@ -511,6 +471,235 @@ class FrameDeformer:
         zones = hand_zones(cams_obj, hand_obj, [c.size_wh for c in cams], o.silhouette.hand_margin_px)
         occluder = RayCaster(hand.copy_with(vertices=hand_obj, vertex_normals=None))
         return cams_obj, contours, zones, occluder
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _Pose:
+    """The rigid pose of one frame and the start of its solve.
+
+    Attributes
+    ----------
+    R : (3, 3) float64, world_from_object rotation
+    t : (3,) float64, metres, world_from_object translation
+    t0 : float, ``time.perf_counter()`` seconds at the start of :meth:`FrameDeformer.deform`
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    t0: float
+
+    def result(self, x, V, reason, it, e, e0, n_pen=0, n_aff=0, n_con=0) -> DeformResult:
+        """The DeformResult of parameters ``x`` (M, 12) and object-frame vertices ``V`` (N, 3), metres."""
+        return DeformResult(vertices=V @ self.R.T + self.t, vertices_object=V, params=x, energies=e,
+                            energies_initial=e0, n_iterations=it, seconds=time.perf_counter() - self.t0,
+                            reason=reason, n_penetrating=n_pen, n_affected=n_aff, n_contour=n_con)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _Problem:
+    """One frame's least-squares problem: its constant blocks and the per-vertex targets updated in place.
+
+    Attributes
+    ----------
+    model : EmbeddedDeformation
+    options : DeformOptions
+    unit : float, metres per residual unit of the position terms
+    prev : (N, 3) float64 or None, metres, the previous frame's object-frame vertices
+    use_temp : bool, E_temp is on and ``prev`` given
+    rigid_scale : float, residual units multiplying E_rigid's residuals
+    Jv : (3N, 12M) sparse, the ED Jacobian over ``unit``
+    reg_J : sparse, E_reg's constant Jacobian
+    targets : (N, 3) float64, metres, object-frame contact targets (rest position until reached)
+    boost : (N,) float64, contact weight factor per vertex (the escalation)
+    reached : (N,) bool, vertices that ever had a contact target
+    """
+
+    model: EmbeddedDeformation
+    options: DeformOptions
+    unit: float
+    prev: np.ndarray | None
+    use_temp: bool
+    rigid_scale: float
+    Jv: object
+    reg_J: object
+    targets: np.ndarray
+    boost: np.ndarray
+    reached: np.ndarray
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _View:
+    """What one iteration's residuals see besides the parameters.
+
+    Attributes
+    ----------
+    cids : (K,) int64 or None, the vertices E_cont runs over (None: every vertex)
+    sil : (ids (S,), pixels (S, 2), camera index (S,)) or None, the silhouette correspondences
+    cams_obj : list of Camera (cam_from_object) or None
+    """
+
+    cids: np.ndarray | None
+    sil: tuple | None
+    cams_obj: list | None
+
+
+def _check_target_update(mode: TargetUpdate, diffuser) -> None:
+    """Refuse a ``DeformOptions.target_update`` the diffuser cannot run (no silent fallback).
+
+    ``anchored`` builds an :class:`~hmdo_geom.deform.anchored.AnchoredContacts` on the diffuser, which
+    needs a :class:`~hmdo_geom.deform.contact.ContactDiffuser`; every other mode only calls ``targets``.
+
+    Raises
+    ------
+    ValueError, naming the field, the diffuser's type and the values it allows
+    """
+    if mode == TargetUpdate.ANCHORED and not isinstance(diffuser, ContactDiffuser):
+        allowed = ", ".join(repr(str(u)) for u in TargetUpdate if u != TargetUpdate.ANCHORED)
+        raise ValueError(f"DeformOptions.target_update: got 'anchored', which needs a ContactDiffuser; the diffuser "
+                         f"{type(diffuser).__name__} only has targets(), expected one of {allowed}")
+
+
+def _previous_vertices(previous, shape: tuple) -> np.ndarray | None:
+    """The previous frame's (N, 3) float64 object-frame vertices (metres) of ``previous``, or None.
+
+    Raises
+    ------
+    ValueError, when their shape is not ``shape``
+    """
+    prev = previous.vertices_object if isinstance(previous, DeformResult) else previous
+    if prev is not None:
+        prev = np.asarray(prev, dtype=np.float64)
+        if prev.shape != shape:
+            raise ValueError(f"deform: previous: got shape {prev.shape}, expected {shape}")
+    return prev
+
+
+def _update_targets(p: _Problem, ct, pen: np.ndarray, it: int, V: np.ndarray, pose: _Pose) -> None:
+    """Merge iteration ``it``'s re-detected contacts into ``p.targets`` / ``p.boost`` / ``p.reached``.
+
+    Parameters
+    ----------
+    p : _Problem, updated in place as ``p.options.target_update`` says
+    ct : ContactTargets, world frame, metres
+    pen : (P,) int64, its penetrating vertices
+    it : int, the iteration, from 1 (the first detection always replaces)
+    V : (N, 3) float64, metres, the current object-frame mesh
+    pose : _Pose
+    """
+    o, mode = p.options, p.options.target_update
+    aff = np.union1d(pen, np.asarray(ct.affected, dtype=np.int64))
+    if not len(aff):
+        return
+    new = (np.asarray(ct.targets, dtype=np.float64)[aff] - pose.t) @ pose.R
+    if it > 1 and mode == TargetUpdate.INTEGRATE:  # push on by what is missing
+        p.targets[aff] += o.integral_gain * (new - V[aff])
+    elif it > 1 and mode == TargetUpdate.KEEP:  # only vertices without a target yet
+        fresh = ~p.reached[aff]
+        p.targets[aff[fresh]] = new[fresh]
+    else:
+        p.targets[aff] = new
+    if it > 1 and mode in (TargetUpdate.ANCHORED, TargetUpdate.ESCALATE, TargetUpdate.KEEP) and len(pen):
+        p.boost[pen] = np.minimum(p.boost[pen] * o.escalation, o.max_escalation)
+    p.reached[aff] = True
+
+
+def _residuals(p: _Problem, view: _View, x: np.ndarray, jac: bool) -> dict:
+    """term -> (r, J or None) for the current targets and correspondences.
+
+    Parameters
+    ----------
+    p : _Problem
+    view : _View
+    x : (M, 12) float64, node parameters
+    jac : bool, also the Jacobians (else None)
+
+    Returns
+    -------
+    dict Term (or the escalated contact block's key) -> (residuals (K,), residual units; J (K, 12M) or None)
+    """
+    o, m, unit = p.options, p.model, p.unit
+    out = {}
+    Vx = m.apply_linear(x)
+    if o.on(Term.CONTACT):
+        out.update(_contact_blocks(p, view.cids, Vx, x, jac))
+    sil = view.sil
+    if sil is not None and len(sil[0]):
+        if jac:
+            out[Term.SILHOUETTE] = silhouette_residuals(m, x, sil[0], sil[1], view.cams_obj, sil[2], factored=True)
+        else:
+            out[Term.SILHOUETTE] = (_project(view.cams_obj, Vx, sil) - sil[1].ravel(), None)
+    if p.use_temp:
+        out[Term.TEMPORAL] = ((Vx - p.prev).ravel() / unit, p.Jv if jac else None)
+    if o.on(Term.RIGID):
+        out[Term.RIGID] = rigid_residuals(x, scale=p.rigid_scale) if jac else (_rigid_values(x) * p.rigid_scale, None)
+    if o.on(Term.REG):
+        out[Term.REG] = (m.node_predictions(x).ravel() / unit, p.reg_J if jac else None)
+    return out
+
+
+def _contact_blocks(p: _Problem, cids: np.ndarray | None, Vx: np.ndarray, x: np.ndarray, jac: bool) -> dict:
+    """E_cont's block and, for escalated vertices, its extra block (weights ``sqrt(boost − 1)``).
+
+    ``Vx`` is the (N, 3) object-frame mesh of ``x``, metres; residuals are in ``p.unit``.
+    """
+    m, unit, targets, boost = p.model, p.unit, p.targets, p.boost
+    out = {}
+    if cids is None:
+        out[Term.CONTACT] = ((Vx - targets).ravel() / unit, p.Jv if jac else None)
+    elif jac:
+        out[Term.CONTACT] = contact_residuals(m, x, targets, cids, unit=unit)
+    else:
+        out[Term.CONTACT] = ((Vx[cids] - targets[cids]).ravel() / unit, None)
+    up = np.flatnonzero(boost > 1)
+    if len(up):  # the escalated part of the weights: sqrt(boost − 1) on top of the base term
+        sw = np.repeat(np.sqrt(boost[up] - 1.0), 3)
+        r_up = sw * (Vx[up] - targets[up]).ravel() / unit
+        J_up = None
+        if jac:
+            from scipy.sparse import diags
+
+            J_up = (diags(sw / unit) @ position_rows(m, up)[0]).tocsr()
+        out[_CONTACT_BOOST] = (r_up, J_up)
+    return out
+
+
+def _weighted(o: DeformOptions, terms: dict) -> dict:
+    """str term -> weighted energy λ·Σ|r|² of ``terms`` (the escalated contact block added to E_cont's)."""
+    e = {str(k): o.weights.of(_term_of(k)) * _dot(r, r) for k, (r, _) in terms.items()}
+    if _CONTACT_BOOST in e:
+        e[str(Term.CONTACT)] = e.get(str(Term.CONTACT), 0.0) + e.pop(_CONTACT_BOOST)
+    return e
+
+
+def _damped_step(p: _Problem, view: _View, system, x: np.ndarray, E: float, mu: float, pre,
+                 it: int) -> tuple[np.ndarray, dict, float] | None:
+    """One Levenberg–Marquardt step: up to 6 solves, the damping ×8 after each that does not lower ``E``.
+
+    Parameters
+    ----------
+    p, view : the residuals' problem and view
+    system : the normal equations of :meth:`FrameDeformer._normal_equations` at ``x`` (M, 12)
+    E : float, the weighted energy at ``x``
+    mu : float, the current damping
+    pre : the preconditioner
+    it : int, the iteration (logs)
+
+    Returns
+    -------
+    (x_new (M, 12), its weighted energies, the next damping ÷3, at least 1e-9), or None when no trial
+    lowered the energy
+    """
+    g = system[2]
+    for _ in range(6):
+        dx = _solve(system, g, mu, pre, p.options.cg_tolerance)
+        x_new = x + dx.reshape(x.shape)
+        trial = _weighted(p.options, _residuals(p, view, x_new, False))
+        E_new = sum(trial.values())
+        log.debug("deform: iteration %d, mu %.1e, E %.6g -> %.6g", it, mu, E, E_new)
+        if E_new <= E:
+            return x_new, trial, max(mu / 3.0, 1e-9)
+        mu *= 8.0
+    return None
 
 
 _CONTACT_BOOST = "contact_escalated"

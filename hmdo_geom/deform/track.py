@@ -41,10 +41,10 @@ from hmdo_geom.mesh.trimesh import TriMesh
 log = logging.getLogger(__name__)
 
 __all__ = ["SequenceDeformOptions", "deform_sequence", "bound_by_evidence",
-           "read_poses", "load_template_and_graph", "read_hand",
+           "load_template_and_graph", "read_hand",
            "read_masks", "state_path", "save_state", "load_state"]
 
-REPORT_NAME = "deform.json"
+STAGE = "deform"  #: the report is SEQ/reports/deform.json
 
 
 @dataclass(kw_only=True, frozen=True)
@@ -78,6 +78,17 @@ class SequenceDeformOptions:
     frames: tuple | None = None
     evidence_margin_mm: float | None = 5.0
 
+    def to_dict(self) -> dict:
+        """JSON-ready record of the options (``config`` of ``deform.json``; the pipeline's manifest holds it too).
+
+        Records ``deform`` (terms as strings), ``contact``, ``metrics``, ``intersection`` and ``voxel_mm``;
+        ``frames`` and ``evidence_margin_mm`` are not part of it.
+        """
+        d = asdict(self.deform)
+        d["terms"] = [str(t) for t in self.deform.terms]
+        return {"deform": d, "contact": asdict(self.contact) if self.contact is not None else None,
+                "metrics": self.metrics, "intersection": self.intersection, "voxel_mm": self.voxel_mm}
+
 
 def load_template_and_graph(template_dir: str | os.PathLike):
     """(template TriMesh, DeformationGraph) of a template folder; no graph is ever built here.
@@ -90,8 +101,7 @@ def load_template_and_graph(template_dir: str | os.PathLike):
         A template that is not watertight genus 0, or a graph of another topology.
     """
     from hmdo_geom.dataset import TemplateLayout, read_template
-    from hmdo_geom.deform.graph import check_graph
-    from template_builder.graph import DeformationGraph
+    from hmdo_geom.deform.graph import DeformationGraph, check_graph
 
     layout = TemplateLayout(Path(template_dir))
     mesh, _ = read_template(layout.root)
@@ -101,34 +111,6 @@ def load_template_and_graph(template_dir: str | os.PathLike):
     graph = DeformationGraph.from_npz(layout.graph)
     check_graph(mesh, graph, source=str(layout.graph))
     return mesh, graph
-
-
-def read_poses(path: str | os.PathLike) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """``{frame: (R, t)}`` world_from_object from a ``poses.json`` (SEQ schema); frames without R/t are skipped."""
-    from hmdo_geom.fileio import read_json
-
-    p = Path(path)
-    if p.is_dir():
-        p = p / "poses.json"
-    if not p.is_file():
-        raise FileNotFoundError(f"{p}: no object poses (expected SEQ/poses.json from `hmdo object pose`)")
-    d = read_json(p)
-    if d.get("frame_of", "world_from_object") != "world_from_object":
-        raise ValueError(f"{p}: frame_of: got {d.get('frame_of')!r}, expected 'world_from_object'")
-    if not isinstance(d.get("frames"), list):
-        raise ValueError(f"{p}: frames: expected a list of {{frame, R, t}}, got {type(d.get('frames')).__name__}")
-    out = {}
-    for i, f in enumerate(d["frames"]):
-        if f.get("R") is None or f.get("t") is None:
-            continue
-        R = np.asarray(f["R"], dtype=np.float64)
-        t = np.asarray(f["t"], dtype=np.float64)
-        if R.shape != (3, 3) or t.shape != (3,):
-            raise ValueError(f"{p}: frames[{i}]: R {R.shape} / t {t.shape}, expected (3, 3) and (3,)")
-        if abs(np.linalg.det(R) - 1) > 1e-3:
-            raise ValueError(f"{p}: frames[{i}]: R has determinant {np.linalg.det(R):.4f}, expected a rotation")
-        out[int(f["frame"])] = (R, t)
-    return out
 
 
 def read_hand(hands_dir: str | os.PathLike, frame: int) -> TriMesh | None:
@@ -223,13 +205,6 @@ def _frame_complete(layout, frame: int, done: dict) -> bool:
         layout.contact(frame, e).is_file() for e in (".npz", ".ply", ".png"))
 
 
-def _options_dict(o: SequenceDeformOptions) -> dict:
-    d = asdict(o.deform)
-    d["terms"] = [str(t) for t in o.deform.terms]
-    return {"deform": d, "contact": asdict(o.contact) if o.contact is not None else None, "metrics": o.metrics,
-            "intersection": o.intersection, "voxel_mm": o.voxel_mm}
-
-
 def bound_by_evidence(result: DeformResult, rigid: np.ndarray, world_from_object, reach_mm: float,
                       margin_mm: float) -> tuple[DeformResult, dict]:
     """Scale a frame's deformation back to what the contact evidence supports.
@@ -286,7 +261,7 @@ def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out,
     -------
     dict, the report (also written to OUT/reports/deform.json)
     """
-    from hmdo_geom.dataset import SequenceLayout, provenance, read_session
+    from hmdo_geom.dataset import SequenceLayout, provenance, read_object_poses, read_session
     from hmdo_geom.deform.contact import ContactDiffuser
     from hmdo_geom.deform.contact_map import write_contact_map
     from hmdo_geom.fileio import read_json, write_json
@@ -298,19 +273,19 @@ def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out,
     rig = rig if isinstance(rig, Rig) else load_rig(rig)
     session = read_session(session_root)
     template, graph = load_template_and_graph(template_dir)
-    poses = read_poses(poses_path)
+    poses = read_object_poses(poses_path)
     frames = sorted(f for f in poses if f < session.n_frames and (o.frames is None or f in o.frames))
     if not frames:
         raise ValueError(f"{poses_path}: no posed frame within the session's {session.n_frames} frames")
     layout = SequenceLayout(Path(out))
-    report_path = layout.root / "reports" / REPORT_NAME
+    report_path = layout.stage_report(STAGE)
     prior = read_json(report_path) if report_path.is_file() else {}
     done = {int(r["frame"]): r for r in prior.get("frames", [])}
     deformer = FrameDeformer(template, graph, o.deform, source=str(Path(template_dir) / "graph.npz"))
     diffuser = ContactDiffuser(template, o.contact)
     report = {"stage": "deform", "units": {"energies": "λ·Σ|r|², residuals in mm / px", "seconds": "s"},
-              "config": _options_dict(o),
-              "provenance": provenance("hmdo object deform", config=_options_dict(o),
+              "config": o.to_dict(),
+              "provenance": provenance("hmdo object deform", config=o.to_dict(),
                                        inputs=[p for p in (Path(template_dir) / "template.ply",
                                                            Path(template_dir) / "graph.npz") if p.is_file()]),
               "inputs": {"session": str(session_root), "template": str(template_dir), "poses": str(poses_path),

@@ -19,12 +19,16 @@ log = logging.getLogger("hmdo.hand")
 EXAMPLES = ["hmdo hand detect session/ --backend simulated --out session/kp2d.json",
             "hmdo hand personalise session/ --rig rig.json --keypoints session/kp2d.json --frames 0:30 "
             "--out subject.json",
-            "hmdo hand track session/ --rig rig.json --keypoints session/kp2d.json --out seq/ --shape subject.json"]
+            "hmdo hand track session/ --rig rig.json --keypoints session/kp2d.json --out seq/ --shape subject.json "
+            "--hand-model hand_model.npz"]
 
 
 def register(groups: argparse._SubParsersAction) -> None:
     """Add the ``hmdo hand`` group."""
     from hmdo_geom.cli import add_command, add_group
+    from hmdo_geom.hand.fit import FitOptions
+    from hmdo_geom.hand.personalise import PersonaliseOptions
+    from hmdo_geom.hand.track import TrackOptions
 
     sub = add_group(groups, "hand", help="hand keypoints, shape personalisation and multi-view tracking (§4.1)",
                     description="2D hand keypoints per view, confidence-weighted triangulation (Eq. 1), hand fit "
@@ -42,8 +46,9 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="sequence folder SEQ (frames already written are kept)")
     p.add_argument("--shape", type=Path, help="personalised shape (subject.json from `hmdo hand personalise`)")
     p.add_argument("--no-smooth", action="store_true", help="skip the One-Euro filter (raw per-frame fits)")
-    p.add_argument("--min-views", type=int, default=2, help="a hand seen by fewer views is flagged hidden")
-    p.add_argument("--noise-px", type=float, default=2.0,
+    p.add_argument("--min-views", type=int, default=TrackOptions().min_views,
+                   help="a hand seen by fewer views is flagged hidden")
+    p.add_argument("--noise-px", type=float, default=FitOptions().sigma_px,
                    help="2D detector noise σ, pixels of the keypoint images (fit weights, RANSAC threshold 4σ "
                         "or 1%% of the image diagonal, whichever is larger)")
     p.add_argument("--no-meshes", action="store_true", help="write track.json only (no PLY per frame)")
@@ -53,11 +58,13 @@ def register(groups: argparse._SubParsersAction) -> None:
                     example=EXAMPLES[1])
     _common(p)
     p.add_argument("--out", required=True, type=Path, help="shape file to write (.json)")
-    p.add_argument("--max-frames", type=int, default=12, help="frames used, evenly spread over --frames")
+    p.add_argument("--max-frames", type=int, default=PersonaliseOptions().max_frames,
+                   help="frames used, evenly spread over --frames")
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    from hmdo_geom.cli import add_frames_argument
+    from hmdo_geom.cli import add_deprecated_alias, add_frames_argument
+    from hmdo_geom.hand.fit import FitOptions
 
     p.add_argument("session", type=Path, help="session folder (manifest.json gives the frame rate)")
     p.add_argument("--rig", required=True, type=Path, help="rig.json at the keypoint images' scale")
@@ -65,8 +72,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--side", choices=("right", "left"), help="hand to use (default: every hand in the keypoints; "
                    "personalise: right)")
     add_frames_argument(p)
-    p.add_argument("--model", type=Path, help="hand model .npz (HandModel.save); default: the open hand model")
-    p.add_argument("--min-confidence", type=float, default=0.6, help="2D confidence threshold (Eq. 1)")
+    p.add_argument("--hand-model", type=Path, help="hand model .npz (HandModel.save); default: the open hand model")
+    add_deprecated_alias(p, "--model", "--hand-model", dest="hand_model", type=Path)
+    p.add_argument("--min-confidence", type=float, default=FitOptions().min_confidence,
+                   help="2D confidence threshold (Eq. 1)")
     p.add_argument("--fps", type=float, help="frame rate, Hz (default: the session manifest's, else 110)")
 
 
@@ -107,10 +116,10 @@ def _inputs(args):
                 fps = float(doc["fps"])
     if not fps > 0:
         raise ValueError(f"--fps: expected a positive rate, got {fps}")
-    if args.model is not None:
+    if args.hand_model is not None:
         from hmdo_geom.hand.model import HandModel
 
-        model = HandModel.load(args.model)
+        model = HandModel.load(args.hand_model)
     else:
         model = None
     return rig, kp, kp_path, frames, fps, model

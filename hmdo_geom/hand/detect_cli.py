@@ -27,7 +27,8 @@ def register_detect(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                          "the synthetic world's simulated detector) → kp2d.json",
                     example=EXAMPLE)
     p.add_argument("session", type=Path, help="session folder (cams/<camera>/<frame>.png, manifest.json)")
-    p.add_argument("--backend", required=True, choices=("mediapipe", "file", "simulated"))
+    plugins = _detector_plugins()
+    p.add_argument("--backend", required=True, choices=("mediapipe", "file", *plugins))
     p.add_argument("--out", required=True, type=Path, help="kp2d.json to write (atomically)")
     g = p.add_argument_group("file backend")
     g.add_argument("--source", type=Path, help="keypoints made elsewhere: an OpenPose/MMPose folder or a kp2d.json")
@@ -45,13 +46,16 @@ def register_detect(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     g.add_argument("--mirrored", action="store_true", help="the images are mirrored (selfie view)")
     g.add_argument("--duplicates", choices=("drop", "relabel"), default="drop",
                    help="a side found twice in one image: drop the weaker, or give it the other side")
-    g = p.add_argument_group("simulated backend (synthetic sessions with truth/)")
-    g.add_argument("--noise-px", type=float, default=2.0, help="Gaussian noise std of visible keypoints, pixels")
-    g.add_argument("--occluded-noise-px", type=float, default=6.0, help="noise std of occluded keypoints, pixels")
-    g.add_argument("--outlier-rate", type=float, default=0.02, help="fraction of keypoints replaced by outliers")
-    g.add_argument("--outlier-box-px", type=float, default=40.0, help="outliers land in this half-size box, pixels")
-    g.add_argument("--seed", type=int, default=0)
+    for name in plugins:  # each plug-in detector's own flags, in its own group
+        plugins[name].add_arguments(p.add_argument_group(plugins[name].title))
     return p
+
+
+def _detector_plugins() -> dict:
+    """The installed plug-in detectors by name (:data:`hmdo_geom.plugins.KEYPOINT_DETECTORS`)."""
+    from hmdo_geom.plugins import KEYPOINT_DETECTORS, load_plugin, plugin_names
+
+    return {name: load_plugin(KEYPOINT_DETECTORS, name) for name in plugin_names(KEYPOINT_DETECTORS)}
 
 
 def _bar(total_desc: str, unit: str = "img"):
@@ -108,17 +112,16 @@ def cmd_detect(args: argparse.Namespace) -> int:
             kp = detect_images(backend, session, policy=opts.duplicates, progress=progress)
         seed = None
     else:
-        from hmdo_geom.synth.keypoints import SimulatedDetectorOptions, simulate_session_keypoints
+        from hmdo_geom.plugins import KEYPOINT_DETECTORS, load_plugin
 
-        opts = SimulatedDetectorOptions(noise_px=args.noise_px, occluded_noise_px=args.occluded_noise_px,
-                                        outlier_rate=args.outlier_rate, outlier_box_px=args.outlier_box_px)
-        if not session.has_truth:
-            raise ValueError(f"{session.root}: --backend simulated needs a synthetic session with truth/")
-        bar, progress = _bar("simulated", "frame")
+        detector = load_plugin(KEYPOINT_DETECTORS, args.backend)
+        opts, seed = detector.from_args(args)
+        if detector.needs_truth and not session.has_truth:
+            raise ValueError(f"{session.root}: --backend {args.backend} needs a synthetic session with truth/")
+        bar, progress = _bar(args.backend, "frame")
         with bar:
-            kp = simulate_session_keypoints(session.root, opts, args.seed, progress=progress)
-        config = {"backend": "simulated", **asdict(opts)}
-        seed = args.seed
+            kp = detector.detect(session.root, opts, seed, progress=progress)
+        config = detector.config(opts)
     kp = kp.for_cameras(session.camera_names)  # the session's order; ValueError on a camera mismatch
     prov = provenance("hmdo hand detect", config={"backend": args.backend, **config}, seed=seed, inputs=inputs)
     prov["session"] = str(session.root)

@@ -34,7 +34,8 @@ from enum import StrEnum
 import numpy as np
 
 from hmdo_geom.camera import Camera
-from hmdo_geom.hand.model import HandModel
+from hmdo_geom.hand.model import HandModel, keypoints_moved_by
+from hmdo_geom.hand.skeleton import anatomical_dofs
 from hmdo_geom.transforms import matrix_to_rotvec
 
 logger = logging.getLogger(__name__)
@@ -218,7 +219,6 @@ def keypoint_jacobian(model: HandModel, theta: np.ndarray, shape: np.ndarray | N
 
     Returns keypoints ``(21, 3)`` and ``J`` ``(21, 3, 28)``; equal to the model's to rounding (tested).
     """
-    from hmdo_geom.hand.model import _DOF_AXIS, _DOF_JOINT
     from hmdo_geom.hand.skeleton import right_jacobian, rodrigues, skew
 
     fk = model.forward(theta, shape=shape)
@@ -251,16 +251,16 @@ def _moved_mask() -> np.ndarray:
     """(16, 21) bool: keypoints moved by each joint's rotation (cached)."""
     global _MOVED
     if _MOVED is None:
-        from hmdo_geom.hand.model import _moved_by
-
         m = np.zeros((16, N_KP), dtype=bool)
-        for j, ks in enumerate(_moved_by()):
+        for j, ks in enumerate(keypoints_moved_by()):
             m[j, ks] = True
         _MOVED = m
     return _MOVED
 
 
 _MOVED: np.ndarray | None = None
+#: (22,) int64 joint and axis column of each anatomical DoF (:func:`~hmdo_geom.hand.skeleton.anatomical_dofs`)
+_DOF_JOINT, _DOF_AXIS = anatomical_dofs()[:2]
 
 
 # ----------------------------------------------------------------------------------------- palm init
@@ -367,8 +367,20 @@ class _Solution:
     message: str
 
 
-def _robust_weights(norm: np.ndarray, loss: RobustLoss, c: float) -> tuple[np.ndarray, np.ndarray]:
-    """IRLS weights ``w(s)`` and costs ``ρ(s)`` of residual norms ``s`` (in sigma units)."""
+def robust_weights(norm: np.ndarray, loss: RobustLoss, c: float) -> tuple[np.ndarray, np.ndarray]:
+    """IRLS weights ``w(s)`` and costs ``ρ(s)`` of residual norms ``s`` (in sigma units).
+
+    Parameters
+    ----------
+    norm : (G,) float64, residual norm of each group, in sigma units (non-negative)
+    loss : the robust loss
+    c : float, the loss scale, in sigma units
+
+    Returns
+    -------
+    w : (G,) float64, IRLS weight of each group (1 for the linear loss)
+    rho : (G,) float64, robust cost of each group (``s²`` for the linear loss)
+    """
     s2 = norm * norm
     if loss is RobustLoss.LINEAR:
         return np.ones_like(norm), s2
@@ -394,7 +406,7 @@ def _solve(problem: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, o:
     def evaluate(x):
         r = problem.fun(x)
         norm = np.sqrt(np.bincount(groups, weights=r * r, minlength=n_groups))
-        w, rho = _robust_weights(norm, loss, o.loss_scale)
+        w, rho = robust_weights(norm, loss, o.loss_scale)
         w = np.where(robust, w, 1.0)
         rho = np.where(robust, rho, norm * norm)
         return r, w[groups], float(rho.sum())
@@ -554,4 +566,4 @@ def fit_hand(model: HandModel, cameras: Sequence[Camera], points_2d: np.ndarray,
 
 
 __all__ = ["FitOptions", "HandFit", "PALM_KEYPOINTS", "Projector", "RobustLoss", "fit_hand", "kabsch",
-           "palm_alignment", "reprojection_errors", "undistorted_observations"]
+           "palm_alignment", "reprojection_errors", "robust_weights", "undistorted_observations"]

@@ -131,13 +131,6 @@ class HandModel:
                     metadata={"source": "hmdo_geom.hand (open model)", **mesh.metadata})
         return model if side == "right" else model.mirrored()
 
-    @classmethod
-    def from_mano(cls, path, *, betas: np.ndarray | None = None, side: str | None = None) -> HandModel:
-        """Load a MANO model file (pickle or npz, without chumpy); see :mod:`hmdo_geom.hand.mano`."""
-        from hmdo_geom.hand.mano import load_mano
-
-        return load_mano(path, betas=betas, side=side)
-
     def save(self, path) -> None:
         """Write the model's arrays to an ``.npz`` file (atomic); :meth:`load` reads it back."""
         from hmdo_geom.fileio import atomic_path
@@ -352,7 +345,7 @@ class HandModel:
         v = (X - theta[3:6] - jp[0]) @ rodrigues(theta[:3])  # R^T (x - t - j0), row-wise
         J[:, :, 0:3] = -rodrigues(theta[:3]) @ skew(v) @ right_jacobian(theta[:3])
         J[:, :, 3:6] = np.eye(3)
-        moved = _moved_by()
+        moved = keypoints_moved_by()
         if mode is PoseMode.ANATOMICAL:
             factors = rodrigues(self.axes[_DOF_JOINT, :, _DOF_AXIS] * theta[6:, None])
             pre = np.tile(np.eye(3), (N_JOINTS, 1, 1))
@@ -374,8 +367,14 @@ class HandModel:
 
 
 @functools.lru_cache(maxsize=1)
-def _moved_by() -> list[np.ndarray]:
-    """For every joint, the keypoints its rotation moves (descendant joints' keypoints and tips)."""
+def keypoints_moved_by() -> list[np.ndarray]:
+    """For every joint, the keypoints its rotation moves (descendant joints' keypoints and tips).
+
+    Returns
+    -------
+    list of 16 (K_j,) int64 arrays, keypoint indices (CONVENTIONS order) moved by joint ``j``
+    (cached: treat as read-only)
+    """
     parents = make_skeleton("right").parents
     out = []
     for j in range(N_JOINTS):
@@ -422,4 +421,4 @@ def anatomical_to_free(model: HandModel, theta: np.ndarray) -> np.ndarray:
     return out
 
 
-__all__ = ["FKResult", "HandModel", "PoseMode", "anatomical_to_free", "mirror_pose", "skew"]
+__all__ = ["FKResult", "HandModel", "PoseMode", "anatomical_to_free", "keypoints_moved_by", "mirror_pose", "skew"]

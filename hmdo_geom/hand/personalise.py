@@ -25,7 +25,7 @@ import numpy as np
 
 from hmdo_geom.camera import Camera
 from hmdo_geom.fileio import read_json, write_json
-from hmdo_geom.hand.fit import FitOptions, Projector, RobustLoss, _robust_weights, fit_hand, undistorted_observations
+from hmdo_geom.hand.fit import FitOptions, Projector, RobustLoss, fit_hand, robust_weights, undistorted_observations
 from hmdo_geom.hand.model import HandModel
 
 logger = logging.getLogger(__name__)
@@ -135,23 +135,7 @@ def personalise_shape(model: HandModel, frames: Sequence[tuple[Sequence[Camera],
         raise ValueError(f"personalise_shape: shape0: expected shape (16,), got {shape.shape}")
     if not frames:
         raise ValueError("personalise_shape: frames: expected at least one frame, got none")
-    pick = np.unique(np.round(np.linspace(0, len(frames) - 1, min(o.max_frames, len(frames)))).astype(int))
-    data, thetas, used = [], [], []
-    for i in pick:
-        cams, pts, conf, kp3d = frames[int(i)]
-        pts, conf, kp3d = (np.asarray(a, dtype=np.float64) for a in (pts, conf, kp3d))
-        fit = fit_hand(model, cams, pts, conf, kp3d, shape=shape, options=fo)
-        if not np.isfinite(fit.mean_reprojection_px) or fit.n_iterations == 0:
-            logger.info("personalise: frame %d skipped (%s)", int(i), fit.reason)
-            continue
-        valid = np.all(np.isfinite(pts), axis=2) & (conf >= fo.min_confidence)
-        w2d = np.where(valid, (np.sqrt(np.clip(conf, 0, 1)) if fo.confidence_weighting else 1.0) / fo.sigma_px, 0.0)
-        has3d = np.all(np.isfinite(kp3d), axis=1)
-        data.append((Projector.of(cams), undistorted_observations(cams, np.where(valid[..., None], pts, np.nan)),
-                     w2d, np.where(has3d[:, None], kp3d, 0.0), np.where(has3d, 1.0 / fo.sigma_3d, 0.0), cams, pts,
-                     valid))
-        thetas.append(fit.theta)
-        used.append(int(i))
+    data, thetas, used = _fit_frames(model, frames, o, shape)
     if not data:
         return ShapeResult(shape=shape, thetas=np.zeros((0, model.n_params())), frames_used=[],
                            reprojection_px=float("nan"), reprojection_px_initial=float("nan"),
@@ -159,70 +143,19 @@ def personalise_shape(model: HandModel, frames: Sequence[tuple[Sequence[Camera],
                            reason="no frame could be fitted")
     th = np.array(thetas)
     lo_t, hi_t = model.limits()
-    F, P = th.shape
     loss = RobustLoss(fo.loss)
-
-    def reproj(th, shape):
-        e = []
-        for (_, _, _, _, _, cams, pts, valid), t in zip(data, th, strict=True):
-            X = model.keypoints(t, shape=shape)
-            for v, cam in enumerate(cams):
-                if valid[v].any():
-                    e.append(np.linalg.norm(cam.project(X[valid[v]])[0] - pts[v, valid[v]], axis=1))
-        return float(np.mean(np.concatenate(e)))
-
-    def total(th, shape):
-        cost = float(np.sum(((shape - 1.0) / o.shape_sigma) ** 2))
-        for (proj, obs, w2d, kp3d, w3d, *_), t in zip(data, th, strict=True):
-            r, _ = _frame_residuals(model, proj, obs, w2d, kp3d, w3d, t, shape, False)
-            n2 = int((w2d > 0).sum())
-            nrm = np.linalg.norm(r[:2 * n2].reshape(-1, 2), axis=1)
-            cost += float(_robust_weights(nrm, loss, fo.loss_scale)[1].sum() + np.sum(r[2 * n2:] ** 2))
-        return cost
-
-    e0 = reproj(th, shape)
-    cost = total(th, shape)
+    e0 = _reprojection_px(model, data, th, shape)
+    cost = _total_cost(model, data, th, shape, o, loss)
     lam, converged, reason, it = 1e-3, False, "maximum iterations reached", 0
     for _ in range(o.iterations):
         it += 1
-        # normal equations of [shape (16), θ_1 … θ_F]: a bordered block-diagonal system
-        Ass = np.diag(np.full(N_SHAPE, 1.0 / o.shape_sigma ** 2))
-        gs = (shape - 1.0) / o.shape_sigma ** 2
-        Att, Ats, gt = np.zeros((F, P, P)), np.zeros((F, P, N_SHAPE)), np.zeros((F, P))
-        for f, (proj, obs, w2d, kp3d, w3d, *_rest) in enumerate(data):
-            r, Jt = _frame_residuals(model, proj, obs, w2d, kp3d, w3d, th[f], shape, True)
-            Js = np.empty((len(r), N_SHAPE))
-            for q in range(N_SHAPE):
-                dq = np.zeros(N_SHAPE)
-                dq[q] = o.fd_step
-                rp, _ = _frame_residuals(model, proj, obs, w2d, kp3d, w3d, th[f], shape + dq, False)
-                rm, _ = _frame_residuals(model, proj, obs, w2d, kp3d, w3d, th[f], shape - dq, False)
-                Js[:, q] = (rp - rm) / (2 * o.fd_step)
-            n2 = int((w2d > 0).sum())
-            w = np.ones(len(r))
-            nrm = np.linalg.norm(r[:2 * n2].reshape(-1, 2), axis=1)
-            w[:2 * n2] = np.repeat(_robust_weights(nrm, loss, fo.loss_scale)[0], 2)
-            Att[f] = np.einsum("ip,iq->pq", Jt * w[:, None], Jt)
-            Ats[f] = np.einsum("ip,iq->pq", Jt * w[:, None], Js)
-            Ass += np.einsum("ip,iq->pq", Js * w[:, None], Js)
-            gt[f] = np.einsum("ip,i->p", Jt * w[:, None], r)
-            gs += np.einsum("ip,i->p", Js * w[:, None], r)
+        system = _normal_equations(model, data, th, shape, o, loss)
         improved = False
         for _ in range(12):
-            # Schur complement on the shape block, damped
-            S, b = Ass + lam * np.diag(np.diag(Ass)), -gs.copy()
-            inv = []
-            for f in range(F):
-                Af = Att[f] + lam * np.diag(np.maximum(np.diag(Att[f]), 1e-9))
-                Ai = np.linalg.inv(Af)
-                inv.append(Ai)
-                S -= Ats[f].T @ Ai @ Ats[f]
-                b += Ats[f].T @ Ai @ gt[f]
-            ds = np.linalg.solve(S, b)
-            dth = np.stack([-inv[f] @ (gt[f] + Ats[f] @ ds) for f in range(F)])
+            ds, dth = _schur_step(*system, lam)
             s_new = np.clip(shape + ds, *o.bounds)
             th_new = np.clip(th + dth, lo_t, hi_t)
-            c_new = total(th_new, s_new)
+            c_new = _total_cost(model, data, th_new, s_new, o, loss)
             if c_new < cost:
                 rel = (cost - c_new) / max(cost, 1e-300)
                 shape, th, cost = s_new, th_new, c_new
@@ -238,12 +171,146 @@ def personalise_shape(model: HandModel, frames: Sequence[tuple[Sequence[Camera],
         if converged:
             break
     kerr = []
-    for (_, _, _, kp3d, w3d, *_), t in zip(data, th, strict=True):
-        has = w3d > 0
-        kerr.append(np.linalg.norm(model.keypoints(t, shape=shape)[has] - kp3d[has], axis=1))
-    return ShapeResult(shape=shape, thetas=th, frames_used=used, reprojection_px=reproj(th, shape),
+    for d, t in zip(data, th, strict=True):
+        has = d.w3d > 0
+        kerr.append(np.linalg.norm(model.keypoints(t, shape=shape)[has] - d.kp3d[has], axis=1))
+    return ShapeResult(shape=shape, thetas=th, frames_used=used,
+                       reprojection_px=_reprojection_px(model, data, th, shape),
                        reprojection_px_initial=e0, keypoint_error_m=float(np.mean(np.concatenate(kerr))),
                        iterations=it, converged=converged, reason=reason)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _FrameData:
+    """One fitted frame's observations, as the joint solve weighs them.
+
+    Attributes
+    ----------
+    proj : Projector of the frame's cameras
+    obs : (V, 21, 2) float64, undistorted normalised observations (NaN where invalid)
+    w2d : (V, 21) float64, 1/px weights of the 2D residuals (0: unused)
+    kp3d : (21, 3) float64, metres, triangulated keypoints (0 where missing)
+    w3d : (21,) float64, 1/m weights of the 3D residuals (0: missing)
+    cams : sequence of Camera
+    pts : (V, 21, 2) float64, pixels, the detections
+    valid : (V, 21) bool, detections used
+    """
+
+    proj: Projector
+    obs: np.ndarray
+    w2d: np.ndarray
+    kp3d: np.ndarray
+    w3d: np.ndarray
+    cams: Sequence[Camera]
+    pts: np.ndarray
+    valid: np.ndarray
+
+
+def _fit_frames(model: HandModel, frames: Sequence, o: PersonaliseOptions,
+                shape: np.ndarray) -> tuple[list[_FrameData], list[np.ndarray], list[int]]:
+    """Fit the pose of up to ``o.max_frames`` frames spread over ``frames`` with ``shape`` (16,).
+
+    Returns
+    -------
+    (the fitted frames' data, their poses θ (P,) each, their indices into ``frames``); a frame whose fit
+    fails is skipped (logged)
+    """
+    fo = o.fit
+    pick = np.unique(np.round(np.linspace(0, len(frames) - 1, min(o.max_frames, len(frames)))).astype(int))
+    data, thetas, used = [], [], []
+    for i in pick:
+        cams, pts, conf, kp3d = frames[int(i)]
+        pts, conf, kp3d = (np.asarray(a, dtype=np.float64) for a in (pts, conf, kp3d))
+        fit = fit_hand(model, cams, pts, conf, kp3d, shape=shape, options=fo)
+        if not np.isfinite(fit.mean_reprojection_px) or fit.n_iterations == 0:
+            logger.info("personalise: frame %d skipped (%s)", int(i), fit.reason)
+            continue
+        valid = np.all(np.isfinite(pts), axis=2) & (conf >= fo.min_confidence)
+        w2d = np.where(valid, (np.sqrt(np.clip(conf, 0, 1)) if fo.confidence_weighting else 1.0) / fo.sigma_px, 0.0)
+        has3d = np.all(np.isfinite(kp3d), axis=1)
+        data.append(_FrameData(proj=Projector.of(cams),
+                               obs=undistorted_observations(cams, np.where(valid[..., None], pts, np.nan)),
+                               w2d=w2d, kp3d=np.where(has3d[:, None], kp3d, 0.0),
+                               w3d=np.where(has3d, 1.0 / fo.sigma_3d, 0.0), cams=cams, pts=pts, valid=valid))
+        thetas.append(fit.theta)
+        used.append(int(i))
+    return data, thetas, used
+
+
+def _reprojection_px(model: HandModel, data: list[_FrameData], th: np.ndarray, shape: np.ndarray) -> float:
+    """Mean reprojection error (pixels) of the valid detections for poses ``th`` (F, P) and ``shape`` (16,)."""
+    e = []
+    for d, t in zip(data, th, strict=True):
+        X = model.keypoints(t, shape=shape)
+        for v, cam in enumerate(d.cams):
+            if d.valid[v].any():
+                e.append(np.linalg.norm(cam.project(X[d.valid[v]])[0] - d.pts[v, d.valid[v]], axis=1))
+    return float(np.mean(np.concatenate(e)))
+
+
+def _total_cost(model: HandModel, data: list[_FrameData], th: np.ndarray, shape: np.ndarray, o: PersonaliseOptions,
+                loss: RobustLoss) -> float:
+    """The joint objective: the shape prior plus, per frame, the robust 2D and squared 3D residuals."""
+    fo = o.fit
+    cost = float(np.sum(((shape - 1.0) / o.shape_sigma) ** 2))
+    for d, t in zip(data, th, strict=True):
+        r, _ = _frame_residuals(model, d.proj, d.obs, d.w2d, d.kp3d, d.w3d, t, shape, False)
+        n2 = int((d.w2d > 0).sum())
+        nrm = np.linalg.norm(r[:2 * n2].reshape(-1, 2), axis=1)
+        cost += float(robust_weights(nrm, loss, fo.loss_scale)[1].sum() + np.sum(r[2 * n2:] ** 2))
+    return cost
+
+
+def _normal_equations(model: HandModel, data: list[_FrameData], th: np.ndarray, shape: np.ndarray,
+                      o: PersonaliseOptions, loss: RobustLoss):
+    """The IRLS normal equations of [shape (16), θ_1 … θ_F]: a bordered block-diagonal system.
+
+    Returns
+    -------
+    (Ass (16, 16), gs (16,), Att (F, P, P), Ats (F, P, 16), gt (F, P)); the shape Jacobian by central
+    differences of step ``o.fd_step``
+    """
+    fo = o.fit
+    F, P = th.shape
+    Ass = np.diag(np.full(N_SHAPE, 1.0 / o.shape_sigma ** 2))
+    gs = (shape - 1.0) / o.shape_sigma ** 2
+    Att, Ats, gt = np.zeros((F, P, P)), np.zeros((F, P, N_SHAPE)), np.zeros((F, P))
+    for f, d in enumerate(data):
+        r, Jt = _frame_residuals(model, d.proj, d.obs, d.w2d, d.kp3d, d.w3d, th[f], shape, True)
+        Js = np.empty((len(r), N_SHAPE))
+        for q in range(N_SHAPE):
+            dq = np.zeros(N_SHAPE)
+            dq[q] = o.fd_step
+            rp, _ = _frame_residuals(model, d.proj, d.obs, d.w2d, d.kp3d, d.w3d, th[f], shape + dq, False)
+            rm, _ = _frame_residuals(model, d.proj, d.obs, d.w2d, d.kp3d, d.w3d, th[f], shape - dq, False)
+            Js[:, q] = (rp - rm) / (2 * o.fd_step)
+        n2 = int((d.w2d > 0).sum())
+        w = np.ones(len(r))
+        nrm = np.linalg.norm(r[:2 * n2].reshape(-1, 2), axis=1)
+        w[:2 * n2] = np.repeat(robust_weights(nrm, loss, fo.loss_scale)[0], 2)
+        Att[f] = np.einsum("ip,iq->pq", Jt * w[:, None], Jt)
+        Ats[f] = np.einsum("ip,iq->pq", Jt * w[:, None], Js)
+        Ass += np.einsum("ip,iq->pq", Js * w[:, None], Js)
+        gt[f] = np.einsum("ip,i->p", Jt * w[:, None], r)
+        gs += np.einsum("ip,i->p", Js * w[:, None], r)
+    return Ass, gs, Att, Ats, gt
+
+
+def _schur_step(Ass: np.ndarray, gs: np.ndarray, Att: np.ndarray, Ats: np.ndarray, gt: np.ndarray,
+                lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """The damped step (ds (16,), dθ (F, P)) of the bordered system, by the Schur complement on the shape block."""
+    F = len(Att)
+    S, b = Ass + lam * np.diag(np.diag(Ass)), -gs.copy()
+    inv = []
+    for f in range(F):
+        Af = Att[f] + lam * np.diag(np.maximum(np.diag(Att[f]), 1e-9))
+        Ai = np.linalg.inv(Af)
+        inv.append(Ai)
+        S -= Ats[f].T @ Ai @ Ats[f]
+        b += Ats[f].T @ Ai @ gt[f]
+    ds = np.linalg.solve(S, b)
+    dth = np.stack([-inv[f] @ (gt[f] + Ats[f] @ ds) for f in range(F)])
+    return ds, dth
 
 
 def save_shape(path: str | os.PathLike, result: ShapeResult, *, side: str, provenance: dict | None = None,

@@ -33,6 +33,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -327,8 +328,6 @@ def track_hands(cameras: Sequence[Camera], keypoints: Keypoints2D, out: str | Pa
     -------
     TrackSummary
     """
-    from hmdo_geom.mesh.io import save_mesh
-
     o = options or TrackOptions()
     cams = list(cameras)
     if [c.name for c in cams] != list(keypoints.cameras):
@@ -341,10 +340,10 @@ def track_hands(cameras: Sequence[Camera], keypoints: Keypoints2D, out: str | Pa
         raise ValueError("track_hands: the keypoints hold no hand")
     kp = keypoints if frames is None else keypoints.for_frames(frames)
     layout = SequenceLayout(Path(out))
-    hand_dir = layout.root / "hand"
+    hand_dir = layout.hand_track.parent
     hand_dir.mkdir(parents=True, exist_ok=True)
-    track_path = hand_dir / "track.json"
-    report_path = layout.root / "reports" / "hand.json"
+    track_path = layout.hand_track
+    report_path = layout.stage_report("hand")
     base = model if model is not None else HandModel.build("right")
     models = {s: (base if base.side == s else base.mirrored()) for s in sides}
     shapes = dict(shapes or {})
@@ -354,76 +353,124 @@ def track_hands(cameras: Sequence[Camera], keypoints: Keypoints2D, out: str | Pa
            "model": {s: (len(models[s].vertices), float(np.sum(models[s].joints))) for s in sides}}
     cfg_hash = _config_hash(cfg)
     previous = _load_previous(track_path, cfg_hash)
-    multi = len(sides) > 1
     results: dict[str, list[dict]] = {}
     summary: dict[str, dict] = {}
-    total = len(kp.frames) * len(sides)
+    run = _TrackRun(cams=cams, kp=kp, layout=layout, models=models, shapes=shapes, fps=fps, options=o,
+                    multi=len(sides) > 1, progress=progress, total=len(kp.frames) * len(sides),
+                    write_track=partial(_write_track, track_path, cfg, cfg_hash, fps, cams, models, sides, results))
     done = 0
-
-    def write_track(final: bool = False) -> None:
-        doc = {"schema_version": TRACK_SCHEMA_VERSION, "units": "metres", "mode": "anatomical",
-               "parameterisation": "theta[0:3] global rotvec about the rest wrist, theta[3:6] translation (m), "
-                                   "theta[6:] anatomical angles (rad), see hmdo_geom.hand.model",
-               "frame": "world", "fps": fps, "config_hash": cfg_hash, "cameras": [c.name for c in cams],
-               "complete": final,
-               "hands": [{"hand": s, "model": {"side": models[s].side, "n_vertices": len(models[s].vertices),
-                                                "source": (models[s].metadata or {}).get("source")},
-                          "shape": cfg["shapes"][s], "frames": results.get(s, [])} for s in sides]}
-        write_json(track_path, doc)
-
     for s in sides:
-        hi = kp.hand_index(s)
-        pts_all, conf_all = kp.points[:, :, hi], kp.confidence[:, :, hi]
-        t0 = time.perf_counter()
-        tri = triangulate(cams, pts_all, conf_all, o.triangulation)
-        t_tri = (time.perf_counter() - t0) / max(len(kp.frames), 1)
-        trk = _HandTracker(s, models[s], None if shapes.get(s) is None else np.asarray(shapes[s], float), cams,
-                           fps, o)
-        old = {int(e["frame"]): e for e in previous.get(s, [])}
-        results[s] = []
-        counts = {"tracked": 0, "held": 0, "skipped": 0, "resumed": 0}
-        resuming = True
-        for fi, frame in enumerate(kp.frames):
-            frame = int(frame)
-            ply = layout.hand(frame, s if multi else "")
-            e = old.get(frame)
-            h_in = _input_hash(pts_all[fi], conf_all[fi])
-            if resuming and e is not None and e.get("input_hash") == h_in and (e.get("status") == "skipped"
-                                                                                  or ply.is_file()):
-                trk.restore(e)
-                results[s].append(e)
-                counts["resumed"] += 1
-                counts[e["status"]] += 1
-            else:
-                resuming = False
-                entry = trk.step(frame, pts_all[fi], conf_all[fi], tri, fi)
-                entry["timings_ms"]["triangulate"] = 1e3 * t_tri
-                entry["input_hash"] = h_in
-                mesh = entry.pop("_mesh")
-                if mesh is not None:
-                    save_mesh(ply, mesh)
-                elif ply.is_file():
-                    ply.unlink()
-                results[s].append(entry)
-                counts[entry["status"]] += 1
-                # checkpoints every `checkpoint_every` frames, spaced out on long runs (the file is rewritten whole)
-                if len(results[s]) % max(o.checkpoint_every, len(results[s]) // 10) == 0:
-                    write_track()
-            done += 1
-            if progress is not None:
-                progress(done, total)
-        summary[s] = {**counts, "frames": len(kp.frames), "triangulation": tri.summary(),
-                      "flags": {f: sum(f in e["flags"] for e in results[s]) for f in FLAGS}}
-        # frames of an earlier run (same configuration) outside this run's selection stay in track.json
-        this = {int(f) for f in kp.frames}
-        kept = [e for f, e in old.items() if f not in this]
-        if kept:
-            results[s] = sorted(results[s] + kept, key=lambda e: int(e["frame"]))
-    write_track(final=True)
+        summary[s], done = _track_side(run, s, previous.get(s, []), results, done)
+    run.write_track(final=True)
     _write_report(report_path, results, summary)
     write_json(hand_dir / "manifest.json", {"stage": "hand", "config_hash": cfg_hash,
                                             "provenance": provenance or {}})
     return TrackSummary(hands=summary, track_path=track_path, report_path=report_path)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _TrackRun:
+    """What tracking each hand side shares (see :func:`track_hands`' parameters).
+
+    ``multi``: more than one side (hand meshes are named by side); ``total``: frames × sides, for
+    ``progress``; ``write_track(final=False)``: rewrites ``SEQ/hand/track.json`` from the results so far.
+    """
+
+    cams: list
+    kp: Keypoints2D
+    layout: SequenceLayout
+    models: dict
+    shapes: dict
+    fps: float
+    options: TrackOptions
+    multi: bool
+    progress: Callable[[int, int], None] | None
+    total: int
+    write_track: Callable[..., None]
+
+
+def _write_track(track_path: Path, cfg: dict, cfg_hash: str, fps: float, cams: list, models: dict,
+                 sides: list[str], results: dict[str, list[dict]], final: bool = False) -> None:
+    """Write ``track.json``: every side's model, shape and frame entries so far (``complete``: ``final``)."""
+    doc = {"schema_version": TRACK_SCHEMA_VERSION, "units": "metres", "mode": "anatomical",
+           "parameterisation": "theta[0:3] global rotvec about the rest wrist, theta[3:6] translation (m), "
+                               "theta[6:] anatomical angles (rad), see hmdo_geom.hand.model",
+           "frame": "world", "fps": fps, "config_hash": cfg_hash, "cameras": [c.name for c in cams],
+           "complete": final,
+           "hands": [{"hand": s, "model": {"side": models[s].side, "n_vertices": len(models[s].vertices),
+                                            "source": (models[s].metadata or {}).get("source")},
+                      "shape": cfg["shapes"][s], "frames": results.get(s, [])} for s in sides]}
+    write_json(track_path, doc)
+
+
+def _track_side(run: _TrackRun, s: str, previous: list[dict], results: dict[str, list[dict]],
+                done: int) -> tuple[dict, int]:
+    """Triangulate and track hand side ``s`` through the frames, resuming the leading frames of an earlier run
+    whose inputs are unchanged; writes its meshes and sets ``results[s]``.
+
+    Parameters
+    ----------
+    run : _TrackRun
+    s : str, the side
+    previous : list of dict, the side's entries of an earlier run with the same configuration
+    results : dict side -> frame entries, updated in place
+    done : int, frames done so far over every side (for ``run.progress``)
+
+    Returns
+    -------
+    (the side's summary: counts per status, frames, triangulation, flags; the updated ``done``)
+    """
+    from hmdo_geom.mesh.io import save_mesh
+
+    o, kp, cams, shapes = run.options, run.kp, run.cams, run.shapes
+    hi = kp.hand_index(s)
+    pts_all, conf_all = kp.points[:, :, hi], kp.confidence[:, :, hi]
+    t0 = time.perf_counter()
+    tri = triangulate(cams, pts_all, conf_all, o.triangulation)
+    t_tri = (time.perf_counter() - t0) / max(len(kp.frames), 1)
+    trk = _HandTracker(s, run.models[s], None if shapes.get(s) is None else np.asarray(shapes[s], float), cams,
+                       run.fps, o)
+    old = {int(e["frame"]): e for e in previous}
+    results[s] = []
+    counts = {"tracked": 0, "held": 0, "skipped": 0, "resumed": 0}
+    resuming = True
+    for fi, frame in enumerate(kp.frames):
+        frame = int(frame)
+        ply = run.layout.hand(frame, s if run.multi else "")
+        e = old.get(frame)
+        h_in = _input_hash(pts_all[fi], conf_all[fi])
+        if resuming and e is not None and e.get("input_hash") == h_in and (e.get("status") == "skipped"
+                                                                              or ply.is_file()):
+            trk.restore(e)
+            results[s].append(e)
+            counts["resumed"] += 1
+            counts[e["status"]] += 1
+        else:
+            resuming = False
+            entry = trk.step(frame, pts_all[fi], conf_all[fi], tri, fi)
+            entry["timings_ms"]["triangulate"] = 1e3 * t_tri
+            entry["input_hash"] = h_in
+            mesh = entry.pop("_mesh")
+            if mesh is not None:
+                save_mesh(ply, mesh)
+            elif ply.is_file():
+                ply.unlink()
+            results[s].append(entry)
+            counts[entry["status"]] += 1
+            # checkpoints every `checkpoint_every` frames, spaced out on long runs (the file is rewritten whole)
+            if len(results[s]) % max(o.checkpoint_every, len(results[s]) // 10) == 0:
+                run.write_track()
+        done += 1
+        if run.progress is not None:
+            run.progress(done, run.total)
+    summary = {**counts, "frames": len(kp.frames), "triangulation": tri.summary(),
+               "flags": {f: sum(f in e["flags"] for e in results[s]) for f in FLAGS}}
+    # frames of an earlier run (same configuration) outside this run's selection stay in track.json
+    this = {int(f) for f in kp.frames}
+    kept = [e for f, e in old.items() if f not in this]
+    if kept:
+        results[s] = sorted(results[s] + kept, key=lambda e: int(e["frame"]))
+    return summary, done
 
 
 def _write_report(path: Path, results: dict[str, list[dict]], summary: dict) -> None:
@@ -448,7 +495,7 @@ def read_track(path: str | Path) -> dict:
     "keypoints" (F, 21, 3), "status" [str], "flags" [[str]]}}`` (NaN where a frame was skipped)."""
     path = Path(path)
     if path.is_dir():
-        path = path / "hand" / "track.json"
+        path = SequenceLayout(path).hand_track
     doc = read_json(path)
     if not isinstance(doc, dict) or doc.get("schema_version") != TRACK_SCHEMA_VERSION or "hands" not in doc:
         raise ValueError(f"{path}: expected a hand track (schema_version {TRACK_SCHEMA_VERSION} with hands)")

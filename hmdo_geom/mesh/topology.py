@@ -167,80 +167,28 @@ def topology_report(mesh: TriMesh) -> TopologyReport:
     """
     v, f = mesh.vertices, mesh.faces
     n, nf = len(v), len(f)
-    flat = f.reshape(-1)
     referenced = np.zeros(n, dtype=bool)
-    referenced[flat] = True
+    referenced[f.reshape(-1)] = True
     n_ref = int(referenced.sum())
-
-    # Faces: duplicates (same vertex set), degenerate (repeated index or zero area).
-    sf = np.sort(f, axis=1)
-    if n < 2 ** 20:  # pack each sorted triple into one int64 key (a 1-D unique is much faster)
-        n_dup = nf - len(np.unique((sf[:, 0] * n + sf[:, 1]) * n + sf[:, 2]))
-    else:
-        n_dup = nf - len(np.unique(sf, axis=0))
     tri = v[f]
-    sides = tri[:, [1, 2, 0]] - tri
-    cross = np.cross(sides[:, 0], -sides[:, 2])
-    longest2 = (sides ** 2).sum(axis=2).max(axis=1) if nf else np.zeros(0)
-    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
-    zero_area = np.linalg.norm(cross, axis=1) <= _DEGENERATE_REL_AREA * longest2
-    n_degenerate = int((repeated | zero_area).sum())
-
-    # Half-edges h = 3 * face + k run from corner h to corner 3 * face + (k + 1) % 3.
-    corner_from = np.arange(3 * nf)
-    corner_to = (corner_from // 3) * 3 + (corner_from + 1) % 3
-    he_from, he_to = flat, flat[corner_to]
-    valid = he_from != he_to
-    lo, hi = np.minimum(he_from, he_to), np.maximum(he_from, he_to)
-    key = lo[valid] * np.int64(n) + hi[valid]
-    order = np.argsort(key, kind="stable")  # half-edges grouped by undirected edge
-    ks = key[order]
-    new = np.concatenate([[True], ks[1:] != ks[:-1]]) if len(ks) else np.zeros(0, dtype=bool)
-    edge_sorted = np.cumsum(new) - 1
-    inv = np.empty_like(edge_sorted)
-    inv[order] = edge_sorted  # undirected edge id of each valid half-edge
-    count = np.bincount(edge_sorted)
+    n_dup, n_degenerate = _bad_faces(f, tri, n)
+    he = _half_edges(f, n)
+    count = he.count
     n_edges = len(count)
-    forward = np.bincount(inv, weights=(he_from < he_to)[valid], minlength=n_edges)
-    interior = count == 2
-    is_oriented = bool(np.all(forward[interior] == 1))
+    forward = np.bincount(he.inv, weights=(he.he_from < he.he_to)[he.valid], minlength=n_edges)
+    is_oriented = bool(np.all(forward[count == 2] == 1))
     n_boundary_edges = int((count == 1).sum())
     n_nonmanifold_edges = int((count > 2).sum())
-
     # Consecutive half-edges of one undirected edge (after sorting) are the links between faces.
-    hv = np.flatnonzero(valid)
-    same = ~new[1:]
-    ha, hb = hv[order[:-1][same]], hv[order[1:][same]]
-    edge_ab = inv[order[:-1][same]]
+    same = ~he.new[1:]
+    ha, hb = he.hv[he.order[:-1][same]], he.hv[he.order[1:][same]]
+    edge_ab = he.inv[he.order[:-1][same]]
     face_a, face_b = ha // 3, hb // 3
     n_components = int(len(np.unique(_components(nf, face_a, face_b)))) if nf else 0
     ok = count[edge_ab] <= 2
     n_patches = int(len(np.unique(_components(nf, face_a[ok], face_b[ok])))) if nf else 0
-
-    # Fans: corners of one vertex linked through each shared edge (and within a face with a repeated index).
-    lo_corner = np.where(he_from < he_to, corner_from, corner_to)
-    hi_corner = np.where(he_from < he_to, corner_to, corner_from)
-    k = np.arange(3)
-    rep_a = (np.arange(nf)[:, None] * 3 + k)[f == f[:, [1, 2, 0]]]
-    rep_b = (rep_a // 3) * 3 + (rep_a + 1) % 3
-    fan = _components(3 * nf, np.concatenate([lo_corner[ha], hi_corner[ha], rep_a]),
-                      np.concatenate([lo_corner[hb], hi_corner[hb], rep_b]))
-    fan_vertex = np.zeros(3 * nf, dtype=np.int64)
-    fan_vertex[fan] = flat
-    used_fans = np.unique(fan)
-    n_fans = np.bincount(fan_vertex[used_fans], minlength=n)
-    n_nonmanifold_vertices = int((n_fans > 1).sum())
-
-    # Boundary loops: chains of boundary half-edges between vertex fans.
-    bnd = hv[count[inv] == 1]
-    if len(bnd):
-        a, b = fan[corner_from[bnd]], fan[corner_to[bnd]]
-        nodes, ab = np.unique(np.concatenate([a, b]), return_inverse=True)
-        ab = ab.reshape(-1)
-        labels = _components(len(nodes), ab[: len(bnd)], ab[len(bnd):])
-        n_loops = int(len(np.unique(labels)))
-    else:
-        n_loops = 0
+    fan, n_nonmanifold_vertices = _vertex_fans(f, n, he, ha, hb)
+    n_loops = _boundary_loops(he, fan)
 
     is_edge_manifold = n_nonmanifold_edges == 0
     is_vertex_manifold = n_nonmanifold_vertices == 0
@@ -249,18 +197,7 @@ def topology_report(mesh: TriMesh) -> TopologyReport:
     twice_g = 2 * n_components - chi - n_loops
     if nf and is_edge_manifold and is_vertex_manifold and twice_g % 2 == 0:
         genus = twice_g // 2
-
-    pts = v[referenced] if nf else v
-    if len(pts):
-        bmin, bmax = pts.min(axis=0), pts.max(axis=0)
-        centre = 0.5 * (bmin + bmax)  # origin for the volume sum: translation-invariant, less round-off
-        t0 = tri - centre
-        volume = float(np.einsum("ij,ij->", t0[:, 0], np.cross(t0[:, 1], t0[:, 2])) / 6.0)
-        bbox_min, bbox_max = tuple(map(float, bmin)), tuple(map(float, bmax))
-        diag = float(np.linalg.norm(bmax - bmin))
-    else:
-        volume, bbox_min, bbox_max, diag = 0.0, None, None, 0.0
-
+    volume, bbox_min, bbox_max, diag = _volume_and_box(v[referenced] if nf else v, tri)
     return TopologyReport(
         n_vertices=n, n_faces=nf, n_referenced_vertices=n_ref, n_unreferenced_vertices=n - n_ref,
         n_duplicate_faces=int(n_dup), n_degenerate_faces=n_degenerate, n_components=n_components,
@@ -273,3 +210,123 @@ def topology_report(mesh: TriMesh) -> TopologyReport:
         is_oriented=is_oriented, euler_characteristic=int(chi), genus=genus, volume=volume,
         bbox_min=bbox_min, bbox_max=bbox_max, bbox_diagonal=diag,
     )
+
+
+def _bad_faces(f: np.ndarray, tri: np.ndarray, n: int) -> tuple[int, int]:
+    """(duplicate faces: same vertex set, degenerate faces: a repeated index or zero area).
+
+    ``f`` (F, 3) int64 faces over ``n`` vertices, ``tri`` (F, 3, 3) float64 their corners, metres.
+    """
+    nf = len(f)
+    sf = np.sort(f, axis=1)
+    if n < 2 ** 20:  # pack each sorted triple into one int64 key (a 1-D unique is much faster)
+        n_dup = nf - len(np.unique((sf[:, 0] * n + sf[:, 1]) * n + sf[:, 2]))
+    else:
+        n_dup = nf - len(np.unique(sf, axis=0))
+    sides = tri[:, [1, 2, 0]] - tri
+    cross = np.cross(sides[:, 0], -sides[:, 2])
+    longest2 = (sides ** 2).sum(axis=2).max(axis=1) if nf else np.zeros(0)
+    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
+    zero_area = np.linalg.norm(cross, axis=1) <= _DEGENERATE_REL_AREA * longest2
+    return n_dup, int((repeated | zero_area).sum())
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _HalfEdges:
+    """The half-edges of a face list, grouped by undirected edge.
+
+    Half-edge ``h = 3 * face + k`` runs from corner ``h`` to corner ``3 * face + (k + 1) % 3``.
+
+    Attributes
+    ----------
+    flat : (3F,) int64, the vertex of each corner
+    corner_from, corner_to : (3F,) int64, each half-edge's start and end corner
+    he_from, he_to : (3F,) int64, their vertices
+    valid : (3F,) bool, the half-edge joins two different vertices
+    hv : (H,) int64, the valid half-edges
+    order : (H,) int64, valid half-edges (indices into ``hv``) sorted by undirected edge, stable
+    new : (H,) bool, the sorted half-edge starts a new undirected edge
+    inv : (H,) int64, the undirected edge of each valid half-edge
+    count : (E,) int64, half-edges per undirected edge
+    """
+
+    flat: np.ndarray
+    corner_from: np.ndarray
+    corner_to: np.ndarray
+    he_from: np.ndarray
+    he_to: np.ndarray
+    valid: np.ndarray
+    hv: np.ndarray
+    order: np.ndarray
+    new: np.ndarray
+    inv: np.ndarray
+    count: np.ndarray
+
+
+def _half_edges(f: np.ndarray, n: int) -> _HalfEdges:
+    """The half-edges of faces ``f`` (F, 3) int64 over ``n`` vertices, grouped by undirected edge."""
+    nf = len(f)
+    flat = f.reshape(-1)
+    corner_from = np.arange(3 * nf)
+    corner_to = (corner_from // 3) * 3 + (corner_from + 1) % 3
+    he_from, he_to = flat, flat[corner_to]
+    valid = he_from != he_to
+    lo, hi = np.minimum(he_from, he_to), np.maximum(he_from, he_to)
+    key = lo[valid] * np.int64(n) + hi[valid]
+    order = np.argsort(key, kind="stable")  # half-edges grouped by undirected edge
+    ks = key[order]
+    new = np.concatenate([[True], ks[1:] != ks[:-1]]) if len(ks) else np.zeros(0, dtype=bool)
+    edge_sorted = np.cumsum(new) - 1
+    inv = np.empty_like(edge_sorted)
+    inv[order] = edge_sorted  # undirected edge id of each valid half-edge
+    return _HalfEdges(flat=flat, corner_from=corner_from, corner_to=corner_to, he_from=he_from, he_to=he_to,
+                      valid=valid, hv=np.flatnonzero(valid), order=order, new=new, inv=inv,
+                      count=np.bincount(edge_sorted))
+
+
+def _vertex_fans(f: np.ndarray, n: int, he: _HalfEdges, ha: np.ndarray, hb: np.ndarray) -> tuple[np.ndarray, int]:
+    """The fan of each corner (3F,) and the number of vertices with more than one fan (non-manifold).
+
+    Corners of one vertex are linked through each shared edge (the half-edge pairs ``ha``, ``hb``) and
+    within a face with a repeated index.
+    """
+    nf = len(f)
+    corner_from, corner_to = he.corner_from, he.corner_to
+    lo_corner = np.where(he.he_from < he.he_to, corner_from, corner_to)
+    hi_corner = np.where(he.he_from < he.he_to, corner_to, corner_from)
+    k = np.arange(3)
+    rep_a = (np.arange(nf)[:, None] * 3 + k)[f == f[:, [1, 2, 0]]]
+    rep_b = (rep_a // 3) * 3 + (rep_a + 1) % 3
+    fan = _components(3 * nf, np.concatenate([lo_corner[ha], hi_corner[ha], rep_a]),
+                      np.concatenate([lo_corner[hb], hi_corner[hb], rep_b]))
+    fan_vertex = np.zeros(3 * nf, dtype=np.int64)
+    fan_vertex[fan] = he.flat
+    used_fans = np.unique(fan)
+    n_fans = np.bincount(fan_vertex[used_fans], minlength=n)
+    return fan, int((n_fans > 1).sum())
+
+
+def _boundary_loops(he: _HalfEdges, fan: np.ndarray) -> int:
+    """The number of boundary loops: chains of boundary half-edges between vertex fans."""
+    bnd = he.hv[he.count[he.inv] == 1]
+    if not len(bnd):
+        return 0
+    a, b = fan[he.corner_from[bnd]], fan[he.corner_to[bnd]]
+    nodes, ab = np.unique(np.concatenate([a, b]), return_inverse=True)
+    ab = ab.reshape(-1)
+    labels = _components(len(nodes), ab[: len(bnd)], ab[len(bnd):])
+    return int(len(np.unique(labels)))
+
+
+def _volume_and_box(pts: np.ndarray, tri: np.ndarray) -> tuple[float, tuple | None, tuple | None, float]:
+    """(signed volume m³ of the faces ``tri`` (F, 3, 3), bbox min, bbox max, bbox diagonal m) of ``pts`` (K, 3).
+
+    No points: (0.0, None, None, 0.0).
+    """
+    if not len(pts):
+        return 0.0, None, None, 0.0
+    bmin, bmax = pts.min(axis=0), pts.max(axis=0)
+    centre = 0.5 * (bmin + bmax)  # origin for the volume sum: translation-invariant, less round-off
+    t0 = tri - centre
+    volume = float(np.einsum("ij,ij->", t0[:, 0], np.cross(t0[:, 1], t0[:, 2])) / 6.0)
+    return volume, tuple(map(float, bmin)), tuple(map(float, bmax)), float(np.linalg.norm(bmax - bmin))

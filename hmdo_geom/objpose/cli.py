@@ -10,7 +10,9 @@ log = logging.getLogger("hmdo.object")
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command, add_frames_argument, add_group
+    from hmdo_geom.cli import add_command, add_deprecated_alias, add_frames_argument, add_group
+    from hmdo_geom.objpose.estimate import PoseSearchOptions
+    from hmdo_geom.objpose.track import track_object
 
     sub = add_group(groups, "object", help="object segmentation, pose and deformation (§4.2–4.3)",
                     description="Object masks per view, the object's global pose by a genetic search over "
@@ -20,7 +22,8 @@ def register(groups: argparse._SubParsersAction) -> None:
     p = add_command(sub, "pose", cmd_pose,
                     help="object pose per frame by a genetic search over hand-occluded silhouettes (Eq. 5-6)",
                     example="hmdo object pose session/ --rig session/truth/rig.json --template "
-                            "session/truth/object.ply --masks session/truth/masks --hands session/truth --out seq/")
+                            "session/truth/object.ply --masks session/truth/masks --hands session/truth --out seq/ "
+                            "--population 500 --generations 20")
     p.add_argument("session", type=Path, help="capture session folder (images back the overlays)")
     p.add_argument("--rig", required=True, type=Path, help="rig.json at the masks' resolution")
     p.add_argument("--template", required=True, type=Path,
@@ -30,19 +33,30 @@ def register(groups: argparse._SubParsersAction) -> None:
                    help="folder holding hand/<frame:06d>.ply in the world frame (a SEQ, or SESSION/truth for "
                         "ground-truth hands); without it no hand occlusion")
     p.add_argument("--out", required=True, type=Path, help="sequence folder SEQ (poses.json, reports/, overlays/)")
-    p.add_argument("--population", type=int, default=500, help="first-frame population")
-    p.add_argument("--iterations", type=int, default=20, help="first-frame generations")
-    p.add_argument("--tracking-population", type=int, default=250,
+    o, kw = PoseSearchOptions(), _keyword_defaults(track_object)
+    p.add_argument("--population", type=int, default=o.population, help="first-frame population")
+    p.add_argument("--generations", type=int, default=o.iterations, help="first-frame GA generations")
+    add_deprecated_alias(p, "--iterations", "--generations", dest="generations", type=int)
+    p.add_argument("--tracking-population", type=int, default=o.tracking_population,
                    help="later-frame population (default %(default)s; the paper: 500)")
-    p.add_argument("--tracking-iterations", type=int, default=1)
-    p.add_argument("--method", choices=("ga", "cma", "ga+refine"), default="ga+refine")
-    p.add_argument("--init", choices=("uniform", "normal"), default="uniform")
-    p.add_argument("--lambda-o", type=float, default=0.05, help="weight of the pose-change regulariser (Eq. 5)")
-    p.add_argument("--smoothing", type=float, default=0.3, help="temporal smoothing weight (0: off)")
+    p.add_argument("--tracking-generations", type=int, default=o.tracking_iterations,
+                   help="later-frame GA generations")
+    add_deprecated_alias(p, "--tracking-iterations", "--tracking-generations", dest="tracking_generations", type=int)
+    p.add_argument("--method", choices=("ga", "cma", "ga+refine"), default=str(o.method))
+    p.add_argument("--init", choices=("uniform", "normal"), default=str(o.init))
+    p.add_argument("--lambda-o", type=float, default=o.lambda_o, help="weight of the pose-change regulariser (Eq. 5)")
+    p.add_argument("--smoothing", type=float, default=kw["smoothing"], help="temporal smoothing weight (0: off)")
     add_frames_argument(p, help="frames a:b to process (b excluded; either end may be omitted; default: all with "
                            "masks)")
-    p.add_argument("--overlays", type=int, default=3, help="number of frames with overlays")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--overlays", type=int, default=kw["overlay_frames"], help="number of frames with overlays")
+    p.add_argument("--seed", type=int, default=kw["seed"])
+
+
+def _keyword_defaults(func) -> dict:
+    """The keyword defaults of ``func`` (the library's own defaults of the flags that map onto them)."""
+    import inspect
+
+    return {k: v.default for k, v in inspect.signature(func).parameters.items() if v.default is not v.empty}
 
 
 
@@ -65,9 +79,9 @@ def cmd_pose(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"{args.hands}: no hand/ folder (expected hand/<frame:06d>.ply, world frame)")
     selected = parse_frames(args.frames)
     frames = None if selected is None else selected.select(mask_frames(args.masks, rig.names))
-    options = PoseSearchOptions(population=args.population, iterations=args.iterations,
+    options = PoseSearchOptions(population=args.population, iterations=args.generations,
                                 tracking_population=args.tracking_population,
-                                tracking_iterations=args.tracking_iterations, method=args.method, init=args.init,
+                                tracking_iterations=args.tracking_generations, method=args.method, init=args.init,
                                 lambda_o=args.lambda_o)
     if args.hands is not None and args.hands.resolve().name == "truth":
         log.info("hand occlusion from ground-truth hands (%s), standing in for tracked ones", args.hands)

@@ -15,14 +15,14 @@ import json
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from hmdo_geom.dataset import SequenceLayout, provenance, read_session
-from hmdo_geom.fileio import read_image, read_json, write_json, write_png
+from hmdo_geom.dataset import SequenceLayout, provenance, read_poses_document, read_session, write_poses
+from hmdo_geom.fileio import read_image, write_json, write_png
 from hmdo_geom.mesh.io import load_mesh
 from hmdo_geom.mesh.trimesh import TriMesh
 from hmdo_geom.objpose.estimate import Pose, PoseSearchOptions, estimate_pose
@@ -31,7 +31,7 @@ from hmdo_geom.rig import Rig
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["read_masks", "mask_frames", "smooth_pose", "track_object", "read_poses"]
+__all__ = ["read_masks", "mask_frames", "smooth_pose", "track_object"]
 
 STAGE = "object_pose"
 
@@ -79,14 +79,6 @@ def smooth_pose(raw: Pose, history: list[Pose], weight: float) -> Pose:
     return Pose(R=R, t=(1 - weight) * raw.t + weight * t_pred)
 
 
-def read_poses(path: Path) -> dict:
-    """``poses.json`` as written by :func:`track_object` (``{"frames": [...]}``)."""
-    d = read_json(path)
-    if d.get("frame_of") != "world_from_object" or not isinstance(d.get("frames"), list):
-        raise ValueError(f"{path}: expected a poses file with frame_of 'world_from_object' and a 'frames' list")
-    return d
-
-
 def _overlay(image: np.ndarray | None, mask: np.ndarray, sil: np.ndarray) -> np.ndarray:
     h, w = mask.shape
     base = (np.zeros((h, w, 3), np.uint8) if image is None or image.shape[:2] != (h, w)
@@ -129,7 +121,67 @@ def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_di
     layout = SequenceLayout(out)
     session = read_session(session_root) if (session_root / "manifest.json").is_file() or \
         (session_root / "cams").is_dir() else None
-    names = rig.names
+    frames = _select_frames(masks_dir, rig.names, session, frames)
+    cfg = _track_config(o, smoothing=smoothing, smoothing_tolerance=smoothing_tolerance, seed=seed,
+                        hands_dir=hands_dir, masks_dir=masks_dir)
+    done = _resumable_records(layout, cfg)
+    track = _Tracker(rig=rig, template=template, renderer=SilhouetteRenderer(template), options=o, seed=seed,
+                     smoothing=smoothing, smoothing_tolerance=smoothing_tolerance, masks_dir=masks_dir,
+                     hands_dir=hands_dir, session=session, out=out, overlay_at=_overlay_frames(frames, overlay_frames))
+    records: list[dict] = []
+    history: list[Pose] = []
+    previous: Pose | None = None
+    t_start = time.perf_counter()
+    for n, k in enumerate(frames):
+        if k in done:
+            rec = done[k]
+            records.append(rec)
+            if rec.get("ok", False):
+                previous = Pose(R=np.array(rec["R_raw"]), t=np.array(rec["t_raw"]))
+                history.append(Pose(R=np.array(rec["R"]), t=np.array(rec["t"])))
+            if progress:
+                progress(n + 1, len(frames))
+            continue
+        rec, previous, history = _track_frame(track, k, previous, history)
+        records.append(rec)
+        write_poses(layout.poses, records, cfg)
+        if progress:
+            progress(n + 1, len(frames))
+    write_poses(layout.poses, records, cfg)
+    report = _report(records, seconds_total=time.perf_counter() - t_start, hands_dir=hands_dir,
+                     provenance_=provenance("hmdo object pose", config={**cfg, **(config or {})}, seed=seed))
+    write_json(SequenceLayout(out).stage_report(STAGE), report)
+    return report
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _Tracker:
+    """The inputs every frame's pose search shares (see :func:`track_object`'s parameters).
+
+    ``overlay_at`` is the set of frame indices that get overlays; ``session`` the capture session or None.
+    """
+
+    rig: Rig
+    template: TriMesh
+    renderer: SilhouetteRenderer
+    options: PoseSearchOptions
+    seed: int
+    smoothing: float
+    smoothing_tolerance: float
+    masks_dir: Path
+    hands_dir: str | Path | None
+    session: object
+    out: Path
+    overlay_at: set
+
+
+def _select_frames(masks_dir: Path, names: list[str], session, frames: list[int] | None) -> list[int]:
+    """The frames to process: ``frames``, or every frame with a mask in each view (within the session's).
+
+    Raises
+    ------
+    ValueError, no frame with every mask, a requested frame lacking one, or nothing left to process
+    """
     available = mask_frames(masks_dir, names)
     if not available:
         raise ValueError(f"{masks_dir}: no frame has a mask for every rig camera")
@@ -143,107 +195,121 @@ def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_di
             raise ValueError(f"{masks_dir}: frames {gone[:5]} lack a mask in some view")
     if not frames:
         raise ValueError(f"{masks_dir}: no frames to process")
+    return frames
+
+
+def _track_config(o: PoseSearchOptions, *, smoothing: float, smoothing_tolerance: float, seed: int,
+                  hands_dir, masks_dir: Path) -> dict:
+    """The run's configuration as it reads back from poses.json (tuples become lists): resume matches it."""
     cfg = {"options": {k: str(v) if not isinstance(v, (int, float, type(None), tuple)) else v
                        for k, v in asdict(o).items()},
            "smoothing": smoothing, "smoothing_tolerance": smoothing_tolerance, "seed": seed,
            "hands": None if hands_dir is None else str(hands_dir), "masks": str(masks_dir)}
-    cfg = json.loads(json.dumps(cfg))  # as it reads back from poses.json (tuples become lists)
+    return json.loads(json.dumps(cfg))
+
+
+def _resumable_records(layout: SequenceLayout, cfg: dict) -> dict[int, dict]:
+    """frame -> the complete records of an earlier run with the same ``cfg`` (none when the options changed)."""
     done: dict[int, dict] = {}
     if layout.poses.is_file():
-        old = read_poses(layout.poses)
+        old = read_poses_document(layout.poses)
         if old.get("config") == cfg:
             done = {int(f["frame"]): f for f in old["frames"] if f.get("complete")}
         else:
             logger.info("%s: options changed; recomputing every frame", layout.poses)
-    renderer = SilhouetteRenderer(template)
-    cams = list(rig)
-    records: list[dict] = []
-    history: list[Pose] = []
-    previous: Pose | None = None
+    return done
+
+
+def _overlay_frames(frames: list[int], overlay_frames: int) -> set:
+    """``overlay_frames`` frame indices spread evenly over ``frames`` (first and last included)."""
     overlay_at = set(np.unique(np.linspace(0, len(frames) - 1, max(0, overlay_frames)).round().astype(int))
                      .tolist()) if overlay_frames else set()
-    overlay_at = {frames[i] for i in overlay_at}
-    t_start = time.perf_counter()
-    for n, k in enumerate(frames):
-        if k in done:
-            rec = done[k]
-            records.append(rec)
-            if rec.get("ok", False):
-                previous = Pose(R=np.array(rec["R_raw"]), t=np.array(rec["t_raw"]))
-                history.append(Pose(R=np.array(rec["R"]), t=np.array(rec["t"])))
-            if progress:
-                progress(n + 1, len(frames))
-            continue
-        masks = read_masks(masks_dir, rig, k)
-        hand = None
-        if hands_dir is not None:
-            hp = Path(hands_dir) / "hand" / f"{k:06d}.ply"
-            if hp.is_file():
-                hand = load_mesh(hp)
-            else:
-                logger.warning("%s: no hand mesh for frame %d; no hand occlusion", hp, k)
-        hist = list(history)
+    return {frames[i] for i in overlay_at}
 
-        def smoothed(R, t, hist=hist):
-            raw = Pose(R=R, t=t)
-            sm = smooth_pose(raw, hist, smoothing)
-            return [] if sm is raw else [sm]
 
-        res = estimate_pose(cams, masks, template, hand_mesh=hand, previous=previous, options=o, seed=seed + k,
-                            renderer=renderer, also_measure=smoothed)
-        rec = {"frame": k, "complete": True, "ok": res.ok, "reason": res.reason, "initial": previous is None,
-               "n_evaluations": res.n_evaluations, "seconds": res.seconds, "fitness": res.fitness,
-               "hand": hand is not None}
-        if res.ok:
-            raw = res.pose
-            sm = smooth_pose(raw, history, smoothing)
-            miou_sm = float(np.nanmean(res.extra_ious[0])) if res.extra_ious else res.miou
-            if sm is not raw and miou_sm < res.miou - smoothing_tolerance:
-                sm, miou_sm = raw, res.miou
-            rec.update({"R": sm.R, "t": sm.t, "rotvec": sm.rotvec, "miou": miou_sm, "R_raw": raw.R, "t_raw": raw.t,
-                        "miou_raw": res.miou, "smoothed": sm is not raw,
-                        "ious": {c.name: (None if not np.isfinite(v) else float(v))
-                                 for c, v in zip(cams, res.ious, strict=True)}})
-            previous = raw
-            history.append(sm)
-            if k in overlay_at:
-                sils = renderer.render_pose(cams, sm.R, sm.t, hand_mesh=hand)  # the projected box alone is cast
-                for ci, cam in enumerate(cams):
-                    img = session.image(cam.name, k) if session is not None else None
-                    write_png(out / "overlays" / "pose" / cam.name / f"{k:06d}.png",
-                              _overlay(img, masks[ci], sils[ci]))
-        else:
-            if np.isfinite(res.t).all():  # the search ran but did not converge: keep its best, flagged
-                rec.update({"R_raw": res.R, "t_raw": res.t, "miou_raw": res.miou})
-            logger.warning("frame %d: no pose (%s); the next frame searches globally", k, res.reason)
-            previous, history = None, []
-        records.append(rec)
-        _write_poses(layout, records, cfg)
-        if progress:
-            progress(n + 1, len(frames))
-    _write_poses(layout, records, cfg)
+def _frame_hand(hands_dir, k: int) -> TriMesh | None:
+    """The world-frame hand mesh of frame ``k`` (``hands_dir/hand/<k:06d>.ply``), or None (warned when missing)."""
+    if hands_dir is None:
+        return None
+    hp = Path(hands_dir) / "hand" / f"{k:06d}.ply"
+    if hp.is_file():
+        return load_mesh(hp)
+    logger.warning("%s: no hand mesh for frame %d; no hand occlusion", hp, k)
+    return None
+
+
+def _track_frame(tr: _Tracker, k: int, previous: Pose | None,
+                 history: list[Pose]) -> tuple[dict, Pose | None, list[Pose]]:
+    """Search frame ``k``'s pose from ``previous`` (None: globally) and smooth it against ``history``.
+
+    Returns
+    -------
+    (the frame's record, the raw pose the next frame starts from or None, the smoothed poses so far;
+    ``history`` is appended to, or a new empty list after a failure)
+    """
+    masks = read_masks(tr.masks_dir, tr.rig, k)
+    hand = _frame_hand(tr.hands_dir, k)
+    cams = list(tr.rig)
+    hist = list(history)
+    smoothing = tr.smoothing
+
+    def smoothed(R, t, hist=hist):
+        raw = Pose(R=R, t=t)
+        sm = smooth_pose(raw, hist, smoothing)
+        return [] if sm is raw else [sm]
+
+    res = estimate_pose(cams, masks, tr.template, hand_mesh=hand, previous=previous, options=tr.options,
+                        seed=tr.seed + k, renderer=tr.renderer, also_measure=smoothed)
+    rec = {"frame": k, "complete": True, "ok": res.ok, "reason": res.reason, "initial": previous is None,
+           "n_evaluations": res.n_evaluations, "seconds": res.seconds, "fitness": res.fitness,
+           "hand": hand is not None}
+    if not res.ok:
+        if np.isfinite(res.t).all():  # the search ran but did not converge: keep its best, flagged
+            rec.update({"R_raw": res.R, "t_raw": res.t, "miou_raw": res.miou})
+        logger.warning("frame %d: no pose (%s); the next frame searches globally", k, res.reason)
+        return rec, None, []
+    raw = res.pose
+    sm = smooth_pose(raw, history, smoothing)
+    miou_sm = float(np.nanmean(res.extra_ious[0])) if res.extra_ious else res.miou
+    if sm is not raw and miou_sm < res.miou - tr.smoothing_tolerance:
+        sm, miou_sm = raw, res.miou
+    rec.update({"R": sm.R, "t": sm.t, "rotvec": sm.rotvec, "miou": miou_sm, "R_raw": raw.R, "t_raw": raw.t,
+                "miou_raw": res.miou, "smoothed": sm is not raw,
+                "ious": {c.name: (None if not np.isfinite(v) else float(v))
+                         for c, v in zip(cams, res.ious, strict=True)}})
+    history.append(sm)
+    if k in tr.overlay_at:
+        _write_overlays(tr, k, sm, hand, masks)
+    return rec, raw, history
+
+
+def _write_overlays(tr: _Tracker, k: int, pose: Pose, hand: TriMesh | None, masks) -> None:
+    """``SEQ/overlays/pose/<camera>/<k:06d>.png``: the mask and the template's silhouette at ``pose`` over the
+    session image (``masks``: (C, H, W) per rig camera)."""
+    cams = list(tr.rig)
+    sils = tr.renderer.render_pose(cams, pose.R, pose.t, hand_mesh=hand)  # the projected box alone is cast
+    for ci, cam in enumerate(cams):
+        img = tr.session.image(cam.name, k) if tr.session is not None else None
+        write_png(tr.out / "overlays" / "pose" / cam.name / f"{k:06d}.png", _overlay(img, masks[ci], sils[ci]))
+
+
+def _report(records: list[dict], *, seconds_total: float, hands_dir, provenance_: dict) -> dict:
+    """The stage report: counts, mean mIoU (raw and written) and seconds per initial / tracked frame."""
     ok = [r for r in records if r.get("ok")]
     first = [r for r in ok if r["initial"]]
     later = [r for r in ok if not r["initial"]]
-    report = {
+    return {
         "stage": STAGE, "n_frames": len(records), "n_ok": len(ok),
         "miou_mean": float(np.mean([r["miou"] for r in ok])) if ok else None,
         "miou_raw_mean": float(np.mean([r["miou_raw"] for r in ok])) if ok else None,
         "seconds_initial_mean": float(np.mean([r["seconds"] for r in first])) if first else None,
         "seconds_tracking_mean": float(np.mean([r["seconds"] for r in later])) if later else None,
-        "seconds_total": time.perf_counter() - t_start,
+        "seconds_total": seconds_total,
         "hands": None if hands_dir is None else str(hands_dir),
         "frames": [{k: r.get(k) for k in ("frame", "ok", "reason", "initial", "miou", "miou_raw", "fitness",
                                           "seconds", "n_evaluations", "smoothed", "hand")} for r in records],
-        "provenance": provenance("hmdo object pose", config={**cfg, **(config or {})}, seed=seed),
+        "provenance": provenance_,
     }
-    write_json(out / "reports" / f"{STAGE}.json", report)
-    return report
-
-
-def _write_poses(layout: SequenceLayout, records: list[dict], cfg: dict) -> None:
-    write_json(layout.poses, {"frame_of": "world_from_object", "units": "metres", "config": cfg,
-                              "frames": sorted(records, key=lambda r: r["frame"])})
 
 
 def load_template(path: str | Path) -> TriMesh:

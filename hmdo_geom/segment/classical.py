@@ -245,7 +245,19 @@ def _fill_small_holes(mask: np.ndarray, max_area: float) -> np.ndarray:
     return out
 
 
-def _drop_small_components(mask: np.ndarray, min_frac: float, min_px: int) -> np.ndarray:
+def drop_small_components(mask: np.ndarray, min_frac: float, min_px: int) -> np.ndarray:
+    """The mask without its small 8-connected components.
+
+    Parameters
+    ----------
+    mask : (H, W) bool
+    min_frac : float, a component smaller than this fraction of the largest one's area is dropped
+    min_px : int, pixels, so is one smaller than this
+
+    Returns
+    -------
+    (H, W) bool, a new mask (``mask`` itself when it is empty)
+    """
     import cv2
 
     box = _bounding_box(mask)  # every component lies in the mask's bounding box: label that alone
@@ -277,7 +289,7 @@ def clean_mask(mask: np.ndarray, options: ClassicalOptions | None = None) -> np.
     out = m.astype(bool)
     if o.max_hole_frac > 0 and out.any():
         out = _fill_small_holes(out, o.max_hole_frac * out.sum())
-    return _drop_small_components(out, o.min_area_frac, o.min_area_px)
+    return drop_small_components(out, o.min_area_frac, o.min_area_px)
 
 
 def _rg(rgb: np.ndarray) -> np.ndarray:
@@ -338,7 +350,7 @@ def _skin(image: np.ndarray, o: ClassicalOptions, within: np.ndarray | None) -> 
         # Blends of two object colours (white muzzle on orange fur, fur on the table) can look skin-like
         # along 1-px lines; a hand is a blob. Open (optionally), then keep components of skin_min_area_px.
         skin = _open(skin, o.skin_open_radius)
-        skin = _drop_small_components(skin, 0.0, o.skin_min_area_px)
+        skin = drop_small_components(skin, 0.0, o.skin_min_area_px)
     if o.skin_dilate > 0 and skin.any():
         rim = cv2.dilate(skin.astype(np.uint8), _disk(o.skin_dilate)).astype(bool) & ~skin
         if within is not None:
@@ -480,12 +492,12 @@ def segment_classical(image: np.ndarray, background: np.ndarray, options: Classi
     obj = fg
     if o.remove_hand and fg.any():
         skin = skin_mask(image, o, within=fg)
-        obj = _drop_small_components(_open(fg & ~skin, o.open_radius), o.min_area_frac, o.min_area_px)
+        obj = drop_small_components(_open(fg & ~skin, o.open_radius), o.min_area_frac, o.min_area_px)
     if o.grabcut and obj.any():
         exclude = ~_dilate(fg, 2 * o.grabcut_band)
         if skin is not None:
             exclude |= skin
-        obj = _drop_small_components(grabcut_refine(image, obj, o, exclude=exclude), o.min_area_frac, o.min_area_px)
+        obj = drop_small_components(grabcut_refine(image, obj, o, exclude=exclude), o.min_area_frac, o.min_area_px)
     return obj
 
 

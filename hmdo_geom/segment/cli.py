@@ -17,10 +17,13 @@ GROUP_DESCRIPTION = ("Object stages: masks S_n per view (segment, train-segmente
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command, add_frames_argument, add_group
+    from hmdo_geom.cli import add_command, add_deprecated_alias, add_frames_argument, add_group
+    from hmdo_geom.segment.composites import CompositeOptions
+    from hmdo_geom.segment.net import NetOptions
 
     sub = add_group(groups, "object", help=GROUP_HELP, description=GROUP_DESCRIPTION, examples=[
         "hmdo object segment session/ --method classical --template template/ --out masks/",
+        "hmdo object segment session/ --method net --segment-model net.onnx --out masks/",
         "hmdo object train-segmenter --template template/ --backgrounds session/background --out net.onnx",
     ])
 
@@ -30,7 +33,9 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("session", type=Path, help="capture session folder (cams/, background/, manifest.json)")
     p.add_argument("--method", choices=("classical", "net"), default="classical")
     p.add_argument("--out", required=True, type=Path, help="masks folder: <cam>/<frame:06d>.png, 0/255 (resumes)")
-    p.add_argument("--model", type=Path, help="ONNX network (--method net), from `hmdo object train-segmenter`")
+    p.add_argument("--segment-model", type=Path,
+                   help="ONNX network (--method net), from `hmdo object train-segmenter`")
+    add_deprecated_alias(p, "--model", "--segment-model", dest="segment_model", type=Path)
     add_frames_argument(p)
     p.add_argument("--background", type=Path,
                    help="folder of <cam>.png empty-studio plates (default SESSION/background)")
@@ -44,21 +49,26 @@ def register(groups: argparse._SubParsersAction) -> None:
                     help="train the encoder-decoder segmentation net on template composites, export ONNX (needs "
                          "the learn extra: torch)",
                     example="hmdo object train-segmenter --template template/ --backgrounds session/background "
-                            "--out net.onnx --steps 800 --size 128")
+                            "--out net.onnx --steps 800 --size-px 128 --hand-crops crops/")
     p.add_argument("--template", required=True, type=Path,
                    help="template folder (or its mesh) with vertex colours (object frame)")
     p.add_argument("--backgrounds", required=True, type=Path, help="folder of background images (e.g. the plates)")
     p.add_argument("--out", required=True, type=Path, help="ONNX file to write (+ .onnx.json sidecar)")
-    p.add_argument("--hands", type=Path, help="folder of RGBA hand crops (alpha = hand) pasted as occluders")
+    p.add_argument("--hand-crops", type=Path, help="folder of RGBA hand crops (alpha = hand) pasted as occluders")
+    add_deprecated_alias(p, "--hands", "--hand-crops", dest="hand_crops", type=Path)
     p.add_argument("--hand-poses", type=int, default=12,
                    help="random poses of the hand model rendered as occluders (0: none; building it takes ~10 s)")
     p.add_argument("--steps", type=int, default=800, help="SGD steps (cosine learning-rate decay over them)")
     p.add_argument("--batch", type=int, default=8, help="composites per step")
-    p.add_argument("--size", type=int, default=128, help="network input width, pixels (height = 3/4 of it)")
+    p.add_argument("--size-px", type=int, default=CompositeOptions().size_wh[0],
+                   help="network input width, pixels (height = 3/4 of it)")
+    add_deprecated_alias(p, "--size", "--size-px", dest="size_px", type=int)
     p.add_argument("--width", type=int, default=8, help="channels of the first encoder stage")
-    p.add_argument("--lr", type=float, default=0.05, help="SGD learning rate (the paper's 1e-5 needs far more steps)")
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
-    p.add_argument("--max-minutes", type=float, default=0.0, help="wall-clock training budget (0: none)")
+    net = NetOptions()
+    p.add_argument("--lr", type=float, default=net.lr, help="SGD learning rate (the paper's 1e-5 needs far more steps)")
+    p.add_argument("--threads", type=int, default=net.threads, help="torch CPU threads (0: default)")
+    p.add_argument("--max-minutes", type=float, default=net.max_seconds / 60.0,
+                   help="wall-clock training budget (0: none)")
     p.add_argument("--seed", type=int, default=0, help="seeds the composites, the hand poses and the weights")
 
 
@@ -79,7 +89,7 @@ def cmd_segment(args: argparse.Namespace) -> int:
         bars[0].update(done - bars[0].n)
 
     try:
-        rep = segment_session(args.session, method=args.method, out=args.out, options=opts, model=args.model,
+        rep = segment_session(args.session, method=args.method, out=args.out, options=opts, model=args.segment_model,
                               frames=parse_frames(args.frames), background_dir=args.background, template=args.template,
                               progress=progress)
     finally:
@@ -91,10 +101,10 @@ def cmd_segment(args: argparse.Namespace) -> int:
 
 
 def input_size(width: int, depth: int) -> tuple[int, int]:
-    """(W, H) of the network input for ``--size`` = W: H is 3/4 of W, both divisible by 2**depth."""
+    """(W, H) of the network input for ``--size-px`` = W: H is 3/4 of W, both divisible by 2**depth."""
     m = 2 ** depth
     if width < 4 * m or width % m:
-        raise ValueError(f"--size: expected a multiple of {m} of at least {4 * m}, got {width}")
+        raise ValueError(f"--size-px: expected a multiple of {m} of at least {4 * m}, got {width}")
     return width, max(m, int(round(width * 0.75 / m)) * m)
 
 
@@ -128,9 +138,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"{tpath}: cannot load the template mesh ({exc})") from None
     net_opts = NetOptions(width=args.width, steps=args.steps, batch=args.batch, lr=args.lr, threads=args.threads,
                           max_seconds=60.0 * args.max_minutes)
-    size = input_size(args.size, net_opts.depth)
+    size = input_size(args.size_px, net_opts.depth)
     backgrounds = load_backgrounds(args.backgrounds)
-    crops = load_hand_crops(args.hands) if args.hands is not None else []
+    crops = load_hand_crops(args.hand_crops) if args.hand_crops is not None else []
     hands = hand_occluders(args.hand_poses, args.seed) if args.hand_poses > 0 else []
     comp = CompositeOptions(size_wh=size)
     gen = CompositeGenerator(template, backgrounds, hand_meshes=hands, hand_crops=crops, options=comp)

@@ -83,11 +83,11 @@ class OnnxSegmenter:
 
     def segment(self, image: np.ndarray, *, options=None) -> np.ndarray:
         """(H, W) bool object mask: probability above the threshold, small components dropped."""
-        from hmdo_geom.segment.classical import ClassicalOptions, _drop_small_components
+        from hmdo_geom.segment.classical import ClassicalOptions, drop_small_components
 
         o = options or ClassicalOptions()
         mask = self.probability(image) > self.threshold
-        return _drop_small_components(mask, o.min_area_frac, o.min_area_px)
+        return drop_small_components(mask, o.min_area_frac, o.min_area_px)
 
 
 def _graph_input_hw(path: Path) -> tuple[int, int] | None:

@@ -162,7 +162,8 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
                         "removes skin-like dolls (pink, beige, light brown); pass the template")
     else:
         if model is None:
-            raise ValueError("--model: the net method needs an ONNX file (hmdo object train-segmenter --out net.onnx)")
+            raise ValueError("--segment-model: the net method needs an ONNX file "
+                             "(hmdo object train-segmenter --out net.onnx)")
         from hmdo_geom.segment.infer import OnnxSegmenter
 
         net = OnnxSegmenter(model)

@@ -29,6 +29,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from hmdo_geom.dataset import SequenceLayout
 from hmdo_geom.suite.context import SequenceContext, SuitePair, find_pairs, sequence_context, spread_views
 from hmdo_geom.suite.report import PAPER_T1, PAPER_T2, PAPER_T3, PAPER_T4, markdown_tables, pool_tables
 
@@ -173,7 +174,7 @@ def _pipeline_seconds_per_frame(seq: Path) -> dict | None:
     """``{stage: seconds per frame}`` and ``total`` of the pipeline's latest run (SEQ/reports/pipeline.json)."""
     from hmdo_geom.fileio import read_json
 
-    path = Path(seq) / "reports" / "pipeline.json"
+    path = SequenceLayout(seq).stage_report("pipeline")
     if not path.is_file():
         return None
     latest = read_json(path).get("latest") or {}

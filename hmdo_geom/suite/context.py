@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hmdo_geom.dataset import SequenceLayout
 from hmdo_geom.fileio import read_json
 
 log = logging.getLogger(__name__)
@@ -206,10 +207,10 @@ def sequence_context(pair: SuitePair) -> SequenceContext:
     template_dir = Path(cfg["template_dir"]) if cfg.get("template_dir") else None
     if template_dir is None or not (template_dir / "template.ply").is_file():
         raise FileNotFoundError(f"{man_path}: provenance.config.template_dir: {template_dir}/template.ply not found")
-    masks = Path(man.get("masks") or (seq / "masks"))
+    masks = Path(man.get("masks") or SequenceLayout(seq).masks)
     if not masks.is_dir():
         raise FileNotFoundError(f"{masks}: the masks of {seq} are gone (manifest 'masks')")
-    kp = Path(man.get("keypoints") or cfg.get("keypoints") or (seq / "kp2d.json"))
+    kp = Path(man.get("keypoints") or cfg.get("keypoints") or SequenceLayout(seq).keypoints)
     if not kp.is_file():
         raise FileNotFoundError(f"{kp}: the keypoints of {seq} are gone (manifest 'keypoints')")
     rig_path = _rig_path(man, seq, truth)

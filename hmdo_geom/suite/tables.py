@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hmdo_geom.dataset import SequenceLayout
 from hmdo_geom.fileio import read_json, write_json
 from hmdo_geom.suite.context import SequenceContext, spread_views
 
@@ -79,7 +80,6 @@ def table1(ctx: SequenceContext, views, workdir: Path) -> dict:
     so the row with every camera reproduces the pipeline's track. A count above the rig's cameras gets a
     record with ``reason``.
     """
-    from hmdo_geom.dataset import SequenceLayout
     from hmdo_geom.hand.kp2d import read_kp2d
     from hmdo_geom.pipeline import ReconstructOptions, hand_stage
     from hmdo_geom.rig import Rig
@@ -97,8 +97,8 @@ def table1(ctx: SequenceContext, views, workdir: Path) -> dict:
         kp = read_kp2d(ctx.keypoints, camera_names=rig.names).for_cameras(sub.names)
         folder = workdir / f"views_{n}"
         shutil.rmtree(folder, ignore_errors=True)
-        hand_stage({"rig": sub, "frames": ctx.frames, "fps": ctx.fps}, SequenceLayout(folder), opts, kp,
-                    ctx.keypoints, {"tool": "hmdo evaluate --suite: Table 1"}, None)
+        hand_stage(SequenceLayout(folder), opts, kp, ctx.keypoints, {"tool": "hmdo evaluate --suite: Table 1"}, None,
+                   rig=sub, frames=ctx.frames, fps=ctx.fps)
         out[str(n)] = {"cameras": list(sub.names), **_hand_errors(folder, ctx.pair.truth)}
     return out
 
@@ -159,7 +159,7 @@ def _summary(recs: list[dict]) -> dict:
 
 
 def _pose_records(ctx: SequenceContext) -> list[dict]:
-    return [r for r in read_json(ctx.pair.seq / "poses.json")["frames"] if int(r["frame"]) in set(ctx.frames)]
+    return [r for r in read_json(SequenceLayout(ctx.pair.seq).poses)["frames"] if int(r["frame"]) in set(ctx.frames)]
 
 
 def _pose_of(rec: dict, raw: bool = False):
@@ -268,8 +268,9 @@ def _shadow_seq(seq: Path, folder: Path) -> Path:
     """A sequence folder with the pipeline's poses, hands and manifest but no deformed object (of its own)."""
     shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir(parents=True)
-    shutil.copy2(seq / "poses.json", folder / "poses.json")
-    shutil.copy2(seq / "manifest.json", folder / "manifest.json")
+    src, dst = SequenceLayout(seq), SequenceLayout(folder)
+    shutil.copy2(src.poses, dst.poses)
+    shutil.copy2(src.manifest, dst.manifest)
     os.symlink((seq / "hand").resolve(), folder / "hand", target_is_directory=True)
     return folder
 
@@ -285,11 +286,12 @@ def table3(ctx: SequenceContext, workdir: Path, *, evaluate_options=None, full_e
     output (scored by ``full_evaluation``, its evaluation, when given) rather than a re-solve of it. ``rows``:
     only these labels (default all of :data:`ABLATION`).
     """
-    from hmdo_geom.deform.track import SequenceDeformOptions, deform_sequence, read_poses
+    from hmdo_geom.dataset import read_object_poses
+    from hmdo_geom.deform.track import SequenceDeformOptions, deform_sequence
     from hmdo_geom.evaluate import evaluate_sequence
 
     deform, contact, voxel_mm = ctx.deform_options()
-    posed = tuple(sorted(k for k in read_poses(ctx.pair.seq) if k in set(ctx.frames)))
+    posed = tuple(sorted(k for k in read_object_poses(ctx.pair.seq) if k in set(ctx.frames)))
     out = {}
     for i, (name, terms) in enumerate(_ablation()):
         if rows is not None and name not in rows:
@@ -297,17 +299,17 @@ def table3(ctx: SequenceContext, workdir: Path, *, evaluate_options=None, full_e
         if terms is not None and set(terms) == set(deform.terms) and not resolve_full:
             ev = full_evaluation or evaluate_sequence(ctx.pair.seq, ctx.pair.truth, evaluate_options)
             out[name] = _t3_record(ev, "pipeline")
-            out[name]["seconds"] = _mean_seconds(ctx.pair.seq / "reports" / "deform.json")
+            out[name]["seconds"] = _mean_seconds(SequenceLayout(ctx.pair.seq).stage_report("deform"))
             continue
         folder = _shadow_seq(ctx.pair.seq, workdir / f"ablation_{i}")
         if terms is not None:
             o = SequenceDeformOptions(deform=replace(deform, terms=terms), contact=contact, metrics=False,
                                       voxel_mm=voxel_mm, frames=posed)
-            deform_sequence(ctx.session, ctx.rig, ctx.template_dir, ctx.pair.seq, ctx.pair.seq, folder,
-                            options=o, masks_dir=ctx.masks_dir)
+            deform_sequence(ctx.session, ctx.rig, ctx.template_dir, poses_path=ctx.pair.seq, hands_dir=ctx.pair.seq,
+                            out=folder, options=o, masks_dir=ctx.masks_dir)
         ev = evaluate_sequence(folder, ctx.pair.truth, evaluate_options)
         out[name] = _t3_record(ev, "rigid template" if terms is None else "re-solved")
         if terms is not None:
-            out[name]["seconds"] = _mean_seconds(folder / "reports" / "deform.json")
-        write_json(folder / "evaluation.json", ev)
+            out[name]["seconds"] = _mean_seconds(SequenceLayout(folder).stage_report("deform"))
+        write_json(SequenceLayout(folder).evaluation, ev)
     return out

@@ -6,7 +6,7 @@ smooth grey background. Then uneven light (a per-view gain gradient and vignetti
 sensor noise. The true board pose per frame goes to ``truth/board_poses.json`` and the true rig (at the
 image scale) to ``truth/rig.json``; the board definition to ``board.json`` beside the manifest.
 
-Board frame (:mod:`calibration.boards`): x along columns, y along rows, z into the board; the print
+Board frame (:mod:`hmdo_geom.board`): x along columns, y along rows, z into the board; the print
 faces −z. A board at rest lies face up, so its z points down (world −z).
 """
 
@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hmdo_geom.board import save_board, world_from_ground_board
 from hmdo_geom.camera import Camera
 from hmdo_geom.rig import Rig, save_rig
 from hmdo_geom.transforms import rotvec_to_matrix
@@ -47,7 +48,7 @@ class BoardSessionOptions:
         height, metres (0: the table top; None: no limit). Poses that dip below are drawn again
     ground_frame : frame 0 shows the board lying flat on the table, face up, centred on the world origin,
         columns along world x (the shot that fixes the world frame: ``hmdo calib charuco --world-frame 0``,
-        :func:`calibration.world.world_from_ground_board`); the other frames as usual
+        :func:`hmdo_geom.board.world_from_ground_board`); the other frames as usual
     """
 
     n_frames: int = 20
@@ -250,7 +251,7 @@ def write_board_session(out: str | Path, rig: Rig, board, *, options: BoardSessi
     ----------
     workers : int, processes rendering cameras in parallel (progress is then reported per camera)
     rig : Rig at full resolution (images are written at ``options.scale``)
-    board : calibration.boards.Board
+    board : hmdo_geom.board.Board
     center : (3,) workspace centre the board moves around, metres
 
     Returns
@@ -258,7 +259,6 @@ def write_board_session(out: str | Path, rig: Rig, board, *, options: BoardSessi
     dict with ``n_frames``, ``n_rendered``, ``n_skipped`` and ``visible`` (camera -> frames whose board
     lies fully inside the image)
     """
-    from calibration.boards import save_board
     from hmdo_geom.dataset import SessionLayout, SessionManifest, provenance, write_session_manifest, write_timestamps
     from hmdo_geom.fileio import write_json
 
@@ -270,8 +270,6 @@ def write_board_session(out: str | Path, rig: Rig, board, *, options: BoardSessi
                              max_tilt_deg=o.max_tilt_deg, seed=seed, min_height=o.min_height,
                              face_towards=rig.centers if o.face_cameras else None)
     if o.ground_frame:
-        from calibration.world import world_from_ground_board
-
         poses[0] = world_from_ground_board(board)
     save_rig(layout.truth / "rig.json", small)
     save_board(layout.root / "board.json", board)

@@ -17,7 +17,10 @@ SYNTH_EXTENSIONS = ("hmdo_geom.synth.hand_cli", "hmdo_geom.synth.scan_cli", "hmd
 
 
 def register(groups: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command, add_group, add_n_frames_argument
+    from hmdo_geom.cli import add_command, add_deprecated_alias, add_group, add_n_frames_argument
+    from hmdo_geom.synth.render import RenderOptions
+    from hmdo_geom.synth.rig import SynthRigOptions
+    from hmdo_geom.synth.session import SynthSessionOptions
 
     sub = add_group(groups, "synth", help="the synthetic capture world (rig, dolls, renders)",
                     description="The synthetic capture world: ground truth for tests, benchmarks "
@@ -29,12 +32,16 @@ def register(groups: argparse._SubParsersAction) -> None:
                     ])
 
     p = add_command(sub, "rig", cmd_rig, help="write the paper's 10-camera rig (2048×1536, 8 mm lenses) as rig.json",
-                    example="hmdo synth rig --out rig.json --cameras 10 --seed 0")
+                    example="hmdo synth rig --out rig.json --cameras 10 --size-px 2048 1536 --radius-m 0.7 0.8 "
+                            "--seed 0")
+    rig = SynthRigOptions()
     p.add_argument("--out", required=True, type=Path, help="rig.json to write")
-    p.add_argument("--cameras", type=int, default=10, help="number of cameras")
-    p.add_argument("--size", type=int, nargs=2, default=(2048, 1536), metavar=("W", "H"), help="image size, pixels")
-    p.add_argument("--radius", type=float, nargs=2, default=(0.70, 0.80), metavar=("MIN", "MAX"),
+    p.add_argument("--cameras", type=int, default=rig.n_cameras, help="number of cameras")
+    p.add_argument("--size-px", type=int, nargs=2, default=rig.size_wh, metavar=("W", "H"), help="image size, pixels")
+    add_deprecated_alias(p, "--size", "--size-px", dest="size_px", type=int, nargs=2)
+    p.add_argument("--radius-m", type=float, nargs=2, default=rig.radius_range, metavar=("MIN", "MAX"),
                    help="camera distance from the workspace centre, metres")
+    add_deprecated_alias(p, "--radius", "--radius-m", dest="radius_m", type=float, nargs=2)
     p.add_argument("--no-distortion", action="store_true", help="ideal pinhole lenses")
     p.add_argument("--seed", type=int, default=0)
 
@@ -43,40 +50,51 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--kind", required=True, help="rat, ox, tiger, rabbit, dragon, snake, horse, goat, monkey, "
                                                  "rooster, dog or pig")
     p.add_argument("--out", required=True, type=Path, help="mesh file to write (.ply, .obj or .off)")
-    p.add_argument("--vertices", type=int, default=8000,
+    p.add_argument("--vertices", type=int, default=doll_vertices_default(),
                    help="target vertex count, 6,000–12,500 (the paper's templates: 6,000–13,000 vertices, "
                         "at most 25,000 faces)")
     p.add_argument("--seed", type=int, default=0)
 
     p = add_command(sub, "render", cmd_render,
                     help="render a synthetic capture session (images, background plates, truth masks, depth)",
-                    example="hmdo synth render --rig rig.json --kind tiger --n-frames 3 --out session")
+                    example="hmdo synth render --rig rig.json --kind tiger --n-frames 3 --noise-dn 2 --out session")
     p.add_argument("--rig", required=True, type=Path, help="rig.json (full resolution)")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--doll", type=Path, help="object mesh in its own frame (base at the origin, +z up)")
     src.add_argument("--kind", help="a doll kind generated on the fly (see `hmdo synth doll`)")
     p.add_argument("--out", required=True, type=Path, help="session folder (complete frames are kept: resume)")
-    add_n_frames_argument(p, default=1, help="number of frames of synthetic rigid motion")
-    p.add_argument("--fps", type=float, default=30.0)
-    p.add_argument("--scale", type=float, default=0.25, help="image scale (0.25: 2048×1536 → 512×384)")
-    p.add_argument("--noise", type=float, default=2.0, help="sensor read noise, 8-bit DN")
+    sess, render = SynthSessionOptions(), RenderOptions()
+    add_n_frames_argument(p, default=sess.n_frames, help="number of frames of synthetic rigid motion")
+    p.add_argument("--fps", type=float, default=sess.fps)
+    p.add_argument("--scale", type=float, default=render.scale, help="image scale (0.25: 2048×1536 → 512×384)")
+    p.add_argument("--noise-dn", type=float, default=render.noise_sigma, help="sensor read noise, 8-bit DN")
+    add_deprecated_alias(p, "--noise", "--noise-dn", dest="noise_dn", type=float)
     p.add_argument("--no-shadows", action="store_true")
-    p.add_argument("--seed", type=int, default=0, help="motion and noise seed")
+    p.add_argument("--seed", type=int, default=render.seed, help="motion and noise seed")
 
     import importlib
 
-    from hmdo_geom.cli import _module_exists
+    from hmdo_geom.cli import module_exists
 
     for name in SYNTH_EXTENSIONS:
-        if _module_exists(name):
+        if module_exists(name):
             importlib.import_module(name).register_synth(sub)
+
+
+def doll_vertices_default() -> int:
+    """:func:`hmdo_geom.synth.dolls.make_doll`'s own ``target_vertices``."""
+    import inspect
+
+    from hmdo_geom.synth.dolls import make_doll
+
+    return inspect.signature(make_doll).parameters["target_vertices"].default
 
 
 def cmd_rig(args: argparse.Namespace) -> int:
     from hmdo_geom.rig import save_rig
     from hmdo_geom.synth.rig import SynthRigOptions, make_rig, workspace_points
 
-    opts = SynthRigOptions(n_cameras=args.cameras, size_wh=tuple(args.size), radius_range=tuple(args.radius),
+    opts = SynthRigOptions(n_cameras=args.cameras, size_wh=tuple(args.size_px), radius_range=tuple(args.radius_m),
                            distortion=not args.no_distortion)
     rig = make_rig(opts, seed=args.seed)
     seen = rig.visible(workspace_points(opts)).all(axis=1)
@@ -124,9 +142,9 @@ def cmd_render(args: argparse.Namespace) -> int:
     if args.doll is not None:
         obj, name = load_mesh(args.doll), args.doll.stem
     else:
-        obj, name = _make_doll(args.kind, 8000, args.seed), args.kind
+        obj, name = _make_doll(args.kind, doll_vertices_default(), args.seed), args.kind
     opts = SynthSessionOptions(n_frames=args.n_frames, fps=args.fps,
-                               render=RenderOptions(scale=args.scale, noise_sigma=args.noise,
+                               render=RenderOptions(scale=args.scale, noise_sigma=args.noise_dn,
                                                     shadows=not args.no_shadows, seed=args.seed))
     with tqdm(total=args.n_frames, desc="render", unit="frame", disable=args.n_frames < 2) as bar:
         res = write_synth_session(args.out, rig, obj, options=opts, seed=args.seed, object_name=name,

@@ -13,29 +13,37 @@ log = logging.getLogger("hmdo.synth")
 
 
 def register_synth(sub: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command, add_n_frames_argument
+    from hmdo_geom.cli import add_command, add_deprecated_alias, add_n_frames_argument
+    from hmdo_geom.synth.keypoints import SimulatedDetectorOptions
+    from hmdo_geom.synth.render import RenderOptions
+    from hmdo_geom.synth.sequence import SequenceOptions
 
     p = add_command(sub, "hand", cmd_hand, help="write the open hand model's rest surface (watertight, genus 0)",
-                    example="hmdo synth hand --out hand.ply --side right --model hand_model.npz")
+                    example="hmdo synth hand --out hand.ply --side right --hand-model-out hand_model.npz")
     p.add_argument("--out", required=True, type=Path, help="mesh file to write (.ply, .obj or .off)")
     p.add_argument("--side", choices=("right", "left"), default="right")
-    p.add_argument("--model", type=Path, help="also write the whole model (mesh, weights, skeleton) as .npz")
+    p.add_argument("--hand-model-out", type=Path,
+                   help="also write the whole model (mesh, weights, skeleton) as .npz (for --hand-model)")
+    add_deprecated_alias(p, "--model", "--hand-model-out", dest="hand_model_out", type=Path)
 
     p = add_command(sub, "sequence", cmd_sequence,
                     help="render a synthetic hand–doll interaction session with ground truth (110 fps)",
                     example="hmdo synth sequence --doll tiger --form squeeze --n-frames 60 --out seq/")
     p.add_argument("--doll", required=True, help="a doll kind (tiger, rabbit, …) or a mesh file in the doll frame")
-    p.add_argument("--form", choices=("poke", "pinch", "squeeze", "rotate"), default="squeeze")
-    add_n_frames_argument(p, default=60, help="frames of the interaction")
-    p.add_argument("--fps", type=float, default=110.0)
+    seq, det = SequenceOptions(), SimulatedDetectorOptions()
+    p.add_argument("--form", choices=("poke", "pinch", "squeeze", "rotate"), default=str(seq.form))
+    add_n_frames_argument(p, default=seq.n_frames, help="frames of the interaction")
+    p.add_argument("--fps", type=float, default=seq.fps)
     p.add_argument("--out", required=True, type=Path, help="session folder (complete frames are kept: resume)")
     p.add_argument("--rig", type=Path, help="rig.json (default: the synthetic 10-camera rig, seed 0)")
-    p.add_argument("--scale", type=float, default=0.25, help="image scale (0.25: 2048×1536 → 512×384)")
-    p.add_argument("--noise-px", type=float, default=2.0, help="simulated detector noise, pixels")
-    p.add_argument("--outlier-rate", type=float, default=0.02, help="simulated detector outlier fraction")
+    p.add_argument("--scale", type=float, default=RenderOptions().scale,
+                   help="image scale (0.25: 2048×1536 → 512×384)")
+    p.add_argument("--noise-px", type=float, default=det.noise_px, help="simulated detector noise, pixels")
+    p.add_argument("--outlier-rate", type=float, default=det.outlier_rate,
+                   help="simulated detector outlier fraction")
     p.add_argument("--material", choices=("plush", "stiff"), default="plush",
                    help="doll material preset: plush (25 mm presses, the suite's) or stiff (8 mm)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=RenderOptions().seed)
 
     p = add_command(sub, "check", cmd_check,
                     help="re-measure a synthetic interaction truth frame by frame (exit 1 when a frame is invalid)",
@@ -50,10 +58,10 @@ def cmd_hand(args: argparse.Namespace) -> int:
     from hmdo_geom.mesh.topology import topology_report
 
     t0 = time.perf_counter()
-    if args.model is not None:
+    if args.hand_model_out is not None:
         model = HandModel.build(args.side)
         mesh = model.posed_mesh(model.zero_pose())
-        model.save(args.model)
+        model.save(args.hand_model_out)
     else:
         from hmdo_geom.hand.surface import make_hand_surface
 

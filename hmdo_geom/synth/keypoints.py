@@ -240,3 +240,47 @@ def simulate_session_keypoints(session_root: str | Path, options: SimulatedDetec
         if progress is not None:
             progress(n + 1, len(frame_ids))
     return keypoints_from_frames(frames, backend=BACKEND, camera_names=rig.names, source=str(poses_path))
+
+
+@dataclass(frozen=True)
+class SimulatedDetector:
+    """The detector plug-in ``simulated`` (:class:`hmdo_geom.hand.detect.base.SessionDetector`).
+
+    Its flags and their defaults (those of :class:`SimulatedDetectorOptions`) reach ``hmdo hand detect``
+    through the entry-point group ``hmdo_geom.keypoint_detectors`` (:mod:`hmdo_geom.plugins`).
+    """
+
+    title: str = "simulated backend (synthetic sessions with truth/)"
+    needs_truth: bool = True
+
+    def add_arguments(self, group) -> None:
+        """``--noise-px``, ``--occluded-noise-px``, ``--outlier-rate``, ``--outlier-box-px``, ``--seed``."""
+        o = SimulatedDetectorOptions()
+        group.add_argument("--noise-px", type=float, default=o.noise_px,
+                           help="Gaussian noise std of visible keypoints, pixels")
+        group.add_argument("--occluded-noise-px", type=float, default=o.occluded_noise_px,
+                           help="noise std of occluded keypoints, pixels")
+        group.add_argument("--outlier-rate", type=float, default=o.outlier_rate,
+                           help="fraction of keypoints replaced by outliers")
+        group.add_argument("--outlier-box-px", type=float, default=o.outlier_box_px,
+                           help="outliers land in this half-size box, pixels")
+        group.add_argument("--seed", type=int, default=0)
+
+    def from_args(self, args) -> tuple[SimulatedDetectorOptions, int]:
+        """``(options, seed)`` from the flags of :meth:`add_arguments` (an ``argparse.Namespace``)."""
+        opts = SimulatedDetectorOptions(noise_px=args.noise_px, occluded_noise_px=args.occluded_noise_px,
+                                        outlier_rate=args.outlier_rate, outlier_box_px=args.outlier_box_px)
+        return opts, args.seed
+
+    def config(self, options: SimulatedDetectorOptions) -> dict:
+        """``{"backend": "simulated", **options}`` (JSON-ready)."""
+        return {"backend": BACKEND, **asdict(options)}
+
+    def detect(self, session_root: str | Path, options: SimulatedDetectorOptions | None = None, seed: int = 0, *,
+               progress=None):
+        """:func:`simulate_session_keypoints`."""
+        return simulate_session_keypoints(session_root, options, seed, progress=progress)
+
+
+#: the entry point ``simulated`` of ``hmdo_geom.keypoint_detectors`` (pyproject.toml)
+SIMULATED_DETECTOR = SimulatedDetector()

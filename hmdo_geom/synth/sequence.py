@@ -802,7 +802,7 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
                                        "(m), theta[6:] anatomical angles (rad), see hmdo_geom.hand.model",
                    "shape": None, "frames": hand_frames}]})
     write_json(truth / "contact.json", {"layout": motion.layout, "press_depth": planned.press_depth, "frames": report})
-    write_kp2d(layout.root / "kp2d.json", kp_frames, options=dopts, seed=seed)
+    write_kp2d(layout.keypoints, kp_frames, options=dopts, seed=seed)
     rng = np.random.default_rng([seed, 7])
     offsets = rng.normal(0.0, 20e-6, len(rig))
     write_timestamps(layout.root, [(k, cam.name, k / o.fps + offsets[i])

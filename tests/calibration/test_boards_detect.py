@@ -134,8 +134,8 @@ def test_real_stereo_rig_baseline(stereo):
 def test_cli_board(tmp_path):
     from hmdo_geom.cli import main
 
-    assert main(["calib", "board", "--squares", "5", "4", "--square", "0.0254", "--marker", "0.018", "--legacy",
-                 "--dpi", "100", "--out", str(tmp_path / "b.png"), "--json", str(tmp_path / "b.json")]) == 0
+    assert main(["calib", "board", "--squares", "5", "4", "--square-m", "0.0254", "--marker-m", "0.018", "--legacy",
+                 "--dpi", "100", "--out", str(tmp_path / "b.png"), "--board-json", str(tmp_path / "b.json")]) == 0
     assert read_image(tmp_path / "b.png").shape[1] == 600
     assert load_board(tmp_path / "b.json").legacy_pattern
 

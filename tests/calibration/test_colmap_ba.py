@@ -97,3 +97,31 @@ def test_reconstruction_layout():
     assert rec.num_frames() == len(rfb) and rec.num_images() == len(image_of) == n_views
     assert rec.num_points3D() == len(np.unique(obs.point)) and rec.compute_num_observations() == len(obs.cam)
     assert rec.compute_mean_reprojection_error() < 1e-6  # conventions (pixel origin, poses) line up exactly
+
+
+def test_pixel_origin_round_trip_is_exact():
+    """COLMAP's half-pixel shift goes through hmdo_geom.conventions both ways and loses nothing.
+
+    ``x + 0.5 - 0.5`` is exact in float64 unless ``x + 0.5`` crosses a power of two (a corner at 127.63 px
+    becomes 128.13: one bit of its mantissa goes, 1.4e-14 px): the rig's intrinsics and every coordinate on a
+    2^-20 px grid come back bit for bit, any corner within one ulp — through the parameter converters and
+    through a pycolmap reconstruction.
+    """
+    from calibration.colmap_ba import colmap_opencv_params, opencv_intrinsics_from_colmap
+    from hmdo_geom.conventions import colmap_from_opencv_pixels, opencv_from_colmap_pixels
+
+    rig, cfr, rfb, obs = _problem()
+    rec, image_of = build_reconstruction(list(rig), cfr, rfb, obs, BOARD, root=rig.names[0])
+    for i, cam in enumerate(rig):
+        p = colmap_opencv_params(cam)
+        np.testing.assert_array_equal(p[2:4], cam.K[:2, 2] + 0.5)
+        np.testing.assert_array_equal(np.asarray(rec.camera(i + 1).params), p)
+        K, dist = opencv_intrinsics_from_colmap(np.asarray(rec.camera(i + 1).params))
+        np.testing.assert_array_equal(K, cam.K)
+        np.testing.assert_array_equal(dist[:4], np.pad(cam.dist, (0, 4))[:4])
+    (ci, f), image_id = next(iter(image_of.items()))
+    rows = np.nonzero((obs.cam == ci) & (obs.frame == f))[0]
+    kp = np.array([p2d.xy for p2d in rec.image(image_id).points2D])
+    np.testing.assert_array_max_ulp(opencv_from_colmap_pixels(kp), obs.uv[rows], maxulp=1)
+    grid = np.round(np.random.default_rng(0).uniform(-10, 4096, (1000, 2)) * 2**20) / 2**20
+    np.testing.assert_array_equal(opencv_from_colmap_pixels(colmap_from_opencv_pixels(grid)), grid)

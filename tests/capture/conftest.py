@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from hmdo_geom.capture.backends.sim import SimCamera, SimOptions, SimWorld
+from hmdo_geom.synth.camera_backend import SimCamera, SimOptions, SimWorld
 
 N_FRAMES = 8
 

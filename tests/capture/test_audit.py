@@ -19,7 +19,7 @@ from .conftest import N_FRAMES
 
 @pytest.fixture(scope="module")
 def good_session(tmp_path_factory, sim_world):
-    from hmdo_geom.capture.backends.sim import SimCamera
+    from hmdo_geom.synth.camera_backend import SimCamera
 
     root = tmp_path_factory.mktemp("audit") / "good"
     cams = [SimCamera(sim_world, i) for i in range(len(sim_world.rig))]

@@ -8,7 +8,7 @@ import pytest
 from hmdo_geom.capture.backends.base import Activation, CameraConfig, TriggerMode
 from hmdo_geom.capture.backends.genicam import GenICamCamera, apply_features, genicam_features
 from hmdo_geom.capture.backends.opencv import OpenCVCamera, parse_source
-from hmdo_geom.capture.backends.sim import SimOptions, SimWorld, make_sim_cameras
+from hmdo_geom.synth.camera_backend import SimOptions, SimWorld, make_sim_cameras
 
 
 class _Node:

@@ -33,7 +33,7 @@ def test_help_has_an_example(cmd, capsys):
 def test_record_then_audit(tmp_path, rig_json, capsys):
     out = tmp_path / "session"
     rc = main(["-q", "capture", "record", "--rig", str(rig_json), "--trigger", "emulate", "--cameras", "sim",
-               "--n-frames", "4", "--rate", "40", "--out", str(out)])
+               "--n-frames", "4", "--rate-hz", "40", "--out", str(out)])
     assert rc == 0
     # timing tolerances opened wide: a loaded test machine delays the emulator's pulses (the benchmark
     # measures that jitter); completeness, duplicates and skew keep their defaults
@@ -47,7 +47,7 @@ def test_record_then_audit(tmp_path, rig_json, capsys):
 def test_faulty_record_exits_1_and_audit_fails(tmp_path, rig_json, capsys):
     out = tmp_path / "session"
     rc = main(["-q", "capture", "record", "--rig", str(rig_json), "--trigger", "emulate", "--cameras", "sim",
-               "--n-frames", "5", "--rate", "40", "--out", str(out), "--stop-camera-after", "cam_01=2"])
+               "--n-frames", "5", "--rate-hz", "40", "--out", str(out), "--stop-camera-after", "cam_01=2"])
     assert rc == 1
     assert "capture incomplete" in capsys.readouterr().err
     assert main(["-q", "capture", "audit", str(out)]) == 1
@@ -55,11 +55,11 @@ def test_faulty_record_exits_1_and_audit_fails(tmp_path, rig_json, capsys):
 
 
 @pytest.mark.parametrize("extra", [
-    ["--rate", "500"], ["--n-frames", "0"], ["--trigger", "/dev/does-not-exist"], ["--trigger", "loop://"],
+    ["--rate-hz", "500"], ["--n-frames", "0"], ["--trigger", "/dev/does-not-exist"], ["--trigger", "loop://"],
     ["--stop-camera-after", "cam_01"], ["--cameras", "opencv"], ["--rig", "missing.json"],
 ])
 def test_bad_input_exits_2(tmp_path, rig_json, extra, capsys):
-    args = {"--rig": str(rig_json), "--trigger": "emulate", "--cameras": "sim", "--n-frames": "3", "--rate": "30",
+    args = {"--rig": str(rig_json), "--trigger": "emulate", "--cameras": "sim", "--n-frames": "3", "--rate-hz": "30",
             "--out": str(tmp_path / "s")}
     for k, v in zip(extra[::2], extra[1::2], strict=True):
         args[k] = v
@@ -80,7 +80,7 @@ def test_emulate_trigger_process(tmp_path):
     port_file = tmp_path / "port.txt"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen([sys.executable, "-m", "hmdo_geom.cli", "-q", "capture", "emulate-trigger",
-                             "--port-file", str(port_file), "--duration", "20", "--serial", "SN-CLI"],
+                             "--port-file", str(port_file), "--duration-s", "20", "--serial", "SN-CLI"],
                             stdout=subprocess.PIPE, text=True, env=env)
     try:
         port = proc.stdout.readline().strip()

@@ -169,7 +169,7 @@ def test_sigint_during_record_keeps_the_session(tmp_path):
     out = tmp_path / "s"
     proc = subprocess.Popen([sys.executable, "-m", "hmdo_geom.cli", "-q", "capture", "record", "--rig",
                              str(tmp_path / "rig.json"), "--trigger", "emulate", "--cameras", "sim",
-                             "--n-frames", "400", "--rate", "20", "--out", str(out),
+                             "--n-frames", "400", "--rate-hz", "20", "--out", str(out),
                              "--replay", str(_replay(tmp_path))],
                             stderr=subprocess.PIPE, text=True)
     try:

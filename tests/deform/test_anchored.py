@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hmdo_geom.deform.anchored import AnchoredContacts
 from hmdo_geom.deform.contact import ContactDiffuser, ContactOptions
 from hmdo_geom.deform.energy import Term
 from hmdo_geom.deform.solver import DeformOptions, FrameDeformer
@@ -29,7 +30,7 @@ def test_first_update_is_eq9_to_11_on_the_posed_template(sphere, finger):
     diffuser = ContactDiffuser(sphere, ContactOptions(target_margin=0.0))  # Eq. 9-11 as written: on the hand
     ref = sphere.vertices
     expected = diffuser.targets(ref, finger)
-    got = diffuser.anchored(ref, finger).update(ref)
+    got = AnchoredContacts(diffuser, ref, finger).update(ref)
     np.testing.assert_array_equal(got.penetrating, expected.penetrating)
     np.testing.assert_array_equal(got.affected, expected.affected)
     np.testing.assert_allclose(got.targets, expected.targets, atol=1e-12)
@@ -38,7 +39,7 @@ def test_first_update_is_eq9_to_11_on_the_posed_template(sphere, finger):
 def test_targets_stay_put_and_sources_only_grow(sphere, finger):
     diffuser = ContactDiffuser(sphere, ContactOptions(target_margin=0.0))
     ref = sphere.vertices
-    an = diffuser.anchored(ref, finger)
+    an = AnchoredContacts(diffuser, ref, finger)
     first = an.update(ref)
     src0 = an.sources.copy()
     # the solve moved the penetrating vertices out onto the finger face: no new source, the same targets
@@ -66,7 +67,7 @@ def test_targets_stay_put_and_sources_only_grow(sphere, finger):
     far = np.linalg.norm(ref - ref[j], axis=1) > float(diffuser.options.reach(np.array([depth_j]))[0])
     np.testing.assert_allclose(third.targets[far], first.targets[far], atol=1e-12)
     # every target is a function of the sources alone: a fresh object with the same sources agrees
-    fresh = diffuser.anchored(ref, finger)
+    fresh = AnchoredContacts(diffuser, ref, finger)
     fresh.update(ref)
     fresh.update(dragged)
     np.testing.assert_allclose(fresh.update(dragged).targets, third.targets, atol=1e-12)
@@ -74,7 +75,7 @@ def test_targets_stay_put_and_sources_only_grow(sphere, finger):
 
 def test_reference_shape_is_checked(sphere, finger):
     with pytest.raises(ValueError, match="reference"):
-        ContactDiffuser(sphere).anchored(sphere.vertices[:-1], finger)
+        AnchoredContacts(ContactDiffuser(sphere), sphere.vertices[:-1], finger)
 
 
 @pytest.fixture(scope="module")
@@ -108,8 +109,9 @@ def test_anchored_solve_reaches_the_finger_face_and_does_not_drift(pressed):
     np.testing.assert_allclose(res[15].vertices, res[6].vertices, atol=1e-3)
 
 
-def test_anchored_mode_needs_a_diffuser_with_anchored_contacts_or_falls_back(pressed):
-    """A stand-in with only ``targets`` still solves (as 'escalate')."""
+def test_anchored_mode_refuses_a_diffuser_without_anchored_contacts(pressed):
+    """A stand-in with only ``targets`` is refused under 'anchored' (no silent fallback) and solves as
+    'escalate' when asked to, like a ContactDiffuser does."""
     mesh, graph, hand, _ = pressed
     d = ContactDiffuser(mesh, ContactOptions())
 
@@ -119,16 +121,19 @@ def test_anchored_mode_needs_a_diffuser_with_anchored_contacts_or_falls_back(pre
 
     fd = FrameDeformer(mesh, graph)
     pose = (np.eye(3), np.zeros(3))
-    a = fd.deform(pose, hand, diffuser=Plain(), options=DeformOptions(terms=(Term.CONTACT, Term.REG)))
-    b = fd.deform(pose, hand, diffuser=d, options=DeformOptions(terms=(Term.CONTACT, Term.REG),
-                                                                  target_update="escalate"))
+    with pytest.raises(ValueError, match=r"DeformOptions\.target_update: got 'anchored'.*Plain.*"
+                                         r"'escalate', 'keep', 'integrate', 'replace'"):
+        fd.deform(pose, hand, diffuser=Plain(), options=DeformOptions(terms=(Term.CONTACT, Term.REG)))
+    escalate = DeformOptions(terms=(Term.CONTACT, Term.REG), target_update="escalate")
+    a = fd.deform(pose, hand, diffuser=Plain(), options=escalate)
+    b = fd.deform(pose, hand, diffuser=d, options=escalate)
     np.testing.assert_allclose(a.vertices, b.vertices, atol=1e-9)
 
 
 def test_target_margin_places_sources_just_outside_the_hand(sphere, finger):
     ref = sphere.vertices
-    plain = ContactDiffuser(sphere, ContactOptions(target_margin=0.0)).anchored(ref, finger).update(ref)
-    skin = ContactDiffuser(sphere, ContactOptions(target_margin=5e-4)).anchored(ref, finger).update(ref)
+    plain = AnchoredContacts(ContactDiffuser(sphere, ContactOptions(target_margin=0.0)), ref, finger).update(ref)
+    skin = AnchoredContacts(ContactDiffuser(sphere, ContactOptions(target_margin=5e-4)), ref, finger).update(ref)
     src = plain.penetrating
     np.testing.assert_allclose(plain.targets[src, 0], X_FACE, atol=1e-6)  # the rays leave through the face
     # 0.5 mm farther along each ray (the posed inward normal, nearly −x near the pole)

@@ -81,7 +81,9 @@ def test_known_affine_is_recovered(sphere):
     A0 = np.array([[1.05, 0.1, 0.0], [-0.05, 0.95, 0.02], [0.0, 0.03, 1.1]])
     t0 = np.array([0.004, -0.002, 0.003])
     pose = (rotvec_to_matrix(np.array([0.2, 0.1, -0.4])), np.array([0.1, 0.2, 0.05]))
-    fd = FrameDeformer(mesh, graph, DeformOptions(terms=(Term.CONTACT, Term.REG), max_iterations=10))
+    # a stand-in diffuser (only ``targets``): 'anchored' needs a ContactDiffuser
+    fd = FrameDeformer(mesh, graph, DeformOptions(terms=(Term.CONTACT, Term.REG), max_iterations=10,
+                                                  target_update="escalate"))
     hand = box((0.01, 0.01, 0.01))
     res = fd.deform(pose, hand, diffuser=AffineTargets(mesh, pose, A0, t0))
     np.testing.assert_allclose(res.vertices_object, mesh.vertices @ A0.T + t0, atol=1e-5)  # 10 µm

@@ -57,7 +57,7 @@ def test_hand_track_and_personalise_cli(tmp_path, right_hand):
     from hmdo_geom.hand.track import read_track
 
     session, rig, thetas, model_path = _tiny_session(tmp_path, right_hand)
-    common = [str(session), "--rig", str(tmp_path / "rig.json"), "--model", str(model_path)]
+    common = [str(session), "--rig", str(tmp_path / "rig.json"), "--hand-model", str(model_path)]
     assert main(["hand", "personalise", *common, "--frames", "0:3", "--out", str(tmp_path / "subject.json")]) == 0
     assert main(["hand", "track", *common, "--out", str(tmp_path / "seq"), "--shape", str(tmp_path / "subject.json"),
                  "--frames", "1:3", "--side", "right"]) == 0
@@ -79,7 +79,7 @@ def test_hand_track_cli_bad_input(tmp_path, capsys, right_hand):
     d["cameras"][1]["name"] = "cam_99"
     write_json(tmp_path / "other_rig.json", d)
     capsys.readouterr()
-    args = ["hand", "track", str(session), "--model", str(model_path), "--out", str(tmp_path / "seq")]
+    args = ["hand", "track", str(session), "--hand-model", str(model_path), "--out", str(tmp_path / "seq")]
     assert main([*args, "--rig", str(tmp_path / "other_rig.json")]) == 2
     err = capsys.readouterr().err
     assert "camera mismatch" in err and "cam_99" in err and err.count("\n") == 1

@@ -93,7 +93,7 @@ def test_mano_import_matches_reference(right_hand, tmp_path, fmt):
     betas = rng.normal(0, 1, 10)
     model = load_mano(path, betas=betas)
     assert model.side == "right" and model.metadata["source"] == "mano"
-    assert HandModel.from_mano(path, betas=betas).vertices.shape == right_hand.vertices.shape
+    assert model.vertices.shape == right_hand.vertices.shape
     pose = rng.normal(0, 0.4, 48)
     trans = rng.normal(0, 0.05, 3)
     theta = np.zeros(HandModel.n_params(PoseMode.FREE))

@@ -16,7 +16,7 @@ from hmdo_geom.synth.render import RenderOptions
 from hmdo_geom.synth.rig import SynthRigOptions, make_rig
 from hmdo_geom.synth.session import SynthSessionOptions, write_synth_session
 
-FAST = ["--population", "100", "--iterations", "6", "--tracking-population", "60", "--overlays", "1"]
+FAST = ["--population", "100", "--generations", "6", "--tracking-population", "60", "--overlays", "1"]
 
 
 @pytest.fixture(scope="module")

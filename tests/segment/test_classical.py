@@ -133,7 +133,7 @@ def test_cropped_component_steps_equal_whole_image_labelling():
     # holes and components are labelled on the mask's bounding box only: the same masks as labelling it whole
     import cv2
 
-    from hmdo_geom.segment.classical import _drop_small_components, _fill_small_holes
+    from hmdo_geom.segment.classical import _fill_small_holes, drop_small_components
 
     def fill_ref(mask, max_area):
         n, lab, stats, _ = cv2.connectedComponentsWithStats((~mask).astype(np.uint8), connectivity=4)
@@ -161,7 +161,7 @@ def test_cropped_component_steps_equal_whole_image_labelling():
         for area in (0, 3, 20):
             np.testing.assert_array_equal(_fill_small_holes(m, area), fill_ref(m, area))
         for frac, px in ((0.0, 1), (0.2, 3), (0.5, 10)):
-            np.testing.assert_array_equal(_drop_small_components(m, frac, px), drop_ref(m, frac, px) if m.any() else m)
+            np.testing.assert_array_equal(drop_small_components(m, frac, px), drop_ref(m, frac, px) if m.any() else m)
 
 
 def test_nearest_reference_distances_equal_a_kd_tree():

@@ -64,11 +64,11 @@ def test_plate_size_mismatch(session, tmp_path, capsys):
 
 def test_net_method_needs_a_loadable_model(session, tmp_path, capsys):
     assert main(["object", "segment", str(session), "--method", "net", "--out", str(tmp_path / "m")]) == 2
-    assert "--model" in capsys.readouterr().err
+    assert "--segment-model" in capsys.readouterr().err
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(b"\x00garbage")
     bad.with_name("bad.onnx.json").write_text('{"input_hw": [24, 32]}')
-    assert main(["object", "segment", str(session), "--method", "net", "--model", str(bad),
+    assert main(["object", "segment", str(session), "--method", "net", "--segment-model", str(bad),
                  "--out", str(tmp_path / "m")]) == 2
     assert "bad.onnx" in capsys.readouterr().err.strip().splitlines()[-1]
 
@@ -79,12 +79,12 @@ def test_train_then_segment_with_net(session, tmp_path, capsys):
     model = tmp_path / "net.onnx"
     rc = main(["-q", "object", "train-segmenter", "--template", str(tmp_path / "template.ply"),
                "--backgrounds", str(session / "background"), "--out", str(model), "--steps", "2", "--batch", "2",
-               "--size", "32", "--width", "4", "--hand-poses", "0", "--threads", "1"])
+               "--size-px", "32", "--width", "4", "--hand-poses", "0", "--threads", "1"])
     assert rc == 0 and model.is_file()
     meta = json.loads(model.with_name("net.onnx.json").read_text())
     assert meta["input_hw"] == [24, 32] and meta["training"]["steps"] == 2
     out = tmp_path / "netmasks"
-    assert main(["-q", "object", "segment", str(session), "--method", "net", "--model", str(model),
+    assert main(["-q", "object", "segment", str(session), "--method", "net", "--segment-model", str(model),
                  "--out", str(out), "--frames", "1"]) == 0
     m = read_image(out / "cam_00" / "000001.png", unchanged=True)
     assert m.shape == (192, 256) and set(np.unique(m)) <= {0, 255}

@@ -9,8 +9,10 @@ see the electrical pulse themselves) while ``get_frame`` hands out :class:`Frame
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Protocol
 
 import numpy as np
 
@@ -117,3 +119,24 @@ class CameraBackend(abc.ABC):
 
     def describe(self) -> dict:
         return {"name": self.name, "serial": self.serial, "backend": self.kind}
+
+
+class CameraBackendPlugin(Protocol):
+    """A plug-in camera backend (entry-point group ``hmdo_geom.camera_backends``, :mod:`hmdo_geom.plugins`).
+
+    Attributes
+    ----------
+    options_type : the backend's ``*Options`` dataclass (its defaults are the command line's)
+    """
+
+    options_type: type
+
+    def make_cameras(self, rig, options: object | None = None, *, stop_after: dict[str, int] | None = None,
+                     onboard_buffer: bool = False,
+                     progress: Callable[[int, int], None] | None = None) -> list[CameraBackend]:
+        """One camera per camera of ``rig`` (:class:`hmdo_geom.rig.Rig`), in the rig's order.
+
+        ``stop_after``: {camera name: frames it delivers} (fault injection); ``onboard_buffer``: cameras
+        cache the take and hand it over in :meth:`CameraBackend.download`; ``progress(done, total)`` while
+        the cameras prepare their frames.
+        """

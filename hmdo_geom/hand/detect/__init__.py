@@ -3,8 +3,10 @@
 - ``mediapipe``: the real detector (:mod:`.mediapipe_backend`), an image backend;
 - ``file``: keypoints made elsewhere — OpenPose, MMPose or kp2d.json (:mod:`.file_backend`);
 - ``simulated``: the synthetic world's detector. It reads a session's ground truth, so it lives in
-  :func:`hmdo_geom.synth.keypoints.simulate_session_keypoints` (reconstruction stages never import
-  ``hmdo_geom.synth``); ``hmdo hand detect --backend simulated`` calls it.
+  :mod:`hmdo_geom.synth.keypoints` (reconstruction stages never import ``hmdo_geom.synth``) and reaches
+  ``hmdo hand detect --backend simulated`` and ``hmdo reconstruct --detector simulated`` as a plug-in
+  (:class:`~hmdo_geom.hand.detect.base.SessionDetector`, entry-point group ``hmdo_geom.keypoint_detectors``,
+  :mod:`hmdo_geom.plugins`), with its own flags.
 
 :func:`detect_session` runs ``mediapipe`` or ``file`` on a session and returns
 :class:`~hmdo_geom.hand.kp2d.Keypoints2D` with the session's cameras in the manifest order.
@@ -22,6 +24,7 @@ from hmdo_geom.hand.detect.base import (
     HandDetection,
     KeypointBackend,
     Progress,
+    SessionDetector,
     detect_images,
     select_hands,
 )
@@ -32,7 +35,8 @@ from hmdo_geom.hand.kp2d import Keypoints2D
 logger = logging.getLogger(__name__)
 
 __all__ = ["DetectBackend", "DuplicatePolicy", "FileFormat", "FileImportOptions", "HandDetection",
-           "KeypointBackend", "KeypointOrder", "MediaPipeBackend", "MediaPipeOptions", "detect_images",
+           "KeypointBackend", "KeypointOrder", "MediaPipeBackend", "MediaPipeOptions", "SessionDetector",
+           "detect_images",
            "detect_session", "import_keypoints", "make_backend", "mediapipe_available", "select_hands"]
 
 

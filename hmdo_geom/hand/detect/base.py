@@ -11,10 +11,13 @@ images (``file``: keypoints made elsewhere; ``simulated``: the synthetic world's
 from __future__ import annotations
 
 import abc
+import argparse
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
+from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -32,6 +35,35 @@ class DetectBackend(StrEnum):
     MEDIAPIPE = "mediapipe"
     FILE = "file"
     SIMULATED = "simulated"
+
+
+class SessionDetector(Protocol):
+    """A plug-in detector run on a whole session (entry-point group ``hmdo_geom.keypoint_detectors``).
+
+    Registered by the package that provides it (:mod:`hmdo_geom.plugins`); ``hmdo hand detect --backend
+    NAME`` shows its arguments in their own group and runs it, the pipeline runs it with its defaults.
+
+    Attributes
+    ----------
+    title : str, the heading of its argument group in ``--help``
+    needs_truth : bool, it reads ``SESSION/truth`` (a synthetic session) rather than the images
+    """
+
+    title: str
+    needs_truth: bool
+
+    def add_arguments(self, group: argparse._ArgumentGroup) -> None:
+        """Add the detector's own flags (their defaults are its options' defaults) to ``group``."""
+
+    def from_args(self, args: argparse.Namespace) -> tuple[object, int]:
+        """``(options, seed)`` from the parsed flags of :meth:`add_arguments`."""
+
+    def config(self, options: object) -> dict:
+        """JSON-ready record of ``options`` (the ``provenance.config`` of ``kp2d.json``)."""
+
+    def detect(self, session_root: str | Path, options: object | None = None, seed: int = 0, *,
+               progress: Progress | None = None) -> Keypoints2D:
+        """Keypoints of every camera and frame of the session (``options`` None: the defaults)."""
 
 
 class DuplicatePolicy(StrEnum):

@@ -1,5 +1,9 @@
 """``sim`` cameras: the synthetic world (or a folder of images) released frame by frame on each pulse.
 
+A camera-backend plug-in of the synthetic studio (:data:`SIM_BACKEND`, entry point ``sim`` of the group
+``hmdo_geom.camera_backends``): ``hmdo capture record --cameras sim`` reaches it through
+:func:`hmdo_geom.plugins.load_plugin`, so the capture stage never imports :mod:`hmdo_geom.synth`.
+
 A :class:`SimWorld` renders the whole sequence once when armed (``RigRenderer`` on a procedural doll
 moving with :func:`hmdo_geom.synth.session.object_trajectory`): the stand-in for sensor content, so
 a pulse only hands out a ready image and the timing stays that of the trigger. With ``replay`` set,
@@ -84,6 +88,8 @@ class SimWorld:
         return self._frames[frame % len(self._frames)][camera]
 
     def _render(self, n_frames: int) -> None:
+        # the doll generator and renderer load libigl and Open3D: only when a world is rendered, not when
+        # `hmdo` builds its parser (which reads this module's option defaults)
         from hmdo_geom.synth.dolls import make_doll
         from hmdo_geom.synth.render import RenderOptions, RigRenderer, SceneBody
         from hmdo_geom.synth.session import object_trajectory
@@ -193,3 +199,22 @@ def make_sim_cameras(rig: Rig, options: SimOptions | None = None, *, stop_after:
         raise ValueError(f"stop_after: unknown cameras {sorted(unknown)}; rig has {rig.names}")
     return [SimCamera(world, i, stop_after=stop_after.get(n), onboard_buffer=onboard_buffer)
             for i, n in enumerate(rig.names)]
+
+
+@dataclass(frozen=True)
+class SimBackend:
+    """The ``sim`` camera-backend plug-in (:class:`hmdo_geom.capture.backends.base.CameraBackendPlugin`)."""
+
+    options_type: type = SimOptions
+
+    def make_cameras(self, rig: Rig, options: SimOptions | None = None, *, stop_after: dict[str, int] | None = None,
+                     onboard_buffer: bool = False,
+                     progress: Callable[[int, int], None] | None = None) -> list[SimCamera]:
+        """:func:`make_sim_cameras`."""
+        return make_sim_cameras(rig, options, stop_after=stop_after, onboard_buffer=onboard_buffer, progress=progress)
+
+
+#: the entry point ``sim`` of ``hmdo_geom.camera_backends`` (pyproject.toml)
+SIM_BACKEND = SimBackend()
+
+__all__ = ["SIM_BACKEND", "SimBackend", "SimCamera", "SimOptions", "SimWorld", "make_sim_cameras"]
