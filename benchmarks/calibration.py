@@ -9,9 +9,16 @@
 2. Real: OpenCV's stereo chessboard set (../shared/data/calib/opencv_stereo): left fx, RMS, baseline
    against the published figures and the reference files.
 
+``--two-sided``: the synthetic ring instead sees a two-sided board held upright and turned about the
+vertical (± ``--max-yaw-deg``, tilted up to ``--tilt``), so the cameras behind it see only its mirrored
+back print; the table adds the same detections calibrated with the true intrinsics held fixed, and the
+session read with a one-sided board definition (which cannot connect the rig). aniposelib and SfM rows
+are left out.
+
 Usage::
 
     .venv/bin/python benchmarks/calibration.py [--cameras 10] [--frames 100] [--scale 0.5] [--sfm-frames 6] [--work DIR]
+    .venv/bin/python benchmarks/calibration.py --two-sided [--max-yaw-deg 60] [--max-elevation-deg 40] ...
 """
 
 from __future__ import annotations
@@ -26,6 +33,8 @@ from pathlib import Path
 # this script is named like the package it measures: keep its own folder off the import path
 sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
+from dataclasses import replace  # noqa: E402
+
 import numpy as np  # noqa: E402
 
 from calibration.boards import Board  # noqa: E402
@@ -37,46 +46,72 @@ from hmdo_geom.fileio import read_image  # noqa: E402
 from hmdo_geom.rig import Rig, load_rig  # noqa: E402
 
 BOARD = Board(squares_xy=(7, 5), square_size=0.05, marker_size=0.035)
+TWO_SIDED = replace(BOARD, two_sided=True)
 
 
 def synthetic(args) -> list[dict]:
     from hmdo_geom.synth.board import BoardSessionOptions, write_board_session
     from hmdo_geom.synth.rig import SynthRigOptions, make_rig
 
+    two = args.two_sided
+    board = TWO_SIDED if two else BOARD
     root = Path(args.work) / (f"board_{args.cameras}x{args.frames}_s{args.scale}_r{args.spread}_t{args.tilt}"
-                              f"{'_face' if args.face else ''}_above")
-    rig = make_rig(SynthRigOptions(n_cameras=args.cameras), seed=0)
+                              + (f"_upright_y{args.max_yaw_deg}_e{args.max_elevation_deg}" if two else
+                                 f"{'_face' if args.face else ''}_above"))
+    elevation = (SynthRigOptions().elevation_range_deg[0], args.max_elevation_deg) if two \
+        else SynthRigOptions().elevation_range_deg
+    rig = make_rig(SynthRigOptions(n_cameras=args.cameras, elevation_range_deg=elevation), seed=0)
     t0 = time.perf_counter()
     opts = BoardSessionOptions(n_frames=args.frames, scale=args.scale, center_spread=args.spread,
-                               max_tilt_deg=args.tilt, face_cameras=args.face, min_height=0.0)
-    write_board_session(root, rig, BOARD, options=opts, seed=0, workers=2)
+                               max_tilt_deg=args.tilt, face_cameras=args.face and not two, min_height=0.0,
+                               upright=two, max_yaw_deg=args.max_yaw_deg)
+    res = write_board_session(root, rig, board, options=opts, seed=0, workers=2)
     t_render = time.perf_counter() - t0
     true = load_rig(root / "truth" / "rig.json")
     t0, c0 = time.perf_counter(), time.process_time()
-    dets = detect_session(read_session(root), BOARD, options=DetectOptions(workers=2))
+    dets = detect_session(read_session(root), board, options=DetectOptions(workers=2))
     t_det, c_det = time.perf_counter() - t0, time.process_time() - c0
-    rows = []
-    for backend, label in ((BundleBackend.PYCOLMAP, "hmdo calib, pycolmap rig BA (default; OPENCV, k3 = 0)"),
-                           (BundleBackend.SCIPY, "hmdo calib, scipy LM rig BA (k3 refined)")):
-        t0, c0 = time.perf_counter(), time.process_time()
-        cal = calibrate_rig(dets, BOARD, bundle_options=BundleOptions(backend=backend))
-        t_cal, c_cal = time.perf_counter() - t0, time.process_time() - c0
-        if not cal.ok:
-            rows.append({"tool": label, "note": cal.reason})
-            continue
-        s = compare_rigs(cal.rig, true).summary()
-        m = metric_check(cal.bundle, BOARD)
-        rows.append({"tool": label, **s, "rms_px": cal.bundle.rms_px, "detect_s": t_det, "calib_s": t_cal,
-                     "cpu_s": c_det + c_cal, "metric_rms_mm": m.get("rms_error_mm", float("nan"))})
-    rows.append(aniposelib_peer(dets, true, t_det, c_det))
-    if args.sfm_frames:
-        rows.append(sfm_row(args, rig))
+    runs = [("hmdo calib, pycolmap rig BA (default; OPENCV, k3 = 0)", {}, BundleOptions()),
+            ("hmdo calib, scipy LM rig BA (k3 refined)", {}, BundleOptions(backend=BundleBackend.SCIPY))]
+    if two:
+        runs.append(("hmdo calib, pycolmap rig BA, true intrinsics fixed (extrinsics only)", {"initial": true},
+                     BundleOptions(refine_intrinsics=False)))
+    rows = [calibration_row(label, dets, board, true, t_det, c_det, bo, **kw) for label, kw, bo in runs]
+    if two:
+        one = detect_session(read_session(root), BOARD, options=DetectOptions(workers=2))
+        rows.append(calibration_row("same session, board read as one-sided", one, BOARD, true, t_det, c_det,
+                                    BundleOptions()))
+        print("\n| camera | usable views | of them back face | frames it faces the back (truth) |")
+        print("|---|---:|---:|---:|")
+        for c in dets.cameras:
+            u = dets.usable(c)
+            print(f"| {c} | {len(u)} | {sum(d.face == 'back' for d in u)} | {len(res['visible_back'].get(c, []))} |")
+    else:
+        rows.append(aniposelib_peer(dets, true, t_det, c_det))
+        if args.sfm_frames:
+            rows.append(sfm_row(args, rig))
     n_img = sum(len(v) for v in dets.views.values())
     n_ok = sum(len(dets.usable(c)) for c in dets.cameras)
     print(f"\nsynthetic: {args.cameras} cameras × {args.frames} frames at {true[0].size_wh[0]}×{true[0].size_wh[1]} "
-          f"(scale {args.scale}); board found in {n_ok}/{n_img} images; rendering took {t_render:.0f} s (untimed); "
-          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall times inflate with it)")
+          f"(scale {args.scale}){'; two-sided board upright, ring elevations up to ' if two else ''}"
+          f"{str(args.max_elevation_deg) + '°' if two else ''}; board found in {n_ok}/{n_img} images; rendering "
+          f"took {t_render:.0f} s (untimed); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
+          f"(wall times inflate with it)")
     return rows
+
+
+def calibration_row(label: str, dets: SessionDetections, board: Board, true: Rig, t_det: float, c_det: float,
+                    bundle_options: BundleOptions, **kw) -> dict:
+    """One table row: calibrate ``dets`` and compare with the true rig."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    cal = calibrate_rig(dets, board, bundle_options=bundle_options, **kw)
+    t_cal, c_cal = time.perf_counter() - t0, time.process_time() - c0
+    if not cal.ok:
+        return {"tool": label, "note": cal.reason}
+    s = compare_rigs(cal.rig, true).summary()
+    m = metric_check(cal.bundle, board)
+    return {"tool": label, **s, "rms_px": cal.bundle.rms_px, "detect_s": t_det, "calib_s": t_cal,
+            "cpu_s": c_det + c_cal, "metric_rms_mm": m.get("rms_error_mm", float("nan"))}
 
 
 def sfm_row(args, rig) -> dict:
@@ -175,6 +210,12 @@ def main() -> None:
     ap.add_argument("--tilt", type=float, default=40.0, help="board normal within this angle of a camera, degrees")
     ap.add_argument("--face", action=argparse.BooleanOptionalAction, default=True,
                     help="each frame the board faces a random camera (else it lies face up)")
+    ap.add_argument("--two-sided", action="store_true",
+                    help="a two-sided board held upright in the ring: cameras behind it see only its back")
+    ap.add_argument("--max-yaw-deg", type=float, default=60.0, help="--two-sided: the board's turn about the vertical")
+    ap.add_argument("--max-elevation-deg", type=float, default=40.0,
+                    help="--two-sided: the ring's highest camera elevation, degrees (an upright board is seen "
+                         "obliquely from above)")
     ap.add_argument("--sfm-frames", type=int, default=6, help="frames of the textured-panel SfM run (0: skip)")
     ap.add_argument("--sfm-scale", type=float, default=0.25, help="image scale of the SfM run")
     ap.add_argument("--work", default="/tmp/hmdo_calib_bench", help="where the rendered session is cached "
@@ -201,6 +242,8 @@ def main() -> None:
         print(f"\ncalibration time ratio scipy LM / pycolmap: {ours[1]['calib_s'] / ours[0]['calib_s']:.2f}")
     if ours and peer:
         print(f"calibration time ratio aniposelib / hmdo (pycolmap): {peer[0]['calib_s'] / ours[0]['calib_s']:.2f}")
+    if args.two_sided:
+        print("goals (two-sided board, 10-camera ring): rotation ≤ 0.05°, centre ≤ 0.5 mm")
     print("goals (10 cameras): rotation ≤ 0.02°, centre ≤ 0.5 mm, focal ≤ 0.1 %, RMS ≤ 0.3 px, "
           "detection + BA ≤ 60 s on 2 cores; rotation errors after the rigid alignment of centres and axes "
           "(the stricter column), the next column fits the world rotation to the orientations alone")

@@ -7,18 +7,25 @@
 3. Frames per second of PNG and JPEG encoding+writing with the writer pool on 2 threads.
 4. The emulator's trigger timing at 110 Hz: pulse lateness against the absolute schedule (what
    the cameras see in-process) and the jitter of the PULSE reports as the client receives them.
+5. The audit on recorded sessions (10 sim cameras, 128×96, 20 frames at 30 Hz and 12 at 110 Hz, the
+   emulator in-process and on a pty) under no extra load and beside two busy loops: the trigger
+   log's lateness behind ``k / fps``, the host-side jitter of host-stamped cameras against their
+   pulses, the skew of trigger-stamped ones, and the verdict; then the verdicts of the fault cases.
 
 The paper's rig needs 10 × 2048 × 1536 × 110 fps = 3.46 GB/s; the table says what that takes.
-Run: ``.venv/bin/python benchmarks/capture.py [--dir /fast/disk] [--quick]``. Writes at most ~1 GB
+Run: ``.venv/bin/python benchmarks/capture.py [--dir /fast/disk] [--quick] [--audit-only]``. Writes at most ~1 GB
 at a time under ``--dir`` (default: the system temp folder) and deletes it; about a minute.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import queue
 import shutil
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -26,9 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
+from hmdo_geom.capture.audit import AuditReport, audit_session
 from hmdo_geom.capture.client import TriggerClient
-from hmdo_geom.capture.emulator import TriggerEmulator
-from hmdo_geom.capture.recorder import FrameWriter, ImageFormat, RecordOptions
+from hmdo_geom.capture.emulator import EmulatorOptions, TriggerEmulator
+from hmdo_geom.capture.recorder import FrameWriter, ImageFormat, RecordOptions, record_session
+from hmdo_geom.fileio import read_json, write_json
 
 W, H, CAMS, PAPER_FPS = 2048, 1536, 10, 110
 FRAME_BYTES = W * H
@@ -128,13 +137,119 @@ def trigger_timing(rate: float, n: int) -> dict:
             "report_max_us": np.abs(report_lat).max() * 1e6}
 
 
+@contextlib.contextmanager
+def cpu_load(n: int):
+    """``n`` busy-looping processes while the block runs (killed by pid afterwards)."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    try:
+        yield
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+def record_and_audit(root: Path, world, *, rate: float, n: int, serial: bool, source: str = "trigger",
+                     stop_after: dict | None = None, emu: EmulatorOptions | None = None) -> AuditReport:
+    """Record 10 sim cameras through the emulator (in-process or its PULSE reports), then audit."""
+    from hmdo_geom.synth.camera_backend import SimCamera
+
+    stop_after = stop_after or {}
+    cams = [SimCamera(world, i, stop_after=stop_after.get(name), timestamp_source=source)
+            for i, name in enumerate(world.rig.names)]
+    with TriggerEmulator(emu) as e, TriggerClient(e.port) as trig:
+        record_session(root, cams, trig, RecordOptions(n_frames=n, rate_hz=rate, settle_s=0.5, fsync=False),
+                       pulse_source=None if serial else e.subscribe)
+    return audit_session(root)
+
+
+def _edit_session(root: Path, camera: str, dt: float) -> None:
+    """Shift ``camera``'s timestamps by ``dt`` seconds (a skewed or a frame-late camera)."""
+    path = root / "timestamps.csv"
+    lines = path.read_text().splitlines()
+    out = [lines[0]] + [f"{f},{c},{float(t) + (dt if c == camera else 0.0):.9f}"
+                        for f, c, t in (ln.split(",") for ln in lines[1:])]
+    path.write_text("\n".join(out) + "\n")
+
+
+def audit_table(work: Path, quick: bool) -> tuple[list[tuple], list[tuple]]:
+    """(timing rows, fault verdict rows) of :func:`record_and_audit` runs."""
+    from hmdo_geom.synth.camera_backend import SimOptions, SimWorld
+    from hmdo_geom.synth.rig import make_rig
+
+    world = SimWorld(make_rig(), SimOptions(scale=0.0625, fps=30.0))
+    world.prepare(20)
+    timing, i = [], 0
+    for load in (0, 2):
+        with cpu_load(load):
+            for rate, n in ((30.0, 20), (110.0, 12)):
+                for serial in (False, True):
+                    for source in ("trigger", "host"):
+                        i += 1
+                        r = record_and_audit(work / f"t{i}", world, rate=rate, n=n, serial=serial, source=source)
+                        host = max(c.trigger_residual_max_s for c in r.cameras) if source == "host" else float("nan")
+                        timing.append((load, rate, "pty" if serial else "in-process", source, r.trigger_late_max_s,
+                                       r.trigger_late_p99_s, host, r.skew_max_s, r.ok, r.problems[:1]))
+    faults = []
+    with cpu_load(2):
+        clean = record_and_audit(work / "clean", world, rate=30.0, n=20, serial=False)
+        faults.append(("clean, 2 busy loops", clean))
+        faults.append(("--stop-camera-after cam_04=5", record_and_audit(
+            work / "stop", world, rate=30.0, n=20, serial=False, stop_after={"cam_04": 5})))
+        faults.append(("--disconnect-after 8", record_and_audit(
+            work / "cable", world, rate=30.0, n=20, serial=False, emu=EmulatorOptions(disconnect_after=8))))
+    for label, edit in (("cam_02 latches 3 ms late (skew)", lambda r: _edit_session(r, "cam_02", 0.003)),
+                        ("cam_08 a frame late", lambda r: _edit_session(r, "cam_08", 1 / 30.0)),
+                        ("pulses 5-6 missing from the log", _drop_pulses),
+                        ("a duplicate frame", _duplicate_row)):
+        root = work / f"f{len(faults)}"
+        shutil.copytree(work / "clean", root)
+        edit(root)
+        faults.append((label, audit_session(root)))
+    return timing, [(label, r.ok, r.problems[0] if r.problems else "") for label, r in faults]
+
+
+def _drop_pulses(root: Path) -> None:
+    m = read_json(root / "manifest.json")
+    m["trigger_log"] = [p for p in m["trigger_log"] if p["index"] not in (5, 6)]
+    write_json(root / "manifest.json", m)
+
+
+def _duplicate_row(root: Path) -> None:
+    path = root / "timestamps.csv"
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join([*lines, lines[1]]) + "\n")
+
+
+def print_audit_table(timing: list[tuple], faults: list[tuple]) -> None:
+    print(f"\nAudit of recorded sessions (10 sim cameras 128×96, {os.cpu_count()} CPUs, load average "
+          f"{os.getloadavg()[0]:.1f} at the end; 'busy' = extra busy-loop processes):")
+    print(f"{'busy':>5}{'Hz':>6}{'trigger':>12}{'clock':>9}{'late max ms':>13}{'late p99 ms':>13}"
+          f"{'host jitter ms':>16}{'skew ms':>9}  verdict")
+    for load, rate, path, src, lmax, lp99, host, skew, ok, probs in timing:
+        print(f"{load:>5}{rate:>6.0f}{path:>12}{src:>9}{lmax * 1e3:>13.2f}{lp99 * 1e3:>13.2f}{host * 1e3:>16.2f}"
+              f"{skew * 1e3:>9.3f}  {'OK' if ok else 'FAIL: ' + probs[0][:70]}")
+    print("  (late: the trigger log's device time − k/fps, the emulator's own timing; host jitter: the host-stamped "
+          "cameras' max |receive time − pulse time − median latency|, tolerance 0.25 period)")
+    print(f"\n{'case (30 Hz, 20 frames, 2 busy loops)':<40}verdict")
+    for label, ok, first in faults:
+        print(f"{label:<40}{'OK' if ok else 'FAIL: ' + first[:80]}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dir", type=Path, default=Path(tempfile.gettempdir()), help="folder on the disk to test")
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
+    ap.add_argument("--audit-only", action="store_true", help="only the audit table (5)")
     args = ap.parse_args()
     q = args.quick
     work = Path(tempfile.mkdtemp(prefix="hmdo_capture_bench_", dir=args.dir))
+    if args.audit_only:
+        try:
+            print_audit_table(*audit_table(work, q))
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+        return
     try:
         frames = test_frames()
         raw_total = (256 if q else 1024) << 20
@@ -157,6 +272,7 @@ def main() -> None:
             rows.append((f"{fmt.value} (8-bit mono), 2 writers", n / dt, n * FRAME_BYTES / dt,
                          n * FRAME_BYTES / dt / disk))
         timing = trigger_timing(110.0, 110 if q else 330)
+        audit_rows = audit_table(work, q)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
@@ -188,6 +304,7 @@ def main() -> None:
           f"{rows[2][1] / CAMS:.1f}/{rows[3][1] / CAMS:.1f} rig fps on 2 threads, {CAMS * PAPER_FPS} frames/s would "
           f"need ~{CAMS * PAPER_FPS / max(rows[3][1] / 2, 1e-9):.0f} cores for JPEG); RAM buffering at "
           f"{need / 1e9:.2f} GB/s fills 64 GB in {64e9 / need:.0f} s.")
+    print_audit_table(*audit_rows)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Template-builder benchmark: repair of the shared meshes side by side with MeshFix, and synthetic scans.
 
 Run: ``.venv/bin/python benchmarks/template.py [--meshes-only | --dolls-only] [--dolls tiger,pig] [--frames 32]``
+or ``.venv/bin/python benchmarks/template.py --multipart [--seeds 0,1,2,100,101,102,103,104] [--kinds car,snowman]``
 
 Table 1 (every mesh in ../shared/data/meshes): topology in → out, validity, Hausdorff to the input
 (symmetric mean, input→output mean, max; % of the bounding-box diagonal) and time, for
@@ -9,6 +10,14 @@ same run. MeshFix output is judged by the same checker (``check_template``).
 
 Table 2 (synthetic scans of the dolls): scan → fuse (true poses, and estimated poses) → repair;
 mean/max distance of the template to the true doll (mm), fusion time per frame, repair time.
+
+Table 3 (``--multipart`` only: models of touching / interpenetrating primitives,
+``template_builder.primitives``, one row per shape and seed): the old path (``parts="largest"``: keep
+the largest shell) and the new one (``parts="auto"``: the union of the touching shells), each with the
+mean distance in both directions and the Hausdorff distance to the *visible* input (the union's
+boundary; % of the diagonal), the plain symmetric distance to the raw input (buried faces included),
+genus, thinnest part, voxel, wall and CPU seconds. Seeds 0–2 were looked at while tuning; 100–104 were
+held out.
 """
 
 from __future__ import annotations
@@ -116,6 +125,42 @@ def doll_table(kinds: list[str], frames: int) -> None:
                       f"| {1000 * d['mean']:.2f} | {1000 * d['a_to_b_mean']:.2f} | {1000 * d['max']:.1f} |", flush=True)
 
 
+def multipart_table(kinds: list[str], seeds: list[int], held_out: set[int]) -> None:
+    from template_builder.primitives import multipart_model
+    from template_builder.union import visible_surface_distances
+
+    print("\n## Multi-part models: old path (largest shell) vs union (% of the bounding-box diagonal)\n")
+    print("| shape | seed | parts | path | valid | genus | visible in→out mean | visible out→in mean "
+          "| visible Hausdorff | raw mean | raw Hausdorff | thinnest mm | voxel mm | closing r | wall s | CPU s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    stats: dict[str, list[float]] = {}
+    for kind in kinds:
+        for seed in seeds:
+            mesh = multipart_model(kind, seed)
+            rin = topology_report(mesh)
+            diag = rin.bbox_diagonal
+            for mode in ("largest", "auto"):
+                t, c = time.perf_counter(), time.process_time()
+                res = repair_mesh(mesh, RepairOptions(parts=mode))
+                dt, dc = time.perf_counter() - t, time.process_time() - c
+                dv = visible_surface_distances(res.mesh, mesh, n_samples=30000)
+                d = surface_distances(res.mesh, mesh, n_samples=30000)
+                vol = res.volumetric or {}
+                pct = {k: 100 * x / diag for k, x in (("io", dv["in_to_out_mean"]), ("oi", dv["out_to_in_mean"]),
+                                                       ("vh", dv["max"]), ("rm", d["mean"]), ("rh", d["max"]))}
+                stats.setdefault(f"{kind} {mode}", []).append(max(pct["io"], pct["oi"]))
+                thin = f"{1000 * vol['thickness_min']:.1f}" if "thickness_min" in vol else "-"
+                vox = f"{1000 * vol['voxel_size']:.2f}" if "voxel_size" in vol else "-"
+                print(f"| {kind} | {seed}{' (held out)' if seed in held_out else ''} | {rin.n_components} "
+                      f"| {'old: largest' if mode == 'largest' else vol.get('path', 'surface')} "
+                      f"| {'yes' if res.valid else 'NO'} | {res.output_report.genus} "
+                      f"| {pct['io']:.2f} | {pct['oi']:.2f} "
+                      f"| {pct['vh']:.2f} | {pct['rm']:.2f} | {pct['rh']:.2f} | {thin} | {vox} "
+                      f"| {vol.get('closing_radius_voxels', '-')} | {dt:.1f} | {dc:.1f} |", flush=True)
+    print("\nSpread over seeds of the larger of the two visible means (% diag): "
+          + "; ".join(f"{k}: median {np.median(x):.2f}, min {min(x):.2f}, max {max(x):.2f}" for k, x in stats.items()))
+
+
 def main() -> int:
     from hmdo_geom.synth.dolls import DOLL_KINDS
 
@@ -124,7 +169,14 @@ def main() -> int:
     ap.add_argument("--dolls-only", action="store_true")
     ap.add_argument("--dolls", default=",".join(DOLL_KINDS), help="comma-separated doll kinds")
     ap.add_argument("--n-frames", "--frames", dest="frames", type=int, default=32)
+    ap.add_argument("--multipart", action="store_true", help="only the multi-part table (old path vs union)")
+    ap.add_argument("--kinds", default="car,snowman,chair,plate", help="multi-part shapes, comma-separated")
+    ap.add_argument("--seeds", default="0,1,2,100,101,102,103,104", help="multi-part seeds (100+: held out)")
     a = ap.parse_args()
+    if a.multipart:
+        seeds = [int(x) for x in a.seeds.split(",") if x]
+        multipart_table([k for k in a.kinds.split(",") if k], seeds, {s for s in seeds if s >= 100})
+        return 0
     if not a.dolls_only:
         mesh_table()
     if not a.meshes_only:

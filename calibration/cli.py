@@ -40,10 +40,12 @@ def _register_board(sub: argparse._SubParsersAction) -> None:
     from calibration.boards import Board, printable_board
     from hmdo_geom.cli import add_command, add_deprecated_alias
 
-    p = add_command(sub, "board", cmd_board, help="write a printable board PNG (size printed on it) and its board.json",
+    p = add_command(sub, "board", cmd_board, help="write a printable board PNG (size printed on it) and its board.json "
+                                                  "(a two-sided board: the mirrored back page too, OUT_back.png)",
                     example="hmdo calib board --squares 7 5 --square-m 0.05 --marker-m 0.035 --dpi 300 "
-                            "--out board.png --board-json board.json")
-    p.add_argument("--out", required=True, type=Path, help="PNG to write")
+                            "--two-sided --thickness-m 0.003 --out board.png --board-json board.json")
+    p.add_argument("--out", required=True, type=Path, help="PNG to write (the front face; a two-sided board's back "
+                                                           "page goes beside it as <stem>_back.png)")
     p.add_argument("--board-json", type=Path, help="board.json to write beside it")
     add_deprecated_alias(p, "--json", "--board-json", dest="board_json", type=Path)
     p.add_argument("--type", default=str(Board().type), choices=("charuco", "chessboard"))
@@ -54,6 +56,11 @@ def _register_board(sub: argparse._SubParsersAction) -> None:
     add_deprecated_alias(p, "--marker", "--marker-m", dest="marker_m", type=float)
     p.add_argument("--dictionary", default=Board().dictionary)
     p.add_argument("--legacy", action="store_true", help="OpenCV < 4.6 ChArUco layout")
+    p.add_argument("--two-sided", action="store_true",
+                   help="ChArUco printed on both sides: the back page is the front mirrored, glued straight behind it "
+                        "(cameras facing the board's back see it too)")
+    p.add_argument("--thickness-m", type=float, default=Board().thickness,
+                   help="two-sided board: distance between the front and back prints, metres")
     p.add_argument("--dpi", type=float, default=inspect.signature(printable_board).parameters["dpi"].default)
 
 
@@ -192,19 +199,22 @@ def _write_outputs(out: Path, rig, report: dict, dets, board, args, session_root
 
 
 def cmd_board(args: argparse.Namespace) -> int:
-    from calibration.boards import Board, printable_board, save_board
+    from calibration.boards import Board, BoardFace, printable_board, save_board
     from hmdo_geom.fileio import write_png
 
     kw = {"marker_size": args.marker_m, "dictionary": args.dictionary, "legacy_pattern": args.legacy} \
         if args.type == "charuco" else {"marker_size": 0.0}
-    board = Board(type=args.type, squares_xy=tuple(args.squares), square_size=args.square_m, **kw)
-    img = printable_board(board, dpi=args.dpi)
-    write_png(args.out, img)
+    board = Board(type=args.type, squares_xy=tuple(args.squares), square_size=args.square_m, two_sided=args.two_sided,
+                  thickness=args.thickness_m, **kw)
+    w, h = board.size_m
+    for face in board.faces:
+        out = args.out if face is BoardFace.FRONT else args.out.with_name(f"{args.out.stem}_back{args.out.suffix}")
+        img = printable_board(board, dpi=args.dpi, face=face)
+        write_png(out, img)
+        log.info("wrote %s (%s face): %d×%d px at %g dpi (%.0f×%.0f mm board)", out, face, img.shape[1],
+                 img.shape[0], args.dpi, 1000 * w, 1000 * h)
     if args.board_json:
         save_board(args.board_json, board)
-    w, h = board.size_m
-    log.info("wrote %s: %d×%d px at %g dpi (%.0f×%.0f mm board)", args.out, img.shape[1], img.shape[0], args.dpi,
-             1000 * w, 1000 * h)
     return 0
 
 

@@ -2,6 +2,15 @@
 
 Every image gets a :class:`ImageDetection` record — found corners with sub-pixel positions (OpenCV
 pixel origin: (0, 0) is the centre of the top-left pixel), or the reason nothing usable was found.
+
+A two-sided board (:mod:`hmdo_geom.board`) is looked for twice: in the image (its front face) and in the
+image mirrored left–right (its back face, whose print a camera behind the board sees mirrored; OpenCV's
+ArUco decoder reads no mirrored marker). Corners found in the mirror image ``m`` are mapped back to the
+image by ``u = width − 1 − u_m`` (pixel centres), and get the back face's ids ``n_corners + k``. A view
+in which both faces are found (only possible at grazing angles, or with a misdetection) keeps the face
+with more corners. Measured with OpenCV 5.1 on DICT_4X4_50: a mirrored print decodes a couple of markers as
+other ids (8 and 9 on a 7×5 board) but yields no ChArUco corner from them, so a view's wrong face comes
+out empty; only an image holding both prints can repeat an id, and CharucoDetector then gives nothing.
 """
 
 from __future__ import annotations
@@ -14,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.boards import Board, BoardType
+from calibration.boards import Board, BoardFace, BoardType
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +55,7 @@ class ImageDetection:
     image_size_wh : (width, height)
     reason : str, empty when usable, else why the view is not used
     path : str, the image file (or "")
+    face : BoardFace, the board face whose corners these are (ids ≥ ``n_corners`` on the back)
     """
 
     camera: str
@@ -55,6 +65,7 @@ class ImageDetection:
     image_size_wh: tuple[int, int]
     reason: str = ""
     path: str = ""
+    face: BoardFace = BoardFace.FRONT
 
     @property
     def ok(self) -> bool:
@@ -62,7 +73,7 @@ class ImageDetection:
 
     def record(self) -> dict:
         return {"camera": self.camera, "frame": self.frame, "path": self.path, "n_corners": int(len(self.ids)),
-                "ok": self.ok, "reason": self.reason}
+                "face": str(self.face), "ok": self.ok, "reason": self.reason}
 
 
 def _gray(image: np.ndarray, board: Board) -> np.ndarray:
@@ -78,38 +89,67 @@ def _gray(image: np.ndarray, board: Board) -> np.ndarray:
 
 def detect_board(image: np.ndarray, board: Board, *, options: DetectOptions | None = None, camera: str = "",
                  frame: int = 0, path: str = "") -> ImageDetection:
-    """Find the board's corners in one RGB or grey uint8 image.
+    """Find the board's corners in one RGB or grey uint8 image (both faces of a two-sided board).
 
     Returns
     -------
-    ImageDetection; ``reason`` says why nothing usable was found (never raises for a missed board).
+    ImageDetection; ``reason`` says why nothing usable was found (never raises for a missed board)
     """
-    import cv2
-
     o = options or DetectOptions()
     gray = _gray(image, board)
-    size = (gray.shape[1], gray.shape[0])
-    empty = dict(camera=camera, frame=frame, ids=np.zeros(0, np.int64), corners=np.zeros((0, 2)),
-                 image_size_wh=size, path=path)
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+    found = [_detect_face(gray, board, o, face) for face in board.faces]
+    best = max(range(len(found)), key=lambda i: len(found[i][0]))  # the front wins a tie
+    ids, corners, n_markers = found[best]
+    face = board.faces[best]
+    common = dict(camera=camera, frame=frame, image_size_wh=(gray.shape[1], gray.shape[0]), path=path, face=face)
     if board.type is BoardType.CHESSBOARD:
-        flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
-        found, pts = cv2.findChessboardCorners(gray, board.inner_xy, flags=flags)
-        if not found:
-            return ImageDetection(**empty, reason="chessboard not found")
-        pts = cv2.cornerSubPix(gray, pts, (o.subpix_window, o.subpix_window), (-1, -1), crit)
-        return ImageDetection(**{**empty, "ids": np.arange(board.n_corners), "corners": pts.reshape(-1, 2)
-                                 .astype(np.float64)})
+        return ImageDetection(**common, ids=ids, corners=corners, reason="" if len(ids) else "chessboard not found")
+    if len(ids) < o.min_corners:
+        return ImageDetection(**common, ids=np.zeros(0, np.int64), corners=np.zeros((0, 2)),
+                              reason=f"{len(ids)} ChArUco corners from {n_markers} markers (need {o.min_corners})"
+                              + (" on either face" if board.two_sided else ""))
+    return ImageDetection(**common, ids=ids, corners=corners)
+
+
+def _detect_face(gray: np.ndarray, board: Board, o: DetectOptions, face: BoardFace
+                 ) -> tuple[np.ndarray, np.ndarray, int]:
+    """(ids (N,) int64 sorted, corners (N, 2) float64 pixels, markers found) of one face in a grey image
+    (N may be 0).
+
+    The back face is detected in the image mirrored left–right and its corners mapped back.
+    """
+    back = face is BoardFace.BACK
+    img = np.ascontiguousarray(gray[:, ::-1]) if back else gray
+    ids, uv, n_markers = (_detect_chessboard if board.type is BoardType.CHESSBOARD else _detect_charuco)(img, board, o)
+    if back:
+        uv = np.column_stack([gray.shape[1] - 1 - uv[:, 0], uv[:, 1]])
+        ids = board.face_ids(ids, BoardFace.BACK)
+    return ids, uv, n_markers
+
+
+def _detect_chessboard(gray: np.ndarray, board: Board, o: DetectOptions) -> tuple[np.ndarray, np.ndarray, int]:
+    import cv2
+
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    found, pts = cv2.findChessboardCorners(gray, board.inner_xy, flags=flags)
+    if not found:
+        return np.zeros(0, np.int64), np.zeros((0, 2)), 0
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+    pts = cv2.cornerSubPix(gray, pts, (o.subpix_window, o.subpix_window), (-1, -1), crit)
+    return np.arange(board.n_corners, dtype=np.int64), pts.reshape(-1, 2).astype(np.float64), 0
+
+
+def _detect_charuco(gray: np.ndarray, board: Board, o: DetectOptions) -> tuple[np.ndarray, np.ndarray, int]:
+    import cv2
+
     det = cv2.aruco.CharucoDetector(board.cv_board())
     ch_corners, ch_ids, marker_corners, _ = det.detectBoard(gray)
-    if ch_ids is None or len(ch_ids) < o.min_corners:
-        n_m = 0 if marker_corners is None else len(marker_corners)
-        n_c = 0 if ch_ids is None else len(ch_ids)
-        return ImageDetection(**empty, reason=f"{n_c} ChArUco corners from {n_m} markers (need {o.min_corners})")
-    pts = ch_corners  # CharucoDetector refines each corner with a window fitted to its marker gaps
-    ids = ch_ids.reshape(-1).astype(np.int64)
+    n_markers = 0 if marker_corners is None else len(marker_corners)
+    if ch_ids is None or not len(ch_ids):
+        return np.zeros(0, np.int64), np.zeros((0, 2)), n_markers
+    ids = ch_ids.reshape(-1).astype(np.int64)  # CharucoDetector refines each corner in its marker gaps
     order = np.argsort(ids)
-    return ImageDetection(**{**empty, "ids": ids[order], "corners": pts.reshape(-1, 2).astype(np.float64)[order]})
+    return ids[order], ch_corners.reshape(-1, 2).astype(np.float64)[order], n_markers
 
 
 @dataclass(kw_only=True)
@@ -162,8 +202,9 @@ def detect_session(session, board: Board, *, options: DetectOptions | None = Non
     jobs = []
     for cam in cams:
         n = session.n_frames_of(cam) if session.manifest is None else session.n_frames
+        gaps = set(session.missing.get(cam, ()))  # frames the camera lacks (an imported recording's drops)
         for k in (frames if frames is not None else range(n)):
-            if k < n:
+            if k < n and k not in gaps:
                 jobs.append((cam, k))
     if not jobs:
         raise ValueError(f"{session.root}: empty session: no images to detect a board in")

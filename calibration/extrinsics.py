@@ -6,6 +6,10 @@ spanning tree of the co-visibility graph rooted at the best-connected camera (it
 rig/world frame), averaging each edge's relative pose over all shared frames (chordal mean of the
 rotations, median of the translations). A rig whose graph is disconnected is a failed result that
 names the cameras cut off and what they need.
+
+Two-sided boards need nothing more here: both faces' corners live in the one board frame
+(:mod:`hmdo_geom.board`), so a camera that sees only the back face gets cam_from_board poses in the same
+frame as the cameras in front, and a board pose seen from both sides is an edge between them.
 """
 
 from __future__ import annotations
@@ -95,7 +99,8 @@ def disconnection_message(cameras: list[str], comps: list[list[int]], own_views:
         names = [cameras[i] for i in comp]
         for name, i in zip(names, comp, strict=True):
             if own_views[i] == 0:
-                parts.append(f"{name} never sees the board")
+                parts.append(f"{name} never sees the board (if it faces the board's back, print the back face and "
+                             f"mark the board two-sided: board.json \"two_sided\": true)")
         parts.append(f"{', '.join(names)} never share{'s' if len(names) == 1 else ''} a board view with "
                      f"{', '.join(main)}")
     return ("rig is not connected: " + "; ".join(parts) +

@@ -1,4 +1,9 @@
-"""Per-camera intrinsics from board views (OpenCV pinhole + distortion; fisheye optional)."""
+"""Per-camera intrinsics from board views (OpenCV pinhole + distortion; fisheye optional).
+
+OpenCV's planar calibration wants each view's object points on z = 0; a two-sided board's back corners
+lie on z = thickness (:mod:`hmdo_geom.board`), so every view is solved in its face's plane and the pose is
+moved back to the board frame (:func:`face_plane_points`, :func:`board_from_face_plane_pose`).
+"""
 
 from __future__ import annotations
 
@@ -73,7 +78,36 @@ def _usable(dets: list[ImageDetection], o: IntrinsicsOptions) -> list[ImageDetec
 def _non_planar_ok(board: Board, d: ImageDetection) -> bool:
     """A view whose corners all lie on one board row or column gives a degenerate homography."""
     nx = board.inner_xy[0]
-    return len(np.unique(d.ids % nx)) > 1 and len(np.unique(d.ids // nx)) > 1
+    k = board.front_ids(d.ids)
+    return len(np.unique(k % nx)) > 1 and len(np.unique(k // nx)) > 1
+
+
+def face_plane_points(board: Board, ids: np.ndarray) -> tuple[np.ndarray, float]:
+    """Object points of one view in its face's plane, and that plane's z in the board frame.
+
+    Parameters
+    ----------
+    ids : (N,) int64 corner ids of one face
+
+    Returns
+    -------
+    points : (N, 3) float64, metres, z = 0 (the board frame shifted along z by ``plane_z``)
+    plane_z : float, metres (0 for the front, ``thickness`` for the back of a two-sided board)
+    """
+    P = board.corner_points()[np.asarray(ids, np.int64)]
+    z = float(P[0, 2]) if len(P) else 0.0
+    if len(P) and np.ptp(P[:, 2]) > 0:
+        raise ValueError(f"ids: expected the corners of one board face, got {int(board.face_of(ids).sum())} back "
+                         f"and {int((~board.face_of(ids)).sum())} front corners")
+    return P - np.array([0.0, 0.0, z]), z
+
+
+def board_from_face_plane_pose(R: np.ndarray, t: np.ndarray, plane_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """cam_from_board from cam_from_plane, the plane being the board frame shifted by ``plane_z`` along z.
+
+    ``x_plane = x_board − (0, 0, plane_z)``, so ``t_board = t − R (0, 0, plane_z)``; metres.
+    """
+    return R, np.asarray(t, np.float64).reshape(3) - plane_z * np.asarray(R)[:, 2]
 
 
 def calibrate_intrinsics(detections: list[ImageDetection], board: Board, size_wh: tuple[int, int], *,
@@ -97,8 +131,8 @@ def calibrate_intrinsics(detections: list[ImageDetection], board: Board, size_wh
     if len(views) < o.min_views:
         return IntrinsicsResult(camera=None, reason=f"camera {name!r}: {len(views)} usable board views, "
                                 f"need {o.min_views} (of {len(detections)} images)")
-    P = board.corner_points()
-    obj = [P[d.ids].astype(np.float32).reshape(-1, 1, 3) for d in views]
+    planes = [face_plane_points(board, d.ids) for d in views]
+    obj = [p.astype(np.float32).reshape(-1, 1, 3) for p, _ in planes]
     img = [d.corners.astype(np.float32).reshape(-1, 1, 2) for d in views]
     w, h = size_wh
     f0 = 0.8 * max(w, h)
@@ -123,9 +157,8 @@ def calibrate_intrinsics(detections: list[ImageDetection], board: Board, size_wh
     K[0, 1] = 0.0
     cam = Camera(name=name, size_wh=(w, h), K=K, dist=np.asarray(dist, np.float64).reshape(-1)[:5])
     poses, per_view = {}, {}
-    for d, rv, tv, op, ip in zip(views, rvecs, tvecs, obj, img, strict=True):
-        R = cv2.Rodrigues(rv)[0]
-        poses[d.frame] = (R, np.asarray(tv, np.float64).reshape(3))
+    for d, rv, tv, op, ip, (_, z) in zip(views, rvecs, tvecs, obj, img, planes, strict=True):
+        poses[d.frame] = board_from_face_plane_pose(cv2.Rodrigues(rv)[0], tv, z)
         if fisheye_D is None:
             proj, _ = cv2.projectPoints(op, rv, tv, K, dist)
             per_view[d.frame] = float(np.sqrt(np.mean(np.sum((proj - ip).reshape(-1, 2) ** 2, axis=1))))
@@ -141,9 +174,9 @@ def board_pose_pnp(camera: Camera, board: Board, det: ImageDetection) -> tuple[n
 
     if len(det.ids) < 4:
         return None
-    obj = board.corner_points()[det.ids]
+    obj, z = face_plane_points(board, det.ids)
     ok, rv, tv = cv2.solvePnP(obj, det.corners, camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE)
     if not ok:
         return None
     rv, tv = cv2.solvePnPRefineLM(obj, det.corners, camera.K, camera.dist, rv, tv)
-    return cv2.Rodrigues(rv)[0], tv.reshape(3).astype(np.float64)
+    return board_from_face_plane_pose(cv2.Rodrigues(rv)[0], tv, z)

@@ -187,6 +187,9 @@ class Session:
     camera_names : list of str, manifest order (sorted folder names when there is no manifest)
     frames : dict camera -> list of image Paths, frame order (empty for video sessions)
     videos : dict camera -> video Path
+    missing : dict camera -> sorted frame numbers the camera lacks (manifest ``missing_frames``, e.g. a
+        dropped frame of an imported recording): their files are absent, ``frames[camera]`` keeps their
+        would-be paths so every other frame keeps its number
     """
 
     root: Path
@@ -194,6 +197,7 @@ class Session:
     camera_names: list[str]
     frames: dict[str, list[Path]]
     videos: dict[str, Path]
+    missing: dict[str, list[int]] = field(default_factory=dict)
 
     @property
     def layout(self) -> SessionLayout:
@@ -228,6 +232,9 @@ class Session:
         """(H, W, 3) uint8 RGB image of ``camera`` at ``frame``."""
         if camera not in self.camera_names:
             raise ValueError(f"{self.root}: no camera {camera!r}; cameras are {self.camera_names}")
+        if frame in self.missing.get(camera, ()):
+            raise ValueError(f"{self.root}: frame {frame} of camera {camera!r} is missing "
+                             f"(manifest.json missing_frames)")
         if camera in self.videos:
             import cv2
 
@@ -264,8 +271,9 @@ def read_session(root: str | os.PathLike) -> Session:
     """Open a session folder and check it is complete.
 
     A folder with ``manifest.json`` must hold every camera it names, each with ``n_frames`` images
-    (or one video). Without a manifest, every sub-folder of ``cams/`` (or of the root) holding images
-    is a camera of an unsynchronised session (good for intrinsics only).
+    (or one video), less the frames it lists under ``missing_frames`` (``{camera: [frame, ...]}``: those
+    cameras' files must be named ``<frame:06d>.<ext>``). Without a manifest, every sub-folder of ``cams/``
+    (or of the root) holding images is a camera of an unsynchronised session (good for intrinsics only).
     """
     root = Path(root)
     if not root.is_dir():
@@ -284,6 +292,7 @@ def read_session(root: str | os.PathLike) -> Session:
             raise ValueError(f"{root}: no manifest.json and no camera folders of images under {cams_dir}")
     frames: dict[str, list[Path]] = {}
     videos: dict[str, Path] = {}
+    missing = _missing_frames(manifest, layout.manifest) if manifest is not None else {}
     for name in names:
         folder = cams_dir / name
         vids = [cams_dir / f"{name}{e}" for e in VIDEO_EXTS if (cams_dir / f"{name}{e}").is_file()]
@@ -294,11 +303,42 @@ def read_session(root: str | os.PathLike) -> Session:
             frames[name] = []
         else:
             raise ValueError(f"{layout.manifest}: cameras: camera {name!r} has neither {folder} nor a video")
-        if manifest is not None and name in frames and name not in videos \
+        if manifest is not None and name in frames and name not in videos and missing.get(name):
+            frames[name] = _frames_with_gaps(folder, frames[name], manifest.n_frames, missing[name])
+        elif manifest is not None and name in frames and name not in videos \
                 and len(frames[name]) != manifest.n_frames:
             raise ValueError(f"{folder}: expected {manifest.n_frames} frames (manifest n_frames), "
                              f"found {len(frames[name])}")
-    return Session(root=root, manifest=manifest, camera_names=names, frames=frames, videos=videos)
+    return Session(root=root, manifest=manifest, camera_names=names, frames=frames, videos=videos,
+                   missing={c: v for c, v in missing.items() if c in frames and c not in videos})
+
+
+def _missing_frames(manifest: SessionManifest, source: Path) -> dict[str, list[int]]:
+    """The manifest's ``missing_frames`` ({camera: sorted frames}), checked against its cameras and n_frames."""
+    raw = manifest.extra.get("missing_frames", {})
+    names = {c["name"] for c in manifest.cameras}
+    if not isinstance(raw, dict):
+        raise ValueError(f"{source}: missing_frames: expected {{camera: [frame, ...]}}, got {type(raw).__name__}")
+    out = {}
+    for cam, ks in raw.items():
+        if cam not in names or not isinstance(ks, list) or not all(
+                isinstance(k, int) and not isinstance(k, bool) and 0 <= k < manifest.n_frames for k in ks):
+            raise ValueError(f"{source}: missing_frames.{cam}: expected frames 0..{manifest.n_frames - 1} of a "
+                             f"camera of the manifest, got {ks!r}")
+        out[cam] = sorted(set(ks))
+    return out
+
+
+def _frames_with_gaps(folder: Path, paths: list[Path], n_frames: int, gaps: list[int]) -> list[Path]:
+    """``n_frames`` paths of a camera with ``gaps``: its files by frame number, the absent ones' would-be paths."""
+    by_frame = {int(p.stem): p for p in paths if p.stem.isdigit()}
+    want = set(range(n_frames)) - set(gaps)
+    if set(by_frame) != want or len(by_frame) != len(paths):
+        odd = sorted(set(by_frame) ^ want)[:5]
+        raise ValueError(f"{folder}: expected the frames 0..{n_frames - 1} less missing_frames {gaps[:5]}… as "
+                         f"<frame:06d> files, found {len(paths)} files (frames {odd} differ)")
+    ext = paths[0].suffix if paths else ".png"
+    return [by_frame.get(k, folder / f"{k:06d}{ext}") for k in range(n_frames)]
 
 
 def _images_in(folder: Path) -> list[Path]:

@@ -167,8 +167,8 @@ def demo_steps(o: DemoOptions) -> list[Step]:
                    "--replay", s(world), "--n-frames", s(o.frames), "--rate-hz", f"{o.rate_hz:g}", "--out",
                    s(out / "session")], done=(out / "session" / "manifest.json",)),
         Step(name="audit", what="the capture audit (frames, gaps, skew, jitter against the trigger log)",
-             # the emulated generator's pulses are timed by this machine's scheduler, not a crystal: a loaded
-             # machine may exceed a hardware trigger's jitter tolerance, which the summary then reports
+             # the emulated generator's pulses are timed by this machine's scheduler, not a crystal: the audit
+             # notes their lateness (a fault only beyond its stall limit); a fault makes the summary say so
              argv=["capture", "audit", s(out / "session"), "--json", s(out / "session" / "audit.json")],
              ok_codes=(0, 1)),
         Step(name="reconstruct", what="reconstruction: hand tracking, masks, object pose, deformation, report",

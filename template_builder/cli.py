@@ -33,14 +33,22 @@ def register(groups: argparse._SubParsersAction) -> None:
 
 def _register_fuse(sub: argparse._SubParsersAction, add_command) -> None:
     from hmdo_geom.cli import add_deprecated_alias, add_input_argument
-    from template_builder.fuse import FuseOptions
+    from template_builder.fuse import FuseOptions, PoseMethod
+    from template_builder.odometry import PoseOptions
 
-    o = FuseOptions()
+    o, po = FuseOptions(), PoseOptions()
     p = add_command(sub, "fuse", cmd_fuse, help="TSDF-fuse an RGB-D scan folder into a coarse coloured mesh",
                     example="hmdo template fuse scan --out fused.ply --voxel-m 0.003 --depth-max-m 1.5")
     add_input_argument(p, "scan", old="--scan", help="folder with color/, depth/ (+ intrinsics.json, poses)")
     p.add_argument("--out", required=True, type=Path, help="mesh to write (.ply); a .json report is written beside")
     p.add_argument("--estimate-poses", action="store_true", help="ignore given poses and estimate them")
+    p.add_argument("--pose-method", choices=tuple(PoseMethod), default=o.pose_method,
+                   help="estimated poses: chained RGB-D odometry + ICP, or the pose graph with loop closures")
+    p.add_argument("--no-loop-closure", action="store_true", help="--pose-method pose-graph: odometry edges only")
+    p.add_argument("--loop-max-angle-deg", type=float, default=po.loop_max_angle_deg,
+                   help="--pose-method pose-graph: largest optical-axis angle of a loop-closure pair, degrees")
+    p.add_argument("--pose-voxel-m", type=float, default=po.voxel_m,
+                   help="--pose-method pose-graph: finest ICP voxel, metres (default: median depth / 100)")
     p.add_argument("--intrinsics-px", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"),
                    help="pinhole intrinsics, pixels, when the folder has no intrinsics.json")
     add_deprecated_alias(p, "--intrinsics", "--intrinsics-px", dest="intrinsics_px", type=float, nargs=4)
@@ -61,7 +69,7 @@ def _register_fuse(sub: argparse._SubParsersAction, add_command) -> None:
 def _register_repair(sub: argparse._SubParsersAction, add_command) -> None:
     from hmdo_geom.cli import add_deprecated_alias, add_input_argument
     from template_builder.graph import GraphOptions
-    from template_builder.repair import RepairOptions
+    from template_builder.repair import PARTS_MODES, RepairOptions
 
     o = RepairOptions()
     p = add_command(sub, "repair", cmd_repair,
@@ -75,7 +83,13 @@ def _register_repair(sub: argparse._SubParsersAction, add_command) -> None:
     p.add_argument("--no-remesh", action="store_true", help="keep the repaired connectivity")
     p.add_argument("--volumetric", action="store_true", help="always run the volumetric genus-0 pass")
     p.add_argument("--voxels", type=int, default=o.voxel_resolution,
-                   help="voxels along the longest side (volumetric pass)")
+                   help="voxels along the longest side (volumetric pass; the union pass: at least)")
+    p.add_argument("--parts", choices=PARTS_MODES, default=o.parts,
+                   help="separate touching/overlapping shells: fuse their union, keep the largest, "
+                        "or auto (union when two shells touch)")
+    p.add_argument("--voxels-per-thickness", type=float, default=o.voxels_per_thickness,
+                   help="union pass: voxels across the thinnest part")
+    p.add_argument("--max-voxels", type=int, default=o.max_voxels, help="union pass: grid size budget")
     p.add_argument("--graph-nodes", type=int, default=GraphOptions().n_nodes,
                    help="deformation-graph nodes (0: no graph.npz)")
     p.add_argument("--seed", type=int, default=GraphOptions().seed)
@@ -124,6 +138,7 @@ def cmd_fuse(args: argparse.Namespace) -> int:
     from hmdo_geom.fileio import write_json
     from hmdo_geom.mesh.io import save_mesh
     from template_builder.fuse import FuseOptions, fuse_rgbd, read_rgbd_folder
+    from template_builder.odometry import PoseOptions
 
     K = None
     if args.intrinsics_px:
@@ -132,16 +147,23 @@ def cmd_fuse(args: argparse.Namespace) -> int:
     seq = read_rgbd_folder(args.scan, K=K, depth_scale=args.depth_scale)
     opts = FuseOptions(voxel_size=args.voxel_m, depth_max=args.depth_max_m, weight_threshold=args.weight_threshold,
                        use_poses=not args.estimate_poses, crop_min=args.crop_min_m, crop_max=args.crop_max_m,
-                       remove_plane=not args.keep_table, keep_largest=not args.keep_all)
-    with tqdm(total=len(seq.color_paths), desc="fuse", unit="frame", disable=None) as bar:
-        res = fuse_rgbd(seq, opts, progress=lambda i, n: bar.update(1))
+                       remove_plane=not args.keep_table, keep_largest=not args.keep_all, pose_method=args.pose_method,
+                       poses=PoseOptions(loop_closure=not args.no_loop_closure, voxel_m=args.pose_voxel_m,
+                                         loop_max_angle_deg=args.loop_max_angle_deg))
+    with tqdm(desc="poses", unit="pair", disable=None if args.estimate_poses else True) as pbar, \
+            tqdm(total=len(seq.color_paths), desc="fuse", unit="frame", disable=None) as bar:
+        def pose_step(done: int, total: int) -> None:
+            pbar.total = total
+            pbar.update(done - pbar.n)
+
+        res = fuse_rgbd(seq, opts, progress=lambda i, n: bar.update(1), pose_progress=pose_step)
     if res.reason:
         raise ValueError(f"{args.scan}: fusion failed: {res.reason}")
     save_mesh(args.out, res.mesh)
     write_json(args.out.with_suffix(".json"), {
         "pose_source": res.pose_source, "timings_s": res.timings_s, "n_vertices": len(res.mesh.vertices),
         "n_faces": len(res.mesh.faces), "plane": None if res.plane is None else res.plane.tolist(),
-        "cam_from_world": [p.tolist() for p in res.cam_from_world],
+        "cam_from_world": [p.tolist() for p in res.cam_from_world], "pose_report": res.pose_report,
         "provenance": provenance("hmdo template fuse", config=vars_json(args))})
     log.info("wrote %s: %d vertices (%s poses, %.3f s/frame)", args.out, len(res.mesh.vertices), res.pose_source,
              res.timings_s["per_frame"])
@@ -161,7 +183,8 @@ def cmd_repair(args: argparse.Namespace) -> int:
     mesh = _load(args.mesh)
     opts = RepairOptions(target_vertices=args.vertices, target_edge_length=args.edge_length_m,
                          remesh=not args.no_remesh, force_volumetric=args.volumetric,
-                         voxel_resolution=args.voxels)
+                         voxel_resolution=args.voxels, parts=args.parts,
+                         voxels_per_thickness=args.voxels_per_thickness, max_voxels=args.max_voxels)
     t0 = time.perf_counter()
     res = repair_mesh(mesh, opts)
     t_rep = time.perf_counter() - t0

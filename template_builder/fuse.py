@@ -9,9 +9,10 @@ Input folder layouts read by :func:`read_rgbd_folder`:
   (one ``tx ty tz qx qy qz qw`` line per frame, world_from_cam); the intrinsics and depth scale then
   come from the caller (``K`` and ``depth_scale`` arguments).
 
-Without poses (or with ``use_poses=False``) they are estimated: multi-scale hybrid RGB-D odometry
-(Open3D tensor pipeline) between consecutive frames, refined by point-to-plane ICP, chained from the
-first frame (world = first camera). The object is isolated by an optional crop box, a depth range,
+Without poses (or with ``use_poses=False``) they are estimated (:mod:`template_builder.odometry`): Open3D's
+hybrid RGB-D odometry between consecutive frames (coloured ICP and a global FPFH guess where it verifies
+poorly), loop-closure edges between overlapping non-consecutive frames, and a pose graph (world = first
+camera). The object is isolated by an optional crop box, a depth range,
 RANSAC removal of the dominant (table) plane with everything on its far side from the cameras, and
 the largest remaining component.
 """
@@ -21,13 +22,29 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
 
 from hmdo_geom.mesh.trimesh import TriMesh
+from template_builder.odometry import PoseOptions
 
 log = logging.getLogger(__name__)
+
+
+class PoseMethod(StrEnum):
+    """How :func:`estimate_poses` estimates the poses of a scan without given poses.
+
+    ``chained`` (default): hybrid RGB-D odometry from the previous motion + point-to-plane ICP, chained. The
+    ``pose-graph`` method (verified odometry, coloured-ICP and global fallbacks, loop closures, Open3D's pose
+    graph) measures better on real wide-baseline frames and on most orbit scans (benchmarks/rgbd_poses.py)
+    but is 10-20x slower, not bit-for-bit repeatable (Open3D's threaded RANSAC), and on the fuse test's
+    scan ends 1 mm farther from the doll; it stays an option until it wins everywhere.
+    """
+
+    CHAINED = "chained"
+    POSE_GRAPH = "pose-graph"
 
 
 @dataclass(kw_only=True)
@@ -50,6 +67,11 @@ class FuseOptions:
     plane_distance : float, metres, RANSAC inlier distance and cut margin
     keep_largest : bool
         Keep only the largest connected piece.
+    pose_method : str, :class:`PoseMethod`
+        How estimated poses are estimated: ``chained`` odometry + ICP, or the ``pose-graph`` of
+        :mod:`template_builder.odometry`.
+    poses : PoseOptions
+        Settings of the ``pose-graph`` method (odometry, loop closure, pose graph).
     """
 
     voxel_size: float = 0.003
@@ -63,6 +85,8 @@ class FuseOptions:
     remove_plane: bool = True
     plane_distance: float = 0.004
     keep_largest: bool = True
+    pose_method: str = "chained"
+    poses: PoseOptions = field(default_factory=PoseOptions)
 
     def __post_init__(self) -> None:
         if not self.voxel_size > 0:
@@ -70,6 +94,9 @@ class FuseOptions:
         if not self.depth_max > self.depth_min >= 0:
             raise ValueError(f"FuseOptions.depth_min/depth_max: got {self.depth_min}, {self.depth_max}, "
                              "expected 0 <= min < max")
+        if self.pose_method not in tuple(PoseMethod):
+            raise ValueError(f"FuseOptions.pose_method: got {self.pose_method!r}, expected one of "
+                             f"{', '.join(PoseMethod)}")
 
 
 @dataclass(kw_only=True)
@@ -111,6 +138,8 @@ class FuseResult:
         Table plane ``a x + b y + c z + d = 0`` (unit normal towards the cameras) when removed.
     reason : str
         Empty on success; why the result is empty otherwise.
+    pose_report : dict
+        Pose-estimation counts (loop-closure candidates, accepted, kept) when estimated.
     """
 
     mesh: TriMesh
@@ -120,6 +149,7 @@ class FuseResult:
     timings_s: dict = field(default_factory=dict)
     plane: np.ndarray | None = None
     reason: str = ""
+    pose_report: dict = field(default_factory=dict)
 
 
 def _sorted_images(folder: Path, exts: tuple[str, ...]) -> list[Path]:
@@ -195,8 +225,25 @@ def _load_frame(seq: RGBDSequence, i: int) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(color), np.ascontiguousarray(depth.astype(np.uint16))
 
 
-def estimate_poses(seq: RGBDSequence, options: FuseOptions) -> list[np.ndarray]:
-    """cam_from_world per frame by chained RGB-D odometry + point-to-plane ICP (world = first camera)."""
+class _FrameReader:
+    """Indexable ``i -> (color, depth)`` view of a sequence (what the pose estimator reads)."""
+
+    def __init__(self, seq: RGBDSequence) -> None:
+        self.seq = seq
+
+    def __len__(self) -> int:
+        return len(self.seq.color_paths)
+
+    def __getitem__(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        return _load_frame(self.seq, i)
+
+
+def chained_odometry_poses(seq: RGBDSequence, options: FuseOptions) -> list[np.ndarray]:
+    """cam_from_world per frame by chained RGB-D odometry + point-to-plane ICP (world = first camera).
+
+    Multi-scale hybrid odometry (Open3D tensor pipeline) from the previous frame-to-frame motion, refined by
+    point-to-plane ICP: the default :class:`PoseMethod` (deterministic, one pass).
+    """
     import open3d as o3d
 
     o3c = o3d.core
@@ -250,6 +297,27 @@ def _icp_refine(src, dst, seq: RGBDSequence, options: FuseOptions, init: np.ndar
     return reg.transformation if reg.fitness > 0.3 else init
 
 
+def estimate_poses(seq: RGBDSequence, options: FuseOptions, *, progress=None):
+    """Estimate cam_from_world per frame (world = first camera) by ``options.pose_method``.
+
+    ``chained`` (default): :func:`chained_odometry_poses`; ``pose-graph``:
+    :func:`template_builder.odometry.estimate_camera_poses` (loop closures and a pose graph).
+
+    Returns
+    -------
+    PoseEstimate
+        ``cam_from_world`` (pose graph with loop closures when ``options.poses.loop_closure``), the chained
+        odometry and a report.
+    """
+    from template_builder.odometry import PoseEstimate, estimate_camera_poses
+
+    if PoseMethod(options.pose_method) is PoseMethod.CHAINED:
+        poses = chained_odometry_poses(seq, options)
+        return PoseEstimate(cam_from_world=poses, odometry_cam_from_world=poses, report={"method": "chained"})
+    return estimate_camera_poses(_FrameReader(seq), seq.K, seq.depth_scale, options.depth_max, options.poses,
+                                 progress=progress)
+
+
 def _isolate(mesh: TriMesh, poses: list[np.ndarray], options: FuseOptions) -> tuple[TriMesh, np.ndarray | None]:
     from template_builder.repair import compact_vertices, largest_component_faces
 
@@ -286,20 +354,24 @@ def _isolate(mesh: TriMesh, poses: list[np.ndarray], options: FuseOptions) -> tu
     return TriMesh(vertices=vv, faces=ff, vertex_colors=None if cols is None else cols[used]), plane
 
 
-def fuse_rgbd(seq: RGBDSequence, options: FuseOptions | None = None, *, progress=None) -> FuseResult:
+def fuse_rgbd(seq: RGBDSequence, options: FuseOptions | None = None, *, progress=None,
+              pose_progress=None) -> FuseResult:
     """TSDF-fuse ``seq`` into a coarse coloured mesh and isolate the object (module docstring).
 
-    ``progress(i, n)`` is called after each integrated frame.
+    ``progress(i, n)`` is called after each integrated frame, ``pose_progress(done, total)`` after each
+    registered frame pair when the poses are estimated.
     """
     import open3d as o3d
 
     o3c = o3d.core
     opts = options or FuseOptions()
     t0 = time.perf_counter()
+    pose_report: dict = {}
     if opts.use_poses and seq.cam_from_world is not None:
         poses, source = [np.asarray(p, dtype=np.float64) for p in seq.cam_from_world], "given"
     else:
-        poses, source = estimate_poses(seq, opts), "estimated"
+        est = estimate_poses(seq, opts, progress=pose_progress)
+        poses, source, pose_report = est.cam_from_world, "estimated", est.report
     t_pose = time.perf_counter() - t0
     dev = o3c.Device("CPU:0")
     vbg = o3d.t.geometry.VoxelBlockGrid(attr_names=("tsdf", "weight", "color"),
@@ -343,4 +415,4 @@ def fuse_rgbd(seq: RGBDSequence, options: FuseOptions | None = None, *, progress
                "per_frame": t_int / max(n, 1), "frames": n}
     log.info("fused %d frames (%s poses): %d vertices raw, %d isolated", n, source, len(v), len(iso.vertices))
     return FuseResult(mesh=iso, raw_mesh=raw, cam_from_world=poses, pose_source=source, timings_s=timings,
-                      plane=plane, reason=reason)
+                      plane=plane, reason=reason, pose_report=pose_report)

@@ -4,6 +4,11 @@ Steps of :func:`repair_mesh` (each timed and logged in :attr:`RepairResult.steps
 
 1. *clean*: merge coincident vertices, drop duplicate, degenerate (zero-area) faces and unreferenced
    vertices (pymeshlab);
+1b. *parts* (``RepairOptions.parts``, CLI ``--parts``): when at least two shells touch or overlap
+   (``"auto"``) or always (``"union"``), steps 2–4 are replaced by the *union* pass: the joined shells,
+   oriented outward, voxelised at a size set by the thinnest part, closed to genus 0 as in step 4, and
+   extracted on the distance to the union's outer faces (:mod:`template_builder.union`); ``"largest"``
+   keeps the largest shell only (the behaviour before multi-part support);
 2. *largest piece*: keep the edge-connected component of largest area, repair non-manifold edges
    (remove faces) and vertices (split), keep the largest piece again;
 3. *fill holes*: close every boundary loop (pymeshlab ``meshing_close_holes`` with no size limit,
@@ -35,7 +40,10 @@ from hmdo_geom.mesh.trimesh import TriMesh
 log = logging.getLogger(__name__)
 
 
-@dataclass(kw_only=True)
+PARTS_MODES = ("auto", "union", "largest")
+
+
+@dataclass(frozen=True, kw_only=True)
 class RepairOptions:
     """Settings of :func:`repair_mesh`.
 
@@ -52,13 +60,26 @@ class RepairOptions:
     max_faces : int
         Upper bound on the output face count (the paper: 25,000).
     voxel_resolution : int
-        Voxels along the longest bounding-box side in the volumetric pass.
+        Voxels along the longest bounding-box side in the volumetric pass (the union pass: at least).
     max_closing_radius : int
         Largest closing radius tried, voxels.
     force_volumetric : bool
         Run the volumetric pass even when hole filling already gave a genus-0 surface.
     project_back : bool
         In the volumetric pass, project vertices away from the fill-ins back onto the input surface.
+    parts : {"auto", "union", "largest"}
+        Multi-part inputs: ``"union"`` fuses every shell touching or overlapping the largest one into the
+        boundary of their union (:mod:`template_builder.union`); ``"largest"`` keeps the largest shell
+        only; ``"auto"`` takes the union when at least two shells touch or overlap.
+    contact_tolerance : float
+        Two shells touch when they come this close, as a fraction of the bounding-box diagonal.
+    min_part_area_fraction : float
+        Shells with less than this share of the surface area are never joined (specks, fusion noise).
+    voxels_per_thickness : float
+        Union pass: voxels across the thinnest part aimed at (the voxel is at most thickness / this).
+    max_voxels : int
+        Union pass: largest grid allowed (memory budget; ~1 byte per voxel in the masks, 8 in the
+        distance transforms); the voxel grows beyond ``thickness / voxels_per_thickness`` to fit.
     """
 
     target_vertices: int = 9000
@@ -70,6 +91,11 @@ class RepairOptions:
     max_closing_radius: int = 24
     force_volumetric: bool = False
     project_back: bool = True
+    parts: str = "auto"
+    contact_tolerance: float = 0.002
+    min_part_area_fraction: float = 0.01
+    voxels_per_thickness: float = 3.0
+    max_voxels: int = 12_000_000
 
     def __post_init__(self) -> None:
         if self.target_vertices < 100:
@@ -78,6 +104,11 @@ class RepairOptions:
             raise ValueError(f"RepairOptions.target_edge_length: got {self.target_edge_length}, expected > 0")
         if self.voxel_resolution < 16:
             raise ValueError(f"RepairOptions.voxel_resolution: got {self.voxel_resolution}, expected >= 16")
+        if self.parts not in PARTS_MODES:
+            raise ValueError(f"RepairOptions.parts: got {self.parts!r}, expected one of {PARTS_MODES}")
+        if not self.voxels_per_thickness > 0 or self.max_voxels < 16 ** 3:
+            raise ValueError(f"RepairOptions: voxels_per_thickness {self.voxels_per_thickness} (expected > 0), "
+                             f"max_voxels {self.max_voxels} (expected >= 4096)")
 
 
 @dataclass(kw_only=True)
@@ -177,7 +208,9 @@ def compact_vertices(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def _face_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    return 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    from template_builder.union import face_areas
+
+    return face_areas(v, f)
 
 
 def largest_component_faces(v: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -192,25 +225,9 @@ def largest_component_faces(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     -------
     (F,) bool, True for the faces of that component (all True for a connected mesh)
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    from template_builder.union import face_components
 
-    if len(f) == 0:
-        return np.zeros(0, dtype=bool)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    e.sort(axis=1)
-    fid = np.tile(np.arange(len(f)), 3)
-    key = e[:, 0] * np.int64(len(v)) + e[:, 1]
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    same = ks[1:] == ks[:-1]
-    a, b = fid[order[:-1][same]], fid[order[1:][same]]
-    g = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(len(f), len(f)))
-    n, lab = connected_components(g, directed=False)
-    if n == 1:
-        return np.ones(len(f), dtype=bool)
-    area = np.bincount(lab, weights=_face_areas(v, f), minlength=n)
-    return lab == int(np.argmax(area))
+    return face_components(v, f) == 0
 
 
 def _largest_piece(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -479,21 +496,79 @@ def _inside_by_winding_number(v: np.ndarray, f: np.ndarray, lo: np.ndarray, h: f
     return s
 
 
-def volumetric_genus0(v: np.ndarray, f: np.ndarray, options: RepairOptions) -> tuple[np.ndarray, np.ndarray, dict]:
+def _level_set_field(closed: np.ndarray, lo: np.ndarray, h: float, level_set) -> np.ndarray:
+    """Signed field for marching cubes: ``-`` inside ``closed``, ``+`` outside, metres.
+
+    Without ``level_set``, the constant ``∓ h/2``: marching cubes only reads it on edges joining an
+    inside and an outside voxel, where the distance to the voxel boundary is exactly ``h/2``. With
+    ``level_set = (vertices, faces)``, the distance to that surface at the voxels next to a sign change,
+    clipped to ``[0.02 h, h]`` (farther means a fill-in of the closing: its voxel boundary is kept), so
+    the surface lies on the input between voxels. The signs, hence the topology, are the same.
+    """
+    sdf = np.where(closed, -0.5 * h, 0.5 * h)
+    if level_set is None:
+        return sdf
+    import igl
+
+    band = np.zeros_like(closed)
+    for ax in range(3):
+        d = np.diff(closed.astype(np.int8), axis=ax) != 0
+        lo_sl = [slice(None)] * 3
+        hi_sl = [slice(None)] * 3
+        lo_sl[ax], hi_sl[ax] = slice(0, -1), slice(1, None)
+        band[tuple(lo_sl)] |= d
+        band[tuple(hi_sl)] |= d
+    idx = np.argwhere(band)
+    lv, lf = (np.ascontiguousarray(a) for a in level_set)
+    d2, _, _ = igl.point_mesh_squared_distance(lo + h * idx.astype(np.float64), lv.astype(np.float64),
+                                               lf.astype(np.int64))
+    d = np.clip(np.sqrt(np.maximum(np.asarray(d2), 0.0)), 0.02 * h, h)
+    sdf[idx[:, 0], idx[:, 1], idx[:, 2]] = np.where(closed[idx[:, 0], idx[:, 1], idx[:, 2]], -d, d)
+    return sdf
+
+
+def _marching_cubes(sdf: np.ndarray, lo: np.ndarray, h: float, diag: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero level set of ``sdf`` sampled at ``lo + h * (i, j, k)``: cleaned, largest piece."""
+    import igl
+
+    n = sdf.shape
+    q = (lo + h * np.indices(n, dtype=np.float64).reshape(3, -1).T.reshape(n + (3,))
+         ).transpose(2, 1, 0, 3).reshape(-1, 3)  # x fastest (Fortran order), as igl expects
+    mv, mf, _ = igl.marching_cubes(sdf.ravel(order="F"), q, int(n[0]), int(n[1]), int(n[2]), 0.0)
+    del q
+    mv, mf = _clean(np.asarray(mv), np.asarray(mf, dtype=np.int64), diag)
+    mv, mf, _ = _largest_piece(mv, mf)
+    return mv, mf
+
+
+def volumetric_genus0(v: np.ndarray, f: np.ndarray, options: RepairOptions, *, voxel_size: float | None = None,
+                      level_set: tuple[np.ndarray, np.ndarray] | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Winding-number voxelisation → closing to genus 0 → marching cubes (see the module docstring).
+
+    Parameters
+    ----------
+    v : (N, 3) float64, metres
+    f : (F, 3) int64
+    options : RepairOptions
+    voxel_size : float, optional, metres
+        Default: the longest bounding-box side / ``options.voxel_resolution``.
+    level_set : ((M, 3) float64, (G, 3) int64), optional
+        Surface whose distance places the output between voxels (see :func:`_level_set_field`);
+        default: the voxel boundary.
 
     Returns
     -------
     vertices : (N, 3) float64, metres
     faces : (F, 3) int64
     info : dict
-        ``voxel_size`` (m), ``closing_radius_voxels``, ``voxels_added``, ``solid_genus_before``.
+        ``voxel_size`` (m), ``grid`` (voxels per axis), ``closing_radius_voxels``, ``voxels_added``,
+        ``solid_genus_before``.
     """
-    import igl
     from scipy import ndimage
 
     lo, hi = v.min(axis=0), v.max(axis=0)
-    h = float((hi - lo).max()) / options.voxel_resolution
+    h = float(voxel_size) if voxel_size else float((hi - lo).max()) / options.voxel_resolution
     pad = 3  # _close_to_genus0 pads for the closing itself
     lo = lo - pad * h
     n = np.ceil((hi + pad * h - lo) / h).astype(int) + 1
@@ -505,23 +580,15 @@ def volumetric_genus0(v: np.ndarray, f: np.ndarray, options: RepairOptions) -> t
     g0 = _solid_genus(s)
     closed, radius = _close_to_genus0(s, options.max_closing_radius)
     added = closed & ~s
-    # Signed distance to the voxel boundary: marching cubes only reads it on edges joining an inside
-    # and an outside voxel, where it is exactly -h/2 and +h/2 (the nearest voxel of the other kind
-    # is the neighbour), so the constant field gives the same surface without distance transforms.
-    sdf = np.where(closed, -0.5 * h, 0.5 * h)
-    axes = [lo[i] + h * np.arange(n[i]) for i in range(3)]
-    gx, gy, gz = np.meshgrid(*axes, indexing="ij")
-    q = np.stack([gx.ravel(order="F"), gy.ravel(order="F"), gz.ravel(order="F")], axis=1)
-    mv, mf, _ = igl.marching_cubes(sdf.ravel(order="F"), q, int(n[0]), int(n[1]), int(n[2]), 0.0)
-    mv, mf = _clean(np.asarray(mv), np.asarray(mf, dtype=np.int64), float(np.linalg.norm(hi - lo)))
-    mv, mf, _ = _largest_piece(mv, mf)
-    info = {"voxel_size": h, "closing_radius_voxels": int(radius), "voxels_added": int(added.sum()),
-            "solid_genus_before": int(g0)}
+    del s
+    mv, mf = _marching_cubes(_level_set_field(closed, lo, h, level_set), lo, h, float(np.linalg.norm(hi - lo)))
+    info = {"voxel_size": h, "grid": [int(x) for x in n], "closing_radius_voxels": int(radius),
+            "voxels_added": int(added.sum()), "solid_genus_before": int(g0)}
     if added.any():  # distance to the nearest fill-in voxel, exact within 4 voxels (only "> 3 voxels" is used)
         nz = np.nonzero(added)
         sub = tuple(slice(max(int(a.min()) - 5, 0), min(int(a.max()) + 6, m)) for a, m in zip(nz, added.shape,
                                                                                                strict=True))
-        near = np.full(added.shape, np.inf)
+        near = np.full(added.shape, np.inf, dtype=np.float32)
         near[sub] = ndimage.distance_transform_edt(~added[sub]) * h
         info["_near_fill"] = (near, lo, h)
     return mv, mf, info
@@ -666,6 +733,122 @@ def _transfer_colors(v: np.ndarray, src: TriMesh) -> np.ndarray | None:
 
 
 # -- the pipeline ------------------------------------------------------------------------------------
+class _Steps(list):
+    """``RepairResult.steps``: one dict per step, with its duration."""
+
+    def add(self, name: str, t0: float, **kw) -> None:
+        self.append({"step": name, "seconds": round(time.perf_counter() - t0, 4), **kw})
+        log.debug("repair %s: %s", name, self[-1])
+
+
+def _surface_path(v: np.ndarray, f: np.ndarray, diag: float, steps: _Steps) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Largest piece, non-manifold repair, hole filling; returns (v, f, whether the volumetric pass is needed)."""
+    t = time.perf_counter()
+    v, f, dropped = _largest_piece(v, f)
+    v, f = _fix_nonmanifold(v, f)
+    v, f, dropped2 = _largest_piece(v, f)
+    steps.add("largest_piece", t, faces_dropped=dropped + dropped2, vertices=len(v), faces=len(f))
+    t = time.perf_counter()
+    v, f, rounds = _fill_and_untangle(v, f, diag)
+    rep = topology_report(TriMesh(vertices=v, faces=f))
+    n_si = count_self_intersections(TriMesh(vertices=v, faces=f))
+    steps.add("fill_holes", t, rounds=rounds, boundary_loops_left=rep.n_boundary_loops, genus=rep.genus,
+              self_intersecting_faces=n_si)
+    left = [p for p in rep.problems() if "negative volume" not in p]
+    return v, f, bool(left) or n_si > 0
+
+
+def _find_parts(v: np.ndarray, f: np.ndarray, opts: RepairOptions, diag: float, steps: _Steps):
+    """The input's shells (:func:`template_builder.union.find_parts`) and whether to take their union."""
+    from template_builder.union import find_parts
+
+    if opts.parts == "largest":
+        return None, False
+    t = time.perf_counter()
+    parts = find_parts(v, f, contact_tolerance=opts.contact_tolerance * diag,
+                       min_area_fraction=opts.min_part_area_fraction)
+    union = opts.parts == "union" or parts.is_multipart
+    steps.add("parts", t, parts=parts.n_parts, joined=parts.n_joined, union=union)
+    return parts, union
+
+
+def _union_input(v: np.ndarray, f: np.ndarray, parts, opts: RepairOptions) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The joined parts, oriented outward, their outer faces and the voxel size from the thinnest part.
+
+    Returns
+    -------
+    v, f : the joined parts (outward), metres
+    info : dict
+        ``parts_joined``, ``thickness_min`` (m), ``thickness`` (m, per joined part), ``voxel_size`` (m),
+        ``voxel_budget_capped``, ``buried_area_fraction``, and ``_outer`` ((v, f) of the outer faces).
+    """
+    from template_builder.union import orient_parts_outward, outer_faces, part_thickness, union_voxel_size
+
+    keep = parts.joined[parts.labels]
+    vj, fj = compact_vertices(v, f[keep])
+    lab = parts.labels[keep]
+    fj = orient_parts_outward(vj, fj, lab)
+    ids = [int(i) for i in np.nonzero(parts.joined)[0]]
+    thick = part_thickness(vj, fj, lab, ids)
+    h, capped = union_voxel_size(vj.min(axis=0), vj.max(axis=0), float(thick.min()),
+                                 voxel_resolution=opts.voxel_resolution, voxels_per_thickness=opts.voxels_per_thickness,
+                                 max_voxels=opts.max_voxels, pad_voxels=opts.max_closing_radius + 5)
+    outer = outer_faces(vj, fj, 0.25 * h)
+    area = _face_areas(vj, fj)
+    info = {"parts_joined": len(ids), "thickness_min": float(thick.min()), "thickness": [float(x) for x in thick],
+            "voxel_size": h, "voxel_budget_capped": capped,
+            "buried_area_fraction": float(area[~outer].sum() / max(area.sum(), 1e-30)),
+            "_outer": compact_vertices(vj, fj[outer]) if outer.any() else (vj, fj)}
+    return vj, fj, info
+
+
+def _volumetric(mesh: TriMesh, v: np.ndarray, f: np.ndarray, parts, union: bool, opts: RepairOptions,
+                diag: float, steps: _Steps):
+    """The volumetric pass, on the whole input or (``union``) on the union of the joined parts.
+
+    Returns
+    -------
+    (v, f, info, near_fill, projection target (v, f)), or None when the pass failed (logged in ``steps``).
+    """
+    t = time.perf_counter()
+    src_v, src_f = compact_vertices(*_clean(mesh.vertices, mesh.faces, diag))
+    extra, level_set, h = {}, None, None
+    if union:
+        src_v, src_f, extra = _union_input(v, f, parts, opts)
+        level_set = extra.pop("_outer")
+        h = extra["voxel_size"]
+    try:
+        mv, mf, info = volumetric_genus0(src_v, src_f, opts, voxel_size=h, level_set=level_set)
+    except ValueError as exc:  # a failed pass is reported in the result, not raised
+        log.warning("repair: %s", exc)
+        steps.add("union" if union else "volumetric_genus0", t, failed=str(exc))
+        return None
+    near_fill = info.pop("_near_fill", None)
+    info = {"path": "union" if union else "volumetric", **extra, **info}
+    steps.add("union" if union else "volumetric_genus0", t, **info, vertices=len(mv), faces=len(mf))
+    return mv, mf, info, near_fill, level_set if union else (src_v, src_f)
+
+
+def _remesh_step(v: np.ndarray, f: np.ndarray, opts: RepairOptions, vol, diag: float, steps: _Steps
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Remesh; after a volumetric pass, project back onto the input (or the union's outer faces)."""
+    t = time.perf_counter()
+    v2, f2, length = _remesh(v, f, opts)
+    if vol is not None and opts.project_back:
+        info, near_fill, (src_v, src_f) = vol
+        v3, n_rev = _project_with_revert(v2, f2, src_v, src_f, near_fill, info["voxel_size"])
+        info["projected_back"] = v3 is not None
+        info["reverted_vertices"] = n_rev
+        if v3 is not None:
+            v2 = v3
+    if count_self_intersections(TriMesh(vertices=v2, faces=f2)):
+        v2, f2, _ = _fill_and_untangle(v2, f2, diag)
+    f2 = _orient_outward(v2, f2)
+    ok = _valid_surface(v2, f2) and count_self_intersections(TriMesh(vertices=v2, faces=f2)) == 0
+    steps.add("remesh", t, edge_length=length, vertices=len(v2), faces=len(f2), accepted=ok)
+    return (v2, f2) if ok else (v, f)
+
+
 def repair_mesh(mesh: TriMesh, options: RepairOptions | None = None) -> RepairResult:
     """Repair ``mesh`` into a valid template (see the module docstring for the steps).
 
@@ -683,73 +866,39 @@ def repair_mesh(mesh: TriMesh, options: RepairOptions | None = None) -> RepairRe
     opts = options or RepairOptions()
     if len(mesh.faces) == 0:
         raise ValueError("repair_mesh: mesh.faces: got 0 faces, expected a triangle mesh")
-    steps: list[dict] = []
+    steps = _Steps()
     rep_in = topology_report(mesh)
     diag = rep_in.bbox_diagonal
-
-    def step(name: str, t0: float, **kw) -> None:
-        steps.append({"step": name, "seconds": round(time.perf_counter() - t0, 4), **kw})
-        log.debug("repair %s: %s", name, steps[-1])
-
     t = time.perf_counter()
     v, f = _clean(mesh.vertices, mesh.faces, diag)
-    step("clean", t, vertices=len(v), faces=len(f))
-    t = time.perf_counter()
-    v, f, dropped = _largest_piece(v, f)
-    v, f = _fix_nonmanifold(v, f)
-    v, f, dropped2 = _largest_piece(v, f)
-    step("largest_piece", t, faces_dropped=dropped + dropped2, vertices=len(v), faces=len(f))
-    t = time.perf_counter()
-    v, f, rounds = _fill_and_untangle(v, f, diag)
-    rep = topology_report(TriMesh(vertices=v, faces=f))
-    n_si = count_self_intersections(TriMesh(vertices=v, faces=f))
-    step("fill_holes", t, rounds=rounds, boundary_loops_left=rep.n_boundary_loops, genus=rep.genus,
-         self_intersecting_faces=n_si)
-
-    volumetric = None
-    left = [p for p in rep.problems() if "negative volume" not in p]
-    need_volume = opts.force_volumetric or bool(left) or n_si > 0
-    if need_volume:
-        t = time.perf_counter()
-        src_v, src_f = compact_vertices(*_clean(mesh.vertices, mesh.faces, diag))
-        try:
-            mv, mf, info = volumetric_genus0(src_v, src_f, opts)
-        except ValueError as exc:  # a failed pass is reported in the result, not raised
-            log.warning("repair: %s", exc)
-            step("volumetric_genus0", t, failed=str(exc))
-            need_volume = False
-        else:
-            near_fill = info.pop("_near_fill", None)
-            volumetric = info
-            v, f = mv, mf
-            step("volumetric_genus0", t, **info, vertices=len(v), faces=len(f))
+    steps.add("clean", t, vertices=len(v), faces=len(f))
+    parts, union = _find_parts(v, f, opts, diag, steps)
+    need_volume = True
+    if not union:
+        v, f, need_volume = _surface_path(v, f, diag, steps)
+    vol = None
+    if union or need_volume or opts.force_volumetric:
+        out = _volumetric(mesh, v, f, parts, union, opts, diag, steps)
+        if out is not None:
+            v, f, info, near_fill, target = out
+            vol = (info, near_fill, target)
     t = time.perf_counter()
     f = _orient_outward(v, f)
-    step("orient", t)
-
+    steps.add("orient", t)
     if opts.remesh:
-        t = time.perf_counter()
-        v2, f2, length = _remesh(v, f, opts)
-        if need_volume and opts.project_back:
-            v3, n_rev = _project_with_revert(v2, f2, src_v, src_f, near_fill, volumetric["voxel_size"])
-            volumetric["projected_back"] = v3 is not None
-            volumetric["reverted_vertices"] = n_rev
-            if v3 is not None:
-                v2 = v3
-        if count_self_intersections(TriMesh(vertices=v2, faces=f2)):
-            v2, f2, _ = _fill_and_untangle(v2, f2, diag)
-        f2 = _orient_outward(v2, f2)
-        ok = _valid_surface(v2, f2) and count_self_intersections(TriMesh(vertices=v2, faces=f2)) == 0
-        if ok:
-            v, f = v2, f2
-        step("remesh", t, edge_length=length, vertices=len(v2), faces=len(f2), accepted=ok)
+        v, f = _remesh_step(v, f, opts, vol, diag, steps)
+    return _finish(mesh, v, f, opts, rep_in, steps, None if vol is None else vol[0])
 
+
+def _finish(mesh: TriMesh, v: np.ndarray, f: np.ndarray, opts: RepairOptions, rep_in: TopologyReport,
+            steps: _Steps, volumetric: dict | None) -> RepairResult:
+    """Colours, the final check (retrying through the volumetric pass when the surface path failed)."""
     colors = _transfer_colors(v, mesh)
     out = TriMesh(vertices=v, faces=f, vertex_colors=colors,
                   metadata={**dict(mesh.metadata or {}), "generator": "template_builder.repair"})
     t = time.perf_counter()
     chk = check_template(out, max_faces=opts.max_faces)
-    step("check", t, valid=chk.valid)
+    steps.add("check", t, valid=chk.valid)
     if not chk.valid and not opts.force_volumetric and volumetric is None:
         log.info("repair: surface path left %s; retrying through the volumetric pass", chk.problems)
         from dataclasses import replace
@@ -762,5 +911,10 @@ def repair_mesh(mesh: TriMesh, options: RepairOptions | None = None) -> RepairRe
 
         d = surface_distances(out, mesh, n_samples=20000, seed=0)
         volumetric["moved_mean"], volumetric["moved_max"] = d["mean"], d["max"]
-    return RepairResult(mesh=out, input_report=rep_in, output_report=chk.report, check=chk, steps=steps,
+        if volumetric.get("path") == "union":  # the parts' buried faces excluded
+            from template_builder.union import visible_surface_distances
+
+            dv = visible_surface_distances(out, mesh, n_samples=20000, seed=0)
+            volumetric["visible_mean"], volumetric["visible_max"] = dv["mean"], dv["max"]
+    return RepairResult(mesh=out, input_report=rep_in, output_report=chk.report, check=chk, steps=list(steps),
                         volumetric=volumetric)

@@ -16,26 +16,30 @@ hmdo synth rig --out "$out/rig.json"
 hmdo capture emulate-trigger --port-file "$out/port.txt" --duration-s 120 --serial DEMO0001 &
 emu=$!
 trap 'kill $emu 2>/dev/null || true' EXIT
-for _ in $(seq 50); do [ -s "$out/port.txt" ] && break; sleep 0.1; done
+for _ in $(seq 600); do [ -s "$out/port.txt" ] && break; kill -0 $emu 2>/dev/null || break; sleep 0.1; done
+[ -s "$out/port.txt" ] || { echo "capture demo: the trigger emulator did not start (no $out/port.txt)" >&2; exit 1; }
 port=$(cat "$out/port.txt")
 echo "trigger emulator on $port"
 
 hmdo capture record --rig "$out/rig.json" --trigger "$port" --cameras sim --n-frames "$frames" --rate-hz "$rate" \
   --out "$out/session"
 audit_rc=0
-# shellcheck disable=SC2086  # DEMO_AUDIT_ARGS: extra tolerances, e.g. "--max-jitter-frac 0.5"
+# shellcheck disable=SC2086  # DEMO_AUDIT_ARGS: other tolerances, e.g. "--max-skew-ms 1"
 hmdo capture audit "$out/session" --json "$out/audit.json" ${DEMO_AUDIT_ARGS:-} || audit_rc=$?
-if [ "$audit_rc" -ne 0 ]; then
-  echo "audit exit $audit_rc: out of tolerance. The emulator is a Python timer: on a loaded machine its pulses"
-  echo "run late (benchmarks/capture.py measures it); a hardware generator's timer is microsecond-accurate."
-fi
+# The emulator is a Python timer: on a loaded machine its pulses run late, and its trigger log says when they
+# really fired (the audit notes it; every camera still exposed on the one edge). A gap, a duplicate, a camera
+# off its pulse or a stalled trigger fail the audit: exit 1.
+[ "$audit_rc" -eq 0 ] || echo "audit exit $audit_rc: out of tolerance (see the problems above)"
 kill $emu 2>/dev/null || true
 
 echo
 echo "fault injection: cam_04 stops after 5 frames (record exits 1, the audit shows the gap)"
 hmdo capture record --rig "$out/rig.json" --trigger emulate --cameras sim --n-frames "$frames" --rate-hz "$rate" \
   --out "$out/session_fault" --stop-camera-after cam_04=5 || echo "record exit $? (expected 1)"
-hmdo capture audit "$out/session_fault" || echo "audit exit $? (expected 1)"
+fault_rc=0
+hmdo capture audit "$out/session_fault" || fault_rc=$?
+echo "audit exit $fault_rc (expected 1)"
+[ "$fault_rc" -eq 1 ] || { echo "capture demo: the fault was not caught by the audit" >&2; exit 1; }
 echo
 echo "capture demo done: $out/session (audited, exit $audit_rc), $out/session_fault (with its gap)"
 exit "$audit_rc"

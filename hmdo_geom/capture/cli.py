@@ -1,4 +1,4 @@
-"""``hmdo capture …``: emulate-trigger, record, audit."""
+"""``hmdo capture …``: emulate-trigger, record, audit, import."""
 
 from __future__ import annotations
 
@@ -103,17 +103,27 @@ def register(groups: argparse._SubParsersAction) -> None:
     g.add_argument("--serials", nargs="+", help="genicam: camera serial numbers in rig order")
 
     p = add_command(sub, "audit", cmd_audit,
-                    help="check a session: frames per camera, gaps, duplicates, jitter, skew vs the trigger log",
+                    help="check a session: frames, gaps, duplicates, trigger timing, cameras vs the trigger log, skew",
                     example="hmdo capture audit session --json audit.json --max-skew-ms 2")
     p.add_argument("session", type=Path, help="session folder")
     p.add_argument("--json", type=Path, help="also write the report as JSON")
     audit = AuditOptions()
-    p.add_argument("--max-skew-ms", type=float, default=1e3 * audit.max_skew_s, help="inter-camera skew tolerance, ms")
-    p.add_argument("--max-jitter-frac", type=float, default=audit.max_jitter_frac,
-                   help="interval jitter tolerance, fraction of 1/fps")
+    p.add_argument("--max-trigger-late-frac", type=float, default=audit.max_trigger_late_frac,
+                   help="a hardware generator's largest pulse lateness behind k/fps, fraction of the period")
+    p.add_argument("--max-emulated-trigger-late-s", type=float, default=audit.max_emulated_trigger_late_s,
+                   help="the emulator's (firmware *-emu) largest pulse lateness behind k/fps (a stall), seconds")
+    p.add_argument("--max-latch-error-ms", type=float, default=1e3 * audit.max_latch_error_s,
+                   help="trigger-stamped cameras: |camera time - pulse time| tolerance, ms")
     p.add_argument("--max-trigger-residual-frac", type=float, default=audit.max_trigger_residual_frac,
-                   help="camera-vs-trigger-log residual tolerance, fraction of 1/fps")
+                   help="host/camera-stamped cameras: camera-vs-pulse residual after the median latency, "
+                        "fraction of 1/fps")
+    p.add_argument("--max-skew-ms", type=float, default=1e3 * audit.max_skew_s,
+                   help="inter-camera skew of the capture times, ms")
+    p.add_argument("--max-jitter-frac", type=float, default=audit.max_jitter_frac,
+                   help="camera timestamps vs the schedule k/fps, fraction of 1/fps (judged only without a "
+                        "trigger log)")
     p.add_argument("--decode", action="store_true", help="decode every image (slower, catches corrupt files)")
+    register_import(sub)
 
 
 def cmd_emulate(args: argparse.Namespace) -> int:
@@ -238,10 +248,93 @@ def cmd_audit(args: argparse.Namespace) -> int:
     from hmdo_geom.capture.audit import AuditOptions, audit_session, format_report
     from hmdo_geom.fileio import write_json
 
-    opts = AuditOptions(max_skew_s=args.max_skew_ms * 1e-3, max_jitter_frac=args.max_jitter_frac,
-                        max_trigger_residual_frac=args.max_trigger_residual_frac, check_decode=args.decode)
+    opts = AuditOptions(max_trigger_late_frac=args.max_trigger_late_frac,
+                        max_emulated_trigger_late_s=args.max_emulated_trigger_late_s,
+                        max_latch_error_s=args.max_latch_error_ms * 1e-3,
+                        max_trigger_residual_frac=args.max_trigger_residual_frac, max_skew_s=args.max_skew_ms * 1e-3,
+                        max_jitter_frac=args.max_jitter_frac, check_decode=args.decode)
     report = audit_session(args.session, opts)
     print(format_report(report))
     if args.json:
         write_json(args.json, report.to_dict())
     return 0 if report.ok else 1
+
+
+IMPORT_EXAMPLE = ("hmdo capture import recordings/ --out session --timestamps recordings/frame_time_history.csv "
+                  "--rotate-deg port_2=90 --frames 0:300")
+
+
+def register_import(sub: argparse._SubParsersAction) -> None:
+    """``hmdo capture import SRC --out SESSION``: a session from another tool's videos or image folders."""
+    from hmdo_geom.capture.importer import ImportOptions, Transfer
+    from hmdo_geom.cli import add_command, add_frames_argument, option_default
+
+    p = add_command(sub, "import", cmd_import,
+                    help="write a session from another tool's recordings: one video or image folder per camera, "
+                         "synchronised by a timestamps CSV or frame offsets",
+                    example=IMPORT_EXAMPLE)
+    p.add_argument("source", type=Path, help="folder of videos (.mp4/.avi/.mkv), of image folders, or of "
+                                              "<camera><number> images; a timestamps CSV beside them is used")
+    p.add_argument("--out", required=True, type=Path, help="session folder to write (a partial import resumes)")
+    p.add_argument("--fps", type=float, default=option_default(ImportOptions, "fps"),
+                   help="frame rate of the grid, Hz (default: fitted to the timestamps, else the video's)")
+    p.add_argument("--timestamps", type=Path, default=option_default(ImportOptions, "timestamps"),
+                   help="CSV: caliscope's sync_index,port,frame_index,frame_time or frame,camera,timestamp_s "
+                        "(default: the one *.csv in SOURCE)")
+    p.add_argument("--frame-offsets", metavar="CAM=K,...", help="source frame j of CAM is grid frame j+K")
+    p.add_argument("--rotate-deg", metavar="CAM=DEG,...",
+                   help="rotate CAM's frames clockwise by 90, 180 or 270 degrees (default: the video's "
+                        "orientation metadata)")
+    p.add_argument("--names", metavar="A,B,...", help="camera names, in the order of the sources' names "
+                                                      "(default: file / folder names)")
+    p.add_argument("--reference", default=option_default(ImportOptions, "reference"),
+                   help="camera whose timestamps set the grid's phase (default: the first)")
+    add_frames_argument(p, help="grid frames a:b to import (b excluded; renumbered from 0; default all)")
+    p.add_argument("--transfer", choices=[str(t) for t in Transfer],
+                   default=str(option_default(ImportOptions, "transfer")),
+                   help="decode: write PNG frames; copy / link: keep the source files where nothing is "
+                        "re-timed or rotated")
+    p.add_argument("--max-rate-mismatch-frac", type=float,
+                   default=option_default(ImportOptions, "max_rate_mismatch_frac"),
+                   help="a camera's frame interval may differ from the grid's by this fraction")
+    p.add_argument("--rig-name", default=option_default(ImportOptions, "rig_name"), help="the manifest's rig name")
+
+
+def parse_camera_values(flag: str, text: str | None, kind=int) -> dict:
+    """``"cam_0=2,cam_1=-1"`` → ``{"cam_0": 2, "cam_1": -1}`` (ValueError naming the flag)."""
+    out: dict = {}
+    for item in (text or "").split(","):
+        if not item.strip():
+            continue
+        name, eq, value = item.strip().partition("=")
+        try:
+            out[name.strip()] = kind(value)
+        except ValueError:
+            raise ValueError(f"{flag}: expected CAM=VALUE,... with a number, got {item.strip()!r}") from None
+        if not eq or not name.strip():
+            raise ValueError(f"{flag}: expected CAM=VALUE,..., got {item.strip()!r}")
+    return out
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from hmdo_geom.capture.importer import ImportOptions, Transfer, import_session
+    from hmdo_geom.frame_range import parse_frames
+
+    names = tuple(n.strip() for n in args.names.split(",")) if args.names else None
+    opts = ImportOptions(fps=args.fps, frame_offsets=parse_camera_values("--frame-offsets", args.frame_offsets),
+                         timestamps=args.timestamps, rotations_deg=parse_camera_values("--rotate-deg", args.rotate_deg),
+                         names=names, reference=args.reference, frames=parse_frames(args.frames),
+                         transfer=Transfer(args.transfer), max_rate_mismatch_frac=args.max_rate_mismatch_frac,
+                         rig_name=args.rig_name)
+    with tqdm(desc="import", unit="frame", disable=None) as bar:
+        def prog(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+        res = import_session(args.source, args.out, opts, progress=prog)
+    al = res.alignment
+    log.info("%s: %d frames × %d cameras (%s, %.3f Hz): %d written, %d kept%s", res.root, al.n_frames,
+             len(al.sources), al.method, 1.0 / al.period_s, res.written, res.skipped,
+             " (already complete)" if res.already_complete else "")
+    return 0

@@ -6,6 +6,14 @@ serves it on a pty (``os.openpty``; the slave path is what a client opens, like 
 fires pulses at the set rate against absolute deadlines (``time.perf_counter``), reports each as a
 ``PULSE`` line and calls in-process subscribers, the stand-in for the trigger cables to the cameras.
 
+What it reports as a pulse's device time (``PULSE <k> <t_us>``, the trigger log) is when it really fired
+that pulse, on its own clock (``time.perf_counter`` since START), as a hardware generator reports its
+timer at the edge. A crystal-timed generator is microseconds behind ``k / rate``; this one, a Python timer,
+is milliseconds behind on a loaded host (``pulse_times`` − schedule; benchmarks/capture.py). That
+lateness is the emulator's, not a real device's, and is reported as it is: the audit notes it (every
+camera still exposes on the one edge, at the time logged) and fails only a stall, an early pulse or
+pulses out of order (:mod:`hmdo_geom.capture.audit`).
+
 Fault injection (for tests and demos): ``disconnect_after`` pulls the cable (closes the pty, pulses
 stop) after that many pulses; ``corrupt_replies`` flips a byte in every reply; ``silent`` never answers.
 
@@ -42,6 +50,16 @@ log = logging.getLogger(__name__)
 PulseCallback = Callable[[int, float], None]
 
 
+#: the emulator's ``ID?`` firmware: the suffix ``-emu`` tells a recorded session (``capture.trigger.firmware``
+#: in its manifest) that its pulses came from this Python timer, not from a crystal-timed generator
+EMULATOR_FIRMWARE = "1.0-emu"
+
+
+def is_emulated(firmware: str) -> bool:
+    """Whether a trigger's ``ID?`` firmware string is the emulator's (ends in ``-emu``)."""
+    return str(firmware).endswith("-emu")
+
+
 @dataclass(frozen=True, kw_only=True)
 class EmulatorOptions:
     """Identity and fault injection of the emulated generator.
@@ -57,7 +75,7 @@ class EmulatorOptions:
     """
 
     model: str = DEVICE_MODEL
-    firmware: str = "1.0-emu"
+    firmware: str = EMULATOR_FIRMWARE
     serial: str = "EMU0001"
     report_pulses: bool = True
     disconnect_after: int | None = None
@@ -145,7 +163,7 @@ class TriggerEmulator:
     port : str, what a client opens: the pty slave path (``/dev/pts/N``), or ``socket://127.0.0.1:N``
         with ``tcp=True`` (a serial-over-TCP bridge such as ser2net, one client at a time)
     logic : DeviceLogic
-    pulse_times : list of float, device seconds since START of every pulse fired
+    pulse_times : list of float, device seconds since START of every pulse fired (when it really fired)
     """
 
     def __init__(self, options: EmulatorOptions | None = None, *, tcp: bool = False) -> None:

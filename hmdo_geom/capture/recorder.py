@@ -4,8 +4,10 @@ Data flow: one grabber thread per camera pulls :class:`Frame` s into one bounded
 writer threads encodes (PNG, JPEG, or raw ``.npy``) and writes each file atomically, so a file on
 disk is always complete. Trigger pulses reach the cameras from ``pulse_source`` (an in-process
 emulator's ``subscribe``: the trigger cables) or, without one, from the ``PULSE`` reports of the
-trigger client, stamped with the device's edge time (camera clocks synchronised to the generator's
-at START, as PTP-synchronised cameras would be). Whatever ends the
+trigger client; either way every camera is handed the pulse's edge time on the device's clock (mapped
+to the host's at START, as PTP-synchronised cameras would latch it). Each camera declares which clock
+its frame timestamps come from (``timestamp_source``, :class:`TimestampSource`; ``host`` when it says
+nothing) and the manifest records it, so the audit knows a capture time from a receive time. Whatever ends the
 capture (done, Ctrl-C, the link lost, a camera gone quiet, a full disk), the ``finally`` path stops
 the trigger, drains what it can, and writes ``timestamps.csv`` and ``manifest.json`` listing exactly
 the frames on disk.
@@ -31,6 +33,25 @@ from hmdo_geom.dataset import SessionLayout, SessionManifest, provenance, write_
 from hmdo_geom.fileio import atomic_path
 
 log = logging.getLogger(__name__)
+
+
+class TimestampSource(StrEnum):
+    """The clock of a camera's frame timestamps, as the manifest's ``capture.timestamp_source`` records it.
+
+    ``TRIGGER``: the camera latched its clock at the trigger edge, the clock synchronised to the
+    generator's at START (the capture time of the frame, on the trigger log's clock). ``CAMERA``: a
+    free-running camera clock latched at exposure (an unknown offset from the log's). ``HOST``: the host
+    time the frame or pulse arrived (transport latency and host jitter included; not the capture time).
+    """
+
+    TRIGGER = "trigger"
+    CAMERA = "camera"
+    HOST = "host"
+
+
+def timestamp_source(camera: CameraBackend) -> TimestampSource:
+    """The clock ``camera`` stamps its frames with (its ``timestamp_source`` attribute; ``HOST`` without one)."""
+    return TimestampSource(getattr(camera, "timestamp_source", TimestampSource.HOST))
 
 
 class ImageFormat(StrEnum):
@@ -216,8 +237,8 @@ def record_session(out: str | Path, cameras: Sequence[CameraBackend], trigger: T
     cameras : opened-or-not backends, rig order
     trigger : an open TriggerClient
     options : RecordOptions
-    pulse_source : ``subscribe(callback(index, t))`` of an in-process trigger (the emulator); None:
-        cameras are fed from the client's PULSE reports
+    pulse_source : ``subscribe(callback(index, t))`` of an in-process trigger (the emulator; ``t`` its device
+        seconds since START); None: cameras are fed from the client's PULSE reports
     writer : FrameWriter (fault injection); default one from ``options``
     progress : callable(frames written, frames expected), called from the main thread
     stop_event : set it to stop early (as Ctrl-C does)
@@ -330,8 +351,8 @@ def _start_trigger(cap: _Capture, trigger: TriggerClient,
         # p.device_time_s after START, which the host sent at t0.
         _feed(cameras, p.index, st.t0 + p.device_time_s)
 
-    if pulse_source is not None:
-        pulse_source(lambda k, _t_device: _feed(cameras, k))
+    if pulse_source is not None:  # the same edge time as above: the generator's clock, not the callback's
+        pulse_source(lambda k, t_device: _feed(cameras, k, st.t0 + t_device))
     else:
         trigger.on_pulse = on_report
     for t in threads:
@@ -517,6 +538,7 @@ def _finalise(layout: SessionLayout, cameras, trigger: TriggerClient, options: R
         "recorded": written,
         "received": {c: st.received[c] for c in names},
         "dropped_unwritten": st.dropped,
+        "timestamp_source": {c.name: str(timestamp_source(c)) for c in cameras},
         "pulses_reported": len(trigger.pulses),
         "pulses_sent": trigger.sent_total,
         "trigger": {"port": trigger.port, **({"model": ident.model, "firmware": ident.firmware,

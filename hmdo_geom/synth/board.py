@@ -8,6 +8,12 @@ image scale) to ``truth/rig.json``; the board definition to ``board.json`` besid
 
 Board frame (:mod:`hmdo_geom.board`): x along columns, y along rows, z into the board; the print
 faces −z. A board at rest lies face up, so its z points down (world −z).
+
+A two-sided board shows its back print on the plane z = ``thickness``, facing +z: rays arriving from the
++z side meet that plane and sample the front texture at the same (x, y) — the back print is the front's
+mirror image laid straight behind it, so a camera behind the board sees the pattern mirrored. The board's
+edge (its thickness seen side-on) is not drawn. An upright board (``upright``: held on its edge, turned
+about the vertical) is what a ring of cameras around a table sees from both sides.
 """
 
 from __future__ import annotations
@@ -46,6 +52,10 @@ class BoardSessionOptions:
     face_cameras : each frame the board faces a randomly chosen camera (± max_tilt_deg), else it lies face up
     min_height : float or None, every point of the board (print margin included) stays above this world
         height, metres (0: the table top; None: no limit). Poses that dip below are drawn again
+    upright : the board stands on its edge, rows vertical (board y along world −z), its front facing world −y
+        turned about the vertical by up to ± ``max_yaw_deg`` and tilted up to ``max_tilt_deg`` from upright
+        (a two-sided board held up between the cameras of a ring: those behind it see its back)
+    max_yaw_deg : upright boards: the turn about the vertical, uniform in ± this, degrees
     ground_frame : frame 0 shows the board lying flat on the table, face up, centred on the world origin,
         columns along world x (the shot that fixes the world frame: ``hmdo calib charuco --world-frame 0``,
         :func:`hmdo_geom.board.world_from_ground_board`); the other frames as usual
@@ -65,6 +75,8 @@ class BoardSessionOptions:
     face_cameras: bool = False
     min_height: float | None = 0.0
     ground_frame: bool = False
+    upright: bool = False
+    max_yaw_deg: float = 180.0
 
     @property
     def texture_px_per_square(self) -> int:
@@ -77,14 +89,19 @@ class BoardSessionOptions:
             raise ValueError(f"scale: expected in (0, 1], got {self.scale}")
         if self.supersample < 1:
             raise ValueError(f"supersample: expected at least 1, got {self.supersample}")
+        if self.upright and self.face_cameras:
+            raise ValueError("upright, face_cameras: expected at most one of them (an upright board turns about the "
+                             "vertical instead of facing a camera)")
 
 
 def board_trajectory(board, n_frames: int, *, center, spread: float, max_tilt_deg: float, seed: int,
                      face_towards: np.ndarray | None = None, min_height: float | None = None,
-                     max_draws: int = 100) -> list[tuple[np.ndarray, np.ndarray]]:
+                     max_draws: int = 100, upright: bool = False,
+                     max_yaw_deg: float = 180.0) -> list[tuple[np.ndarray, np.ndarray]]:
     """world_from_board (R, t) per frame: face up (or, with ``face_towards``, facing one of those points
     chosen at random per frame — the way a board is shown to the cameras of a rig), tilted up to
-    ``max_tilt_deg`` from that direction, any roll, centred in a ball.
+    ``max_tilt_deg`` from that direction, any roll, centred in a ball; or ``upright`` (standing on its
+    edge, turned about the vertical by up to ± ``max_yaw_deg``: :func:`upright_pose`).
 
     Parameters
     ----------
@@ -103,7 +120,10 @@ def board_trajectory(board, n_frames: int, *, center, spread: float, max_tilt_de
     out = []
     for _ in range(n_frames):
         for _ in range(max_draws):
-            R, t = _draw_pose(rng, w, h, center, spread, max_tilt_deg, face_towards)
+            if upright:
+                R, t = _draw_upright_pose(rng, w, h, center, spread, max_tilt_deg, max_yaw_deg)
+            else:
+                R, t = _draw_pose(rng, w, h, center, spread, max_tilt_deg, face_towards)
             low = float((outline @ R.T + t)[:, 2].min())
             if min_height is None or low >= min_height:
                 break
@@ -111,6 +131,33 @@ def board_trajectory(board, n_frames: int, *, center, spread: float, max_tilt_de
             t = t + np.array([0.0, 0.0, min_height - low])
         out.append((R, t))
     return out
+
+
+def upright_pose(yaw: float, tilt_axis: np.ndarray | None = None, tilt: float = 0.0) -> np.ndarray:
+    """world_from_board rotation (3, 3) of a board standing on its edge.
+
+    At ``yaw`` = 0 and no tilt the board's columns run along world +x, its rows down (board y = world −z) and
+    its front print faces world −y (board z = world +y). ``yaw`` (radians) turns it about world +z;
+    ``tilt`` (radians) about ``tilt_axis`` (a unit vector in the board plane, board coordinates) first.
+    """
+    R0 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+    T = np.eye(3) if tilt_axis is None else rotvec_to_matrix(np.asarray(tilt_axis, np.float64) * tilt)
+    return rotvec_to_matrix(np.array([0.0, 0.0, yaw])) @ R0 @ T
+
+
+def _ball_point(rng: np.random.Generator, center, spread: float) -> np.ndarray:
+    d = rng.normal(size=3)
+    return np.asarray(center, np.float64) + d / np.linalg.norm(d) * spread * rng.uniform() ** (1 / 3)
+
+
+def _draw_upright_pose(rng: np.random.Generator, w: float, h: float, center, spread: float, max_tilt_deg: float,
+                       max_yaw_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """One upright world_from_board draw of :func:`board_trajectory`."""
+    yaw = np.deg2rad(max_yaw_deg) * rng.uniform(-1, 1)
+    a = rng.uniform(-np.pi, np.pi)
+    R = upright_pose(yaw, np.array([np.cos(a), np.sin(a), 0.0]), np.deg2rad(max_tilt_deg) * np.sqrt(rng.uniform()))
+    c = _ball_point(rng, center, spread)
+    return R, c - R @ np.array([w / 2, h / 2, 0.0])
 
 
 def _draw_pose(rng: np.random.Generator, w: float, h: float, center, spread: float, max_tilt_deg: float,
@@ -123,8 +170,7 @@ def _draw_pose(rng: np.random.Generator, w: float, h: float, center, spread: flo
     axis /= np.linalg.norm(axis)
     tilt = rotvec_to_matrix(axis * np.deg2rad(max_tilt_deg) * np.sqrt(rng.uniform()))
     R = tilt @ yaw @ face_up
-    d = rng.normal(size=3)
-    c = np.asarray(center, np.float64) + d / np.linalg.norm(d) * spread * rng.uniform() ** (1 / 3)
+    c = _ball_point(rng, center, spread)
     if face_towards is not None:  # turn world +z onto the direction of a chosen camera
         v = np.asarray(face_towards, np.float64)[rng.integers(len(face_towards))] - c
         v /= np.linalg.norm(v)
@@ -153,6 +199,7 @@ class BoardRenderer:
         tex, self.mpx = board.texture(px_per_square=options.texture_px_per_square)
         self.tex = tex.astype(np.float32)
         self.margin_px = int(round(0.5 * options.texture_px_per_square))
+        self.back_z = float(board.thickness) if getattr(board, "two_sided", False) else None
         rng = np.random.default_rng(seed)
         import cv2
 
@@ -171,13 +218,26 @@ class BoardRenderer:
         X0, X1, Y0, Y1 = -m, tw * self.mpx - m, -m, th * self.mpx - m
         xs = np.concatenate([X0 + e * (X1 - X0), np.full(12, X1), X1 - e * (X1 - X0), np.full(12, X0)])
         ys = np.concatenate([np.full(12, Y0), Y0 + e * (Y1 - Y0), np.full(12, Y1), Y1 - e * (Y1 - Y0)])
-        pts = np.stack([xs, ys, np.zeros_like(xs)], axis=1) @ R.T + t
+        zs = [0.0] if self.back_z is None else [0.0, self.back_z]
+        pts = np.vstack([np.stack([xs, ys, np.full_like(xs, z)], axis=1) for z in zs]) @ R.T + t
         uv, z = self.camera.project(pts)
         if np.any(z <= 0):
             return 0, w, 0, h
         x0, y0 = np.floor(uv.min(axis=0)).astype(int) - 3
         x1, y1 = np.ceil(uv.max(axis=0)).astype(int) + 4
         return max(0, x0), min(w, x1), max(0, y0), min(h, y1)
+
+    def _hits(self, d: np.ndarray, denom: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which rays (N, 3) meet a printed face, and their ray parameters (N,) to it.
+
+        The front print faces −z: rays travelling along +z_board meet it on z = 0. A two-sided board's back
+        print faces +z: rays travelling along −z_board meet it on z = ``thickness``.
+        """
+        n = R[:, 2]
+        z = np.zeros(len(d)) if self.back_z is None else np.where(denom < 0, self.back_z, 0.0)
+        s = (((t - self.origin) @ n) + z) / np.where(np.abs(denom) < 1e-12, 1e-12, denom)
+        facing = (denom > 0) if self.back_z is None else (np.abs(denom) >= 1e-12)
+        return facing & (s > 0), s
 
     def render(self, world_from_board: tuple[np.ndarray, np.ndarray], rng: np.random.Generator) -> np.ndarray:
         """(H, W) uint8 grey image of the board at ``world_from_board``."""
@@ -192,8 +252,7 @@ class BoardRenderer:
             d = self.dirs[y0:y1, x0:x1].reshape(-1, 3)
             bh, bw = y1 - y0, x1 - x0
             denom = d @ n
-            s = ((t - self.origin) @ n) / np.where(np.abs(denom) < 1e-12, 1e-12, denom)
-            hit = (denom > 0) & (s > 0)  # the print faces −z: rays must travel along +z_board
+            hit, s = self._hits(d, denom, R, t)
             p = (self.origin + s[:, None] * d - t) @ R  # board coordinates, metres
             col = p[:, 0] / self.mpx + self.margin_px - 0.5
             row = p[:, 1] / self.mpx + self.margin_px - 0.5
@@ -256,8 +315,9 @@ def write_board_session(out: str | Path, rig: Rig, board, *, options: BoardSessi
 
     Returns
     -------
-    dict with ``n_frames``, ``n_rendered``, ``n_skipped`` and ``visible`` (camera -> frames whose board
-    lies fully inside the image)
+    dict with ``n_frames``, ``n_rendered``, ``n_skipped``, ``visible`` (camera -> frames whose board
+    lies fully inside the image) and ``visible_back`` (those of them in which the camera faces the board's
+    back: behind it, the print unseen unless the board is two-sided)
     """
     from hmdo_geom.dataset import SessionLayout, SessionManifest, provenance, write_session_manifest, write_timestamps
     from hmdo_geom.fileio import write_json
@@ -268,7 +328,8 @@ def write_board_session(out: str | Path, rig: Rig, board, *, options: BoardSessi
     small = rig.scaled(o.scale) if o.scale != 1 else rig
     poses = board_trajectory(board, o.n_frames, center=center, spread=o.center_spread,
                              max_tilt_deg=o.max_tilt_deg, seed=seed, min_height=o.min_height,
-                             face_towards=rig.centers if o.face_cameras else None)
+                             face_towards=rig.centers if o.face_cameras else None, upright=o.upright,
+                             max_yaw_deg=o.max_yaw_deg)
     if o.ground_frame:
         poses[0] = world_from_ground_board(board)
     save_rig(layout.truth / "rig.json", small)
@@ -277,11 +338,14 @@ def write_board_session(out: str | Path, rig: Rig, board, *, options: BoardSessi
         {"frame": k, "R": R.tolist(), "t": t.tolist()} for k, (R, t) in enumerate(poses)]})
     corners = board.corner_points()
     visible: dict[str, list[int]] = {}
+    behind: dict[str, list[int]] = {}
     for cam in small:
         for k, (R, t) in enumerate(poses):
             uv, z = cam.project(corners @ R.T + t)
             if cam.name not in o.blind_cameras and np.all(z > 0) and np.all(cam.in_image(uv, margin=2)):
                 visible.setdefault(cam.name, []).append(k)
+                if (cam.center - t) @ R[:, 2] > 0:  # on the board's +z side: the back
+                    behind.setdefault(cam.name, []).append(k)
     jobs = [(layout.root, cam, ci, board, o, poses, seed) for ci, cam in enumerate(small)]
     n_done, n_skip, total = 0, 0, len(small) * o.n_frames
     if workers > 1:
@@ -306,7 +370,8 @@ def write_board_session(out: str | Path, rig: Rig, board, *, options: BoardSessi
         synthetic=True, provenance=provenance("hmdo synth board", config=cfg, seed=seed),
         extra={"board": board.to_dict()}))
     log.info("board session %s: %d images rendered, %d kept", layout.root, n_done, n_skip)
-    return {"n_frames": o.n_frames, "n_rendered": n_done, "n_skipped": n_skip, "visible": visible}
+    return {"n_frames": o.n_frames, "n_rendered": n_done, "n_skipped": n_skip, "visible": visible,
+            "visible_back": behind}
 
 
 def read_board_truth(session_root: str | Path) -> list[tuple[np.ndarray, np.ndarray]]:

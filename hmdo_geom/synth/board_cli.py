@@ -1,4 +1,8 @@
-"""``hmdo synth board``: a ChArUco board moved through the rig's volume, rendered into every camera."""
+"""``hmdo synth board``: a ChArUco board moved through the rig's volume, rendered into every camera.
+
+``--two-sided --upright``: a two-sided board held upright and turned about the vertical, so that the
+cameras of a ring behind it see its (mirrored) back print while those in front see the front.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +14,7 @@ log = logging.getLogger("hmdo.synth")
 
 
 def register_synth(sub: argparse._SubParsersAction) -> None:
+    from hmdo_geom.board import Board
     from hmdo_geom.cli import add_command, add_deprecated_alias, add_n_frames_argument
     from hmdo_geom.synth.board import BoardSessionOptions
 
@@ -18,7 +23,8 @@ def register_synth(sub: argparse._SubParsersAction) -> None:
                     help="render a synthetic calibration session: a ChArUco board moving through the rig's volume "
                          "(true board poses and rig in truth/)",
                     example="hmdo synth board --rig rig.json --out board_session --n-frames 40 --scale 0.25 "
-                            "--face-cameras --max-tilt-deg 40 --spread-m 0.3 --noise-dn 2")
+                            "--face-cameras --max-tilt-deg 40 --spread-m 0.3 --noise-dn 2\n  "
+                            "hmdo synth board --rig rig.json --out ring_session --two-sided --upright --max-yaw-deg 60")
     p.add_argument("--rig", required=True, type=Path, help="rig.json (full resolution)")
     p.add_argument("--out", required=True, type=Path, help="session folder (existing images are kept: resume)")
     p.add_argument("--board", type=Path, help="board.json (default: ChArUco 7×5 squares of 50 mm, 35 mm markers)")
@@ -40,6 +46,17 @@ def register_synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ground-frame", action="store_true",
                    help="frame 0: the board flat on the table, centred on the origin (fixes the world frame: "
                         "`hmdo calib charuco --world-frame 0`)")
+    p.add_argument("--two-sided", action="store_true",
+                   help="the board is two-sided: its back carries the front mirrored, straight behind it (overrides "
+                        "--board's two_sided)")
+    p.add_argument("--thickness-m", type=float, default=None,
+                   help=f"two-sided board: distance between its prints, metres (default: --board's, else "
+                        f"{Board().thickness})")
+    p.add_argument("--upright", action="store_true",
+                   help="the board stands on its edge, front towards world −y, turned about the vertical "
+                        "(--max-yaw-deg) and tilted up to --max-tilt-deg: cameras behind it see its back")
+    p.add_argument("--max-yaw-deg", type=float, default=o.max_yaw_deg,
+                   help="--upright: turn about the vertical within ± this, degrees")
     p.add_argument("--workers", type=int, default=2, help="processes rendering cameras in parallel")
     p.add_argument("--blind", action="append", default=[], metavar="CAMERA",
                    help="a camera that never sees the board (repeatable; exercises a cut-off rig)")
@@ -53,6 +70,8 @@ def default_board():
 
 
 def cmd_board(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from tqdm import tqdm
 
     from hmdo_geom.board import load_board
@@ -61,6 +80,11 @@ def cmd_board(args: argparse.Namespace) -> int:
 
     rig = load_rig(args.rig)
     board = load_board(args.board) if args.board else default_board()
+    if args.two_sided or args.thickness_m is not None:
+        board = replace(board, two_sided=board.two_sided or args.two_sided,
+                        thickness=board.thickness if args.thickness_m is None else args.thickness_m)
+    if args.thickness_m is not None and not board.two_sided:
+        raise ValueError("--thickness-m: only for a two-sided board (add --two-sided)")
     unknown = sorted(set(args.blind) - set(rig.names))
     if unknown:
         raise ValueError(f"--blind: no camera {unknown} in {args.rig}; cameras are {rig.names}")
@@ -68,12 +92,14 @@ def cmd_board(args: argparse.Namespace) -> int:
     opts = BoardSessionOptions(n_frames=args.n_frames, scale=args.scale, supersample=args.supersample,
                                noise_dn=args.noise_dn, max_tilt_deg=args.max_tilt_deg, center_spread=args.spread_m,
                                blind_cameras=tuple(args.blind), face_cameras=args.face_cameras,
-                               min_height=args.min_height_m, ground_frame=args.ground_frame)
+                               min_height=args.min_height_m, ground_frame=args.ground_frame, upright=args.upright,
+                               max_yaw_deg=args.max_yaw_deg)
     with tqdm(total=len(rig) * args.n_frames, desc="render board", unit="image", disable=None) as bar:
         res = write_board_session(args.out, rig, board, options=opts, seed=args.seed, center=tuple(center),
                                   progress=lambda done, total: bar.update(done - bar.n), workers=args.workers)
-    vis = res["visible"]
-    log.info("wrote %s: %d frames × %d cameras (%d rendered, %d kept); whole board inside the image per camera: %s",
-             args.out, res["n_frames"], len(rig), res["n_rendered"], res["n_skipped"],
-             ", ".join(f"{c.name} {len(vis.get(c.name, []))}" for c in rig))
+    vis, back = res["visible"], res["visible_back"]
+    log.info("wrote %s: %d frames × %d cameras (%d rendered, %d kept); whole board inside the image per camera "
+             "(of them, seen from behind): %s", args.out, res["n_frames"], len(rig), res["n_rendered"],
+             res["n_skipped"], ", ".join(f"{c.name} {len(vis.get(c.name, []))} ({len(back.get(c.name, []))})"
+                                         for c in rig))
     return 0

@@ -10,8 +10,11 @@ a pulse only hands out a ready image and the timing stays that of the trigger. W
 the frames come from ``<replay>/cams/<camera>/*.png|jpg`` (or ``<replay>/<camera>/``, or one image
 ``<replay>/<camera>.png``: a folder of background plates) instead, cycled when shorter than the capture.
 Each :class:`SimCamera` stamps a frame with the pulse's edge time, as a hardware-triggered camera latches
-its clock at exposure start: the simulated cameras are perfectly synchronous, so the audit's skew is zero
-and its jitter is the trigger's own.
+its clock at exposure start (``timestamp_source="trigger"``, the default): the simulated cameras are
+perfectly synchronous, so the audit's skew and camera-vs-pulse residual are zero and the trigger log
+carries the trigger's own timing. With ``timestamp_source="host"`` a camera stamps the host time the
+pulse reached it instead (a camera timestamping frames on arrival): the audit then measures host-side
+jitter against the trigger log.
 
 With ``onboard_buffer=True`` a camera keeps its frames in memory during the take and hands them over
 in :meth:`SimCamera.download` afterwards, as the paper's cameras cached theirs.
@@ -32,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from hmdo_geom.capture.backends.base import CameraBackend, Frame
+from hmdo_geom.capture.recorder import TimestampSource
 from hmdo_geom.rig import Rig
 
 log = logging.getLogger(__name__)
@@ -49,6 +53,8 @@ class SimOptions:
     seed : int
     fps : float, the motion's frame rate (the capture rate)
     replay : Path or None, a folder to replay instead of rendering
+    timestamp_source : str, the cameras' clock (:class:`hmdo_geom.capture.recorder.TimestampSource`):
+        "trigger" (the pulse's edge time) or "host" (the host time the pulse arrived)
     """
 
     scale: float = 0.0625
@@ -57,6 +63,15 @@ class SimOptions:
     seed: int = 0
     fps: float = 30.0
     replay: Path | None = None
+    timestamp_source: str = TimestampSource.TRIGGER
+
+    def __post_init__(self) -> None:
+        _check_source(self.timestamp_source)
+
+
+def _check_source(source: str) -> None:
+    if source not in (TimestampSource.TRIGGER, TimestampSource.HOST):
+        raise ValueError(f"timestamp_source: expected 'trigger' or 'host', got {source!r}")
 
 
 class SimWorld:
@@ -135,13 +150,16 @@ class SimCamera(CameraBackend):
     index : int, camera index in the world's rig
     stop_after : int or None, fault injection: deliver only this many frames
     onboard_buffer : bool, cache frames in the camera and release them in :meth:`download`
+    timestamp_source : str or None, "trigger" or "host" (see the module); None: the world's options'
     """
 
     kind = "sim"
 
     def __init__(self, world: SimWorld, index: int, *, stop_after: int | None = None,
-                 onboard_buffer: bool = False) -> None:
+                 onboard_buffer: bool = False, timestamp_source: str | None = None) -> None:
         super().__init__(world.rig.names[index], serial=f"SIM{index:04d}")
+        self.timestamp_source = TimestampSource(timestamp_source or world.options.timestamp_source)
+        _check_source(self.timestamp_source)
         self.world = world
         self.index = index
         self.stop_after = stop_after
@@ -164,8 +182,10 @@ class SimCamera(CameraBackend):
         self._onboard = []
 
     def on_pulse(self, index: int, host_time_s: float | None = None) -> None:
-        """Release frame ``index``, stamped with the pulse's edge time (now, when not given)."""
-        t = time.perf_counter() if host_time_s is None else host_time_s
+        """Release frame ``index``, stamped with the pulse's edge time ``host_time_s`` (``perf_counter``
+        seconds; now, when not given), or with now when the camera stamps host time."""
+        host = self.timestamp_source == TimestampSource.HOST or host_time_s is None
+        t = time.perf_counter() if host else host_time_s
         if not self._open or index >= self._n_frames:
             return
         if self.stop_after is not None and self._delivered >= self.stop_after:

@@ -699,6 +699,11 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
                                progress=None) -> dict:
     """Render a hand–doll interaction into a capture session with ground truth under ``truth/``.
 
+    The steps, one function each: the fixed truth (:func:`_write_fixed_truth`), the plan and its simulated truth
+    (:func:`_plan_or_replay`), the frames (:func:`_write_frame`, :func:`_frame_keypoints`, :func:`_frame_report`),
+    the per-sequence truth files (:func:`_write_sequence_truth`), timestamps and manifest
+    (:func:`_write_timing_and_manifest`).
+
     Parameters
     ----------
     out : folder (created); frames whose deformed mesh and images exist are kept (resume)
@@ -714,13 +719,9 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
     """
     from pathlib import Path
 
-    from hmdo_geom.dataset import SessionLayout, SessionManifest, provenance, write_session_manifest, write_timestamps
-    from hmdo_geom.fileio import write_json, write_png
-    from hmdo_geom.mesh.io import load_mesh, save_mesh
-    from hmdo_geom.rig import save_rig
-    from hmdo_geom.synth.keypoints import SimulatedDetectorOptions, detect_frame, write_kp2d
-    from hmdo_geom.synth.render import RenderOptions, RigRenderer, SceneBody
-    from hmdo_geom.synth.session import DEPTH_SCALE, write_view
+    from hmdo_geom.dataset import SessionLayout
+    from hmdo_geom.synth.keypoints import SimulatedDetectorOptions
+    from hmdo_geom.synth.render import RenderOptions, RigRenderer
 
     o = options or SequenceOptions()
     ropts = o.render if o.render is not None else RenderOptions(seed=seed)
@@ -728,74 +729,132 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
     model = hand if hand is not None else HandModel.build("right")
     layout = SessionLayout(Path(out))
     layout.root.mkdir(parents=True, exist_ok=True)
-    truth = layout.truth
     renderer = RigRenderer(rig, ropts)
+    _write_fixed_truth(layout, renderer, doll, model)
+    done = _complete_frames(layout, renderer, o.n_frames)
+    motion, results, checks, planned = _plan_or_replay(model, doll, o, seed, layout.truth / "contact.json",
+                                                       replay=all(done))
+    rng_det = np.random.default_rng([seed, 11])
+    report, hand_frames, kp_frames = [], [], []
+    for k in range(o.n_frames):
+        fk = model.forward(motion.theta[k])
+        deformed = _write_frame(layout, renderer, doll, model, motion, fk, k, results[k], done[k])
+        kp_frame, hand_frame = _frame_keypoints(renderer, model, motion, fk, deformed, k, rng_det, dopts)
+        kp_frames.append(kp_frame)
+        hand_frames.append(hand_frame)
+        report.append(_frame_report(motion, k, results[k], checks[k]))
+        if progress is not None:
+            progress(k + 1, o.n_frames)
+    _write_sequence_truth(layout, model, motion, planned, hand_frames, kp_frames, report, dopts, seed)
+    _write_timing_and_manifest(layout, rig, renderer, o, ropts, planned, seed, doll_name)
+    return {"frames": report}
+
+
+def _write_fixed_truth(layout, renderer, doll: TriMesh, model: HandModel) -> None:
+    """What every frame shares: the rig at image scale, the rest doll, the hand model, the background plates."""
+    from hmdo_geom.fileio import write_png
+    from hmdo_geom.mesh.io import save_mesh
+    from hmdo_geom.rig import save_rig
+
+    truth = layout.truth
     save_rig(truth / "rig.json", renderer.rig)
     save_mesh(truth / "object.ply", doll)
     model.save(truth / "hand_model.npz")
     for cam, plate in zip(renderer.cameras, renderer.background_plates(), strict=True):
         if not layout.background(cam.name).is_file():
             write_png(layout.background(cam.name), plate)
-    rng_det = np.random.default_rng([seed, 11])
-    obj_paths = [truth / "object" / f"{k:06d}.ply" for k in range(o.n_frames)]
-    done = [p.is_file() and all(layout.image(c.name, k).is_file() for c in renderer.cameras)
-            for k, p in enumerate(obj_paths)]
-    # the doll's state carries over frames (quasi-static contact): a resumed run replays the whole chain
-    # (deterministic) rather than restart the simulator from a saved frame
-    results: list = [None] * o.n_frames
-    checks: list = [None] * o.n_frames
-    if all(done):  # nothing to simulate: the motion of the plan the truth was written with
-        first, planned = _written_plan(truth / "contact.json", o.motion)
+
+
+def _object_path(layout, k: int):
+    """The frame's deformed doll (``truth/object/<frame>.ply``), written last: it marks the frame complete."""
+    return layout.truth / "object" / f"{k:06d}.ply"
+
+
+def _complete_frames(layout, renderer, n_frames: int) -> list[bool]:
+    """Per frame: its deformed doll and every camera's image exist (kept on resume)."""
+    return [_object_path(layout, k).is_file() and all(layout.image(c.name, k).is_file() for c in renderer.cameras)
+            for k in range(n_frames)]
+
+
+def _plan_or_replay(model: HandModel, doll: TriMesh, o: SequenceOptions, seed: int, contact_json, *, replay: bool):
+    """The motion, its per-frame truth (results and checks; None per frame when replayed) and its options.
+
+    The doll's state carries over frames (quasi-static contact): a resumed run replays the whole chain
+    (deterministic) rather than restart the simulator from a saved frame. With ``replay`` (every frame complete)
+    nothing is simulated: the motion of the plan the truth was written with (``truth/contact.json``).
+    """
+    if replay:
+        first, planned = _written_plan(contact_json, o.motion)
         motion = plan_motion(model, doll, o.form, n_frames=o.n_frames, fps=o.fps, options=planned, seed=seed,
                              first_layout=first)
-    else:
-        motion, results, checks, planned = plan_and_simulate(model, doll, o, seed)
-    fks = [model.forward(motion.theta[k]) for k in range(o.n_frames)]
-    report, hand_frames, kp_frames = [], [], []
-    for k in range(o.n_frames):
-        th = motion.theta[k]
-        R, t = motion.object_R[k], motion.object_t[k]
-        fk = fks[k]
-        obj_path = obj_paths[k]
-        res = results[k]  # None: every frame was complete (nothing simulated, no figures to report)
-        Vd = load_mesh(obj_path).vertices if done[k] else res.vertices
-        deformed = doll.copy_with(vertices=Vd, vertex_normals=None)
-        hand_mesh = model.posed_mesh(fk)
-        if not done[k]:
-            views = renderer.render([SceneBody(mesh=deformed, instance_id=1, world_from_body=(R, t)),
-                                     SceneBody(mesh=hand_mesh, instance_id=2)], frame=k)
-            for v in views:
-                write_view(layout, v, k)
-                write_png(layout.truth_image("hand_masks", v.camera, k), v.hand_mask.astype(np.uint8) * 255)
-            save_mesh(truth / "hand" / f"{k:06d}.ply", hand_mesh)
-            (truth / "contact").mkdir(parents=True, exist_ok=True)
-            np.savez_compressed(truth / "contact" / f"{k:06d}.npz", displacement_mm=(Vd - doll.vertices) * 1e3)
-            save_mesh(obj_path, deformed)  # last: marks the frame complete
-        world_doll = deformed.transformed(R, t)
-        views_kp, raw = detect_frame(renderer.cameras, [{"hand": model.side, "keypoints": fk.keypoints,
-                                                            "occluders": [world_doll]}], rng_det, dopts)
-        kp_frames.append({"frame": k, "views": views_kp})
-        hand_frames.append({
-            "frame": k, "theta": th, "joints": fk.joints, "keypoints": fk.keypoints,
-            "keypoints_2d": {c: raw[c][0].true_points for c in raw},
-            "occluded": {c: raw[c][0].occluded.tolist() for c in raw}})
-        chk = checks[k]
-        report.append({"frame": k, "press": float(motion.press[k]), "hand_free": bool(motion.free[k]),
-                       **({} if res is None else {"n_constrained": res.n_constrained,
-                                                  "n_hand_constrained": res.n_hand_constrained,
-                                                  "rounds": res.rounds, "substeps": res.substeps,
-                                                  "max_penetration_mm": chk.max_penetration_mm,
-                                                  "max_hand_penetration_mm": chk.max_hand_penetration_mm,
-                                                  "volume_ratio": res.volume_ratio, "converged": res.converged,
-                                                  "n_flipped_faces": chk.n_flipped_faces,
-                                                  "max_edge_stretch": chk.max_edge_stretch,
-                                                  "max_displacement_mm": chk.max_displacement_mm,
-                                                  "hand_gap_mm": chk.hand_gap_mm, "valid": chk.ok})})
-        if progress is not None:
-            progress(k + 1, o.n_frames)
+        return motion, [None] * o.n_frames, [None] * o.n_frames, planned
+    return plan_and_simulate(model, doll, o, seed)
+
+
+def _write_frame(layout, renderer, doll: TriMesh, model: HandModel, motion: Motion, fk, k: int, res,
+                 done: bool) -> TriMesh:
+    """Frame ``k``'s deformed doll; unless ``done``, render and write its images, hand masks and truth meshes."""
+    from hmdo_geom.fileio import write_png
+    from hmdo_geom.mesh.io import load_mesh, save_mesh
+    from hmdo_geom.synth.render import SceneBody
+    from hmdo_geom.synth.session import write_view
+
+    truth = layout.truth
+    obj_path = _object_path(layout, k)
+    Vd = load_mesh(obj_path).vertices if done else res.vertices
+    deformed = doll.copy_with(vertices=Vd, vertex_normals=None)
+    if done:
+        return deformed
+    hand_mesh = model.posed_mesh(fk)
+    views = renderer.render([SceneBody(mesh=deformed, instance_id=1, world_from_body=(motion.object_R[k],
+                                                                                      motion.object_t[k])),
+                             SceneBody(mesh=hand_mesh, instance_id=2)], frame=k)
+    for v in views:
+        write_view(layout, v, k)
+        write_png(layout.truth_image("hand_masks", v.camera, k), v.hand_mask.astype(np.uint8) * 255)
+    save_mesh(truth / "hand" / f"{k:06d}.ply", hand_mesh)
+    (truth / "contact").mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(truth / "contact" / f"{k:06d}.npz", displacement_mm=(Vd - doll.vertices) * 1e3)
+    save_mesh(obj_path, deformed)  # last: marks the frame complete
+    return deformed
+
+
+def _frame_keypoints(renderer, model: HandModel, motion: Motion, fk, deformed: TriMesh, k: int, rng, dopts):
+    """Frame ``k``'s simulated 2D detections (the doll occludes) and its hand truth record."""
+    from hmdo_geom.synth.keypoints import detect_frame
+
+    world_doll = deformed.transformed(motion.object_R[k], motion.object_t[k])
+    views_kp, raw = detect_frame(renderer.cameras, [{"hand": model.side, "keypoints": fk.keypoints,
+                                                        "occluders": [world_doll]}], rng, dopts)
+    hand_frame = {"frame": k, "theta": motion.theta[k], "joints": fk.joints, "keypoints": fk.keypoints,
+                  "keypoints_2d": {c: raw[c][0].true_points for c in raw},
+                  "occluded": {c: raw[c][0].occluded.tolist() for c in raw}}
+    return {"frame": k, "views": views_kp}, hand_frame
+
+
+def _frame_report(motion: Motion, k: int, res, chk) -> dict:
+    """Frame ``k``'s line of ``truth/contact.json`` (the solve's and the checks' figures when it was simulated)."""
+    rec = {"frame": k, "press": float(motion.press[k]), "hand_free": bool(motion.free[k])}
+    if res is None:  # every frame was complete: nothing simulated, no figures to report
+        return rec
+    return {**rec, "n_constrained": res.n_constrained, "n_hand_constrained": res.n_hand_constrained,
+            "rounds": res.rounds, "substeps": res.substeps, "max_penetration_mm": chk.max_penetration_mm,
+            "max_hand_penetration_mm": chk.max_hand_penetration_mm, "volume_ratio": res.volume_ratio,
+            "converged": res.converged, "n_flipped_faces": chk.n_flipped_faces,
+            "max_edge_stretch": chk.max_edge_stretch, "max_displacement_mm": chk.max_displacement_mm,
+            "hand_gap_mm": chk.hand_gap_mm, "valid": chk.ok}
+
+
+def _write_sequence_truth(layout, model: HandModel, motion: Motion, planned: MotionOptions, hand_frames: list,
+                          kp_frames: list, report: list, dopts, seed: int) -> None:
+    """The per-sequence truth: object and hand poses, the contact report, and the simulated detector's kp2d.json."""
+    from hmdo_geom.fileio import write_json
+    from hmdo_geom.synth.keypoints import write_kp2d
+
+    truth = layout.truth
     write_json(truth / "object_poses.json", {
         "frame_of": "world_from_object", "units": "metres",
-        "frames": [{"frame": k, "R": motion.object_R[k], "t": motion.object_t[k]} for k in range(o.n_frames)]})
+        "frames": [{"frame": k, "R": motion.object_R[k], "t": motion.object_t[k]} for k in range(len(report))]})
     write_json(truth / "hand_poses.json", {
         "hands": [{"hand": model.side, "instance_id": 2, "mode": "anatomical",
                    "parameterisation": "theta[0:3] global rotvec about the rest wrist, theta[3:6] translation "
@@ -803,12 +862,20 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
                    "shape": None, "frames": hand_frames}]})
     write_json(truth / "contact.json", {"layout": motion.layout, "press_depth": planned.press_depth, "frames": report})
     write_kp2d(layout.keypoints, kp_frames, options=dopts, seed=seed)
+
+
+def _write_timing_and_manifest(layout, rig, renderer, o: SequenceOptions, ropts, planned: MotionOptions, seed: int,
+                               doll_name: str) -> None:
+    """``timestamps.csv`` (k / fps and a seeded per-camera offset of ~20 µs) and the session manifest."""
+    from dataclasses import asdict
+
+    from hmdo_geom.dataset import SessionManifest, provenance, write_session_manifest, write_timestamps
+    from hmdo_geom.synth.session import DEPTH_SCALE
+
     rng = np.random.default_rng([seed, 7])
     offsets = rng.normal(0.0, 20e-6, len(rig))
     write_timestamps(layout.root, [(k, cam.name, k / o.fps + offsets[i])
                                    for k in range(o.n_frames) for i, cam in enumerate(renderer.cameras)])
-    from dataclasses import asdict
-
     cfg = {"form": str(InteractionForm(o.form)), "n_frames": o.n_frames, "fps": o.fps, "doll": doll_name,
            "limits": asdict(o.limits) if o.limits is not None else None,
            "render": asdict(ropts), "motion": asdict(planned), "contact": asdict(o.contact)}
@@ -818,4 +885,3 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
         provenance=provenance("hmdo synth sequence", config=cfg, seed=seed),
         extra={"image_size_wh": list(renderer.cameras[0].size_wh), "truth_depth_scale": DEPTH_SCALE,
                "interaction": str(InteractionForm(o.form))}))
-    return {"frames": report}

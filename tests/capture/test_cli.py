@@ -35,10 +35,8 @@ def test_record_then_audit(tmp_path, rig_json, capsys):
     rc = main(["-q", "capture", "record", "--rig", str(rig_json), "--trigger", "emulate", "--cameras", "sim",
                "--n-frames", "4", "--rate-hz", "40", "--out", str(out)])
     assert rc == 0
-    # timing tolerances opened wide: a loaded test machine delays the emulator's pulses (the benchmark
-    # measures that jitter); completeness, duplicates and skew keep their defaults
-    assert main(["-q", "capture", "audit", str(out), "--json", str(tmp_path / "a.json"), "--max-jitter-frac", "100",
-                 "--max-trigger-residual-frac", "100"]) == 0
+    # default tolerances: a loaded machine delays the emulator's pulses, which the trigger log records
+    assert main(["-q", "capture", "audit", str(out), "--json", str(tmp_path / "a.json")]) == 0
     assert "verdict: OK" in capsys.readouterr().out
     report = json.loads((tmp_path / "a.json").read_text())
     assert report["ok"] and len(report["cameras"]) == 10

@@ -61,8 +61,10 @@ def test_complete_session_reads_back(tmp_path, sim_world, sim_cameras, via_seria
     assert rep.skew_max_s == 0.0
     assert all(c.n_found == N_FRAMES and not c.missing and not c.duplicates and not c.bad_files
                for c in rep.cameras)
-    # timing tolerances are the emulator's real jitter (measured in benchmarks/capture.py), not asserted here
-    assert [p for p in rep.problems if "jitter" not in p and "drift" not in p] == [], format_report(rep)
+    # the emulator's lateness is in the trigger log (a note), not a fault: the clean capture passes
+    assert rep.ok, format_report(rep)
+    m = read_json(SessionLayout(tmp_path / "s").manifest)
+    assert set(m["capture"]["timestamp_source"].values()) == {"trigger"}
 
 
 def test_jpeg_and_raw_formats(tmp_path, sim_world, sim_cameras):

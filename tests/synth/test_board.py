@@ -83,3 +83,35 @@ def test_cli_synth_board(tmp_path):
     assert read_session(tmp_path / "s").n_frames == 1 and (tmp_path / "s" / "truth" / "board_poses.json").is_file()
     assert main(["synth", "board", "--rig", str(tmp_path / "rig.json"), "--out", str(tmp_path / "s2"),
                  "--blind", "cam_09"]) == 2
+
+
+def test_upright_trajectory_turns_about_the_vertical():
+    from hmdo_geom.synth.board import upright_pose
+
+    R0 = upright_pose(0.0)
+    assert np.allclose(R0[:, 1], [0, 0, -1]) and np.allclose(-R0[:, 2], [0, -1, 0])  # rows down, front to −y
+    assert np.allclose(R0 @ R0.T, np.eye(3)) and np.linalg.det(R0) == pytest.approx(1.0)
+    poses = board_trajectory(BOARD, 60, center=(0, 0, 0.3), spread=0.1, max_tilt_deg=20, seed=3, upright=True,
+                             max_yaw_deg=45)
+    for R, _ in poses:
+        front = -R[:, 2]
+        assert np.degrees(np.arcsin(abs(front[2]))) <= 20 + 1e-9  # the normal within the tilt of horizontal
+        yaw = np.degrees(np.arctan2(front[0], -front[1]))  # 0: facing −y
+        assert abs(yaw) <= 45 + 20 + 1e-6
+    with pytest.raises(ValueError, match="upright, face_cameras"):
+        BoardSessionOptions(upright=True, face_cameras=True)
+
+
+def test_cli_synth_two_sided_upright(tmp_path):
+    from hmdo_geom.cli import main
+    from hmdo_geom.rig import save_rig
+
+    save_rig(tmp_path / "rig.json", make_rig(SynthRigOptions(n_cameras=2), seed=0))
+    args = ["synth", "board", "--rig", str(tmp_path / "rig.json"), "--n-frames", "1", "--scale", "0.1",
+            "--supersample", "1"]
+    assert main(args + ["--out", str(tmp_path / "s"), "--two-sided", "--thickness-m", "0.005", "--upright",
+                        "--max-yaw-deg", "30"]) == 0
+    b = load_board(tmp_path / "s" / "board.json")
+    assert b.two_sided and b.thickness == 0.005
+    assert main(args + ["--out", str(tmp_path / "s2"), "--thickness-m", "0.005"]) == 2
+    assert main(args + ["--out", str(tmp_path / "s3"), "--upright", "--face-cameras"]) == 2

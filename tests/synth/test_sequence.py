@@ -12,7 +12,7 @@ from hmdo_geom.mesh.trimesh import TriMesh
 from hmdo_geom.synth.dolls import make_doll
 from hmdo_geom.synth.keypoints import SimulatedDetectorOptions, detect
 from hmdo_geom.synth.render import RenderOptions
-from hmdo_geom.synth.rig import make_rig
+from hmdo_geom.synth.rig import SynthRigOptions, make_rig
 from hmdo_geom.synth.sequence import (
     InteractionForm,
     SequenceOptions,
@@ -32,7 +32,9 @@ def tiger() -> TriMesh:
 
 
 def test_rotate_motion_carries_hand_with_doll(hand, tiger):
-    n = 30
+    # 8 frames: the fewest with two hold frames (s = 4/7, 5/7) between which the doll turns (by 14°); the planner
+    # solves the 4 pressed frames (30 frames solved 16 for the same checks)
+    n = 8
     mo = plan_motion(hand, tiger, "rotate", n_frames=n, seed=2)
     yaw = [np.arctan2(R[1, 0], R[0, 0]) for R in mo.object_R]
     turn = np.rad2deg(np.angle(np.exp(1j * (yaw[-1] - yaw[0]))))
@@ -48,19 +50,29 @@ def test_rotate_motion_carries_hand_with_doll(hand, tiger):
     assert np.all(mo.theta[:, 6:] >= lo[6:] - 1e-12) and np.all(mo.theta[:, 6:] <= hi[6:] + 1e-12)
 
 
+N_CAMERAS = 4  # the session's layout, truth and determinism hold camera by camera: 4 are as telling as 10
+
+
 def _write(out, hand, tiger, seed=0):
     opts = SequenceOptions(form=InteractionForm.POKE, n_frames=3, render=RenderOptions(scale=0.05, seed=seed))
-    return write_interaction_sequence(out, make_rig(seed=0), tiger, options=opts, hand=hand, seed=seed,
-                                      doll_name="tiger")
+    return write_interaction_sequence(out, make_rig(SynthRigOptions(n_cameras=N_CAMERAS), seed=0), tiger,
+                                      options=opts, hand=hand, seed=seed, doll_name="tiger")
 
 
-def test_sequence_session_truth_and_determinism(hand, tiger, tmp_path, depth_inside):
-    rep = _write(tmp_path / "a", hand, tiger)
-    s = read_session(tmp_path / "a")
-    assert s.n_frames == 3 and len(s.camera_names) == 10 and s.has_truth
+@pytest.fixture(scope="module")
+def poke_session(hand, tiger, tmp_path_factory):
+    """A written 3-frame poke session (frame 1 pressed) and its report, shared by the session and check tests."""
+    out = tmp_path_factory.mktemp("poke") / "a"
+    return out, _write(out, hand, tiger)
+
+
+def test_sequence_session_truth_and_determinism(hand, tiger, poke_session, tmp_path, depth_inside):
+    a, rep = poke_session
+    s = read_session(a)
+    assert s.n_frames == 3 and len(s.camera_names) == N_CAMERAS and s.has_truth
     img = s.image(s.camera_names[0], 1)
     assert img.shape[2] == 3 and img.dtype == np.uint8
-    truth = tmp_path / "a" / "truth"
+    truth = a / "truth"
     poses = json.loads((truth / "hand_poses.json").read_text())["hands"][0]["frames"]
     for f in poses:
         np.testing.assert_allclose(f["keypoints"], hand.keypoints(np.array(f["theta"])), atol=1e-9)
@@ -76,8 +88,8 @@ def test_sequence_session_truth_and_determinism(hand, tiger, tmp_path, depth_ins
         assert depth_inside(hm.vertices, world) <= 1e-3
         np.testing.assert_array_equal(d.faces, tiger.faces)
     masks = sorted((truth / "hand_masks").rglob("*.png"))
-    assert len(masks) == 30
-    kp2d = json.loads((tmp_path / "a" / "kp2d.json").read_text())
+    assert len(masks) == 3 * N_CAMERAS
+    kp2d = json.loads((a / "kp2d.json").read_text())
     assert kp2d["backend"] == "simulated" and len(kp2d["frames"]) == 3
     v = kp2d["frames"][1]["views"][s.camera_names[0]][0]
     assert len(v["points"]) == 21 and len(v["confidence"]) == 21
@@ -85,7 +97,29 @@ def test_sequence_session_truth_and_determinism(hand, tiger, tmp_path, depth_ins
     _write(tmp_path / "b", hand, tiger)
     for rel in ("truth/hand_poses.json", "truth/contact.json", "kp2d.json", "truth/object/000001.ply",
                 f"cams/{s.camera_names[3]}/000001.png"):
-        assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
+        assert (a / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
+
+
+def test_synth_check_remeasures_a_written_session(poke_session, tmp_path):
+    """``hmdo synth check`` on the shared poke session (a copy: one of its truth frames is then tampered with)."""
+    import shutil
+
+    from hmdo_geom.cli import main
+    from hmdo_geom.mesh.io import save_mesh
+
+    out = tmp_path / "s"
+    shutil.copytree(poke_session[0], out)
+    assert main(["synth", "check", str(out), "--json", str(tmp_path / "c.json")]) == 0
+    rep = json.loads((tmp_path / "c.json").read_text())
+    assert rep["valid"] and [f["free"] for f in rep["frames"]] == [True, False, True]
+    # a truth frame tampered with after the fact (the doll dragged 3 mm in the retreat) is caught
+    path = out / "truth" / "object" / "000002.ply"
+    m = load_mesh(path)
+    save_mesh(path, m.copy_with(vertices=m.vertices + [0.0, 0.0, 0.003]))
+    assert main(["synth", "check", str(out), "--json", str(tmp_path / "c.json")]) == 1
+    rep = json.loads((tmp_path / "c.json").read_text())
+    assert [f["ok"] for f in rep["frames"]] == [True, True, False]
+    assert any(p.startswith("free:") for p in rep["frames"][2]["problems"])
 
 
 def test_simulated_detector_noise_matches_configuration(hand, uv_sphere):

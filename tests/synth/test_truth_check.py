@@ -1,7 +1,6 @@
 """The interaction truth checks itself: each check fires on the fault it names, the writer refuses an invalid
-truth, the planner keeps free frames clear, and ``hmdo synth check`` re-measures a written session."""
-
-import json
+truth, the planner keeps free frames clear, and an invalid truth is re-planned (``hmdo synth check`` on a
+written session: tests/synth/test_sequence.py)."""
 
 import numpy as np
 import pytest
@@ -92,67 +91,79 @@ def test_simulate_truth_refuses_what_it_cannot_make_valid(hand, rabbit_pinch):
     pressed = [c for c in checks if not c.free]
     assert max(c.max_displacement_mm for c in pressed) > 3.0  # the pinch does dent the doll
     assert all(c.max_displacement_mm == 0.0 for c in checks if c.free)
-    # a bound no dent can meet: every re-solve fails and the error names the frame and the check
+    # a bound no dent can meet: every re-solve fails and the error names the frame and the check. Coarse
+    # sub-steps (8 mm, not 1.5): any dent stretches an edge past 1.001×, so the refusal does not depend on them,
+    # and the three solves of the first pressed frame (1×, ½×, ¼× the step) cost a quarter as much
+    coarse = ContactOptions(max_step=0.008, contact_band=0.008)
     with pytest.raises(TruthInvalid, match=r"^frame \d+: stretch: "):
-        simulate_truth(doll, hand, motion, ContactOptions(), limits=TruthLimits(max_edge_stretch=1.001))
+        simulate_truth(doll, hand, motion, coarse, limits=TruthLimits(max_edge_stretch=1.001))
 
 
-def test_synth_check_remeasures_a_written_session(tmp_path, hand):
-    from hmdo_geom.cli import main
-    from hmdo_geom.mesh.io import load_mesh, save_mesh
+def _planner_stand_in(motion, calls):
+    """A stand-in for :func:`plan_motion` (not under test here): ``motion`` relabelled with the layout asked
+    for; records ``(first_layout, press_depth)`` of every call."""
+    from dataclasses import replace
 
-    out = tmp_path / "s"
-    assert main(["synth", "sequence", "--doll", "tiger", "--form", "poke", "--n-frames", "3", "--scale", "0.05",
-                 "--material", "stiff", "--out", str(out)]) == 0
-    assert main(["synth", "check", str(out), "--json", str(tmp_path / "c.json")]) == 0
-    rep = json.loads((tmp_path / "c.json").read_text())
-    assert rep["valid"] and [f["free"] for f in rep["frames"]] == [True, False, True]
-    # a truth frame tampered with after the fact (the doll dragged 3 mm in the retreat) is caught
-    path = out / "truth" / "object" / "000002.ply"
-    m = load_mesh(path)
-    save_mesh(path, m.copy_with(vertices=m.vertices + [0.0, 0.0, 0.003]))
-    assert main(["synth", "check", str(out), "--json", str(tmp_path / "c.json")]) == 1
-    rep = json.loads((tmp_path / "c.json").read_text())
-    assert [f["ok"] for f in rep["frames"]] == [True, True, False]
-    assert any(p.startswith("free:") for p in rep["frames"][2]["problems"])
+    def plan(model, doll, form, *, n_frames, fps, options, seed, first_layout=0):
+        calls.append((first_layout, options.press_depth))
+        return replace(motion, layout=first_layout)
+
+    return plan
 
 
 def test_an_invalid_truth_is_re_planned_with_the_next_layout(hand, rabbit_pinch, monkeypatch):
+    """The re-planning loop of ``plan_and_simulate``. The simulator is a stand-in that fails on cue (the truth's
+    own validity is the test above); the planner is real where the test asserts on its plans (the next layout's
+    contacts lie elsewhere) and a stand-in where it only counts what it was asked for."""
     from hmdo_geom.synth import sequence as seq
 
-    doll, _ = rabbit_pinch
-    o = seq.sequence_options("plush", form="pinch", n_frames=5)
-    real = seq.simulate_truth
-    tried = []
+    doll, planned0 = rabbit_pinch  # layout 0 of the stiff preset: the plan the loop makes first
+    o = seq.sequence_options("stiff", form="pinch", n_frames=5)
+    real_plan = seq.plan_motion
+    plans = {}
+
+    def known_first_layout(model, doll_, form, *, first_layout=0, options=None, **kw):  # planned once, reused
+        if first_layout == 0 and options == o.motion:
+            return planned0
+        plans[first_layout] = real_plan(model, doll_, form, first_layout=first_layout, options=options, **kw)
+        return plans[first_layout]
+
+    tried, simulated = [], (["results"], ["checks"])
 
     def first_layout_tears(doll_, model, motion, *args, **kw):  # a stand-in for a truth that folds in layout 0
         tried.append(motion.layout)
         if motion.layout == 0:
             raise TruthInvalid("frame 2: folded: 3 faces turned by more than 90°")
-        return real(doll_, model, motion, *args, **kw)
+        return simulated
 
+    monkeypatch.setattr(seq, "plan_motion", known_first_layout)
     monkeypatch.setattr(seq, "simulate_truth", first_layout_tears)
-    motion, _, checks, planned = seq.plan_and_simulate(hand, doll, o, seed=4)
-    assert tried == [0, 1] and motion.layout == 1 and all(c.ok for c in checks) and planned == o.motion
+    motion, results, checks, planned = seq.plan_and_simulate(hand, doll, o, seed=4)
+    assert tried == [0, 1] and motion.layout == 1 and planned == o.motion
+    assert (results, checks) == simulated and motion is plans[1]  # the re-planned motion's own truth
     # the second layout's contacts are elsewhere: its hand differs from the first layout's in the press frames
-    first = seq.plan_motion(hand, doll, "pinch", n_frames=5, options=o.motion, seed=4)
-    assert np.abs(motion.theta[2] - first.theta[2]).max() > 1e-3
+    assert np.abs(motion.theta[2] - planned0.theta[2]).max() > 1e-3
 
-    depths = []
+    calls, sims = [], []
 
-    def deep_press_overstretches(doll_, model, motion, *args, **kw):  # stretch at the full plush depth only
-        depths.append(motion.theta[2].copy())
-        if len(depths) == 1:
+    def deep_press_overstretches(doll_, model, motion, *args, **kw):  # stretch at the full depth only
+        sims.append(motion.layout)
+        if len(sims) == 1:
             raise TruthInvalid("frame 2: stretch: an edge at 1.61× its rest length (limit 1.60×)")
-        return real(doll_, model, motion, *args, **kw)
+        return simulated
 
+    monkeypatch.setattr(seq, "plan_motion", _planner_stand_in(planned0, calls))
     monkeypatch.setattr(seq, "simulate_truth", deep_press_overstretches)
     motion, _, _, planned = seq.plan_and_simulate(hand, doll, o, seed=4)
-    assert motion.layout == 0 and planned.press_depth == pytest.approx(o.motion.press_depth * seq.SHALLOWER)
+    depth = o.motion.press_depth
+    assert calls == [(0, depth), (0, pytest.approx(depth * seq.SHALLOWER))] and sims == [0, 0]
+    assert motion.layout == 0 and planned.press_depth == pytest.approx(depth * seq.SHALLOWER)
 
     def always_tears(doll_, model, motion, *args, **kw):
         raise TruthInvalid(f"frame 2: folded: layout {motion.layout}")
 
+    calls.clear()
     monkeypatch.setattr(seq, "simulate_truth", always_tears)
     with pytest.raises(TruthInvalid, match=r"^frame 2: folded: layout 0 \(and in the 3 re-planned motions\)$"):
         seq.plan_and_simulate(hand, doll, o, seed=4)
+    assert calls == [(k, depth) for k in range(seq.n_layouts("pinch"))]
