@@ -30,13 +30,15 @@ def register(groups: argparse._SubParsersAction) -> None:
     )
     from hmdo_geom.plugins import CAMERA_BACKENDS, load_plugin, plugin_names
 
-    sub = add_group(groups, "capture", help="trigger generator, cameras, recording and audit",
-                    description="Serial-triggered multi-camera capture (paper §3.1).",
+    sub = add_group(groups, "capture", help="trigger generator, cameras, recording, import and audit",
+                    description="Serial-triggered multi-camera capture (paper §3.1), or recordings of other tools "
+                                "imported as a session.",
                     examples=[
                         "hmdo synth rig --out rig.json",
                         "hmdo capture record --rig rig.json --trigger emulate --cameras sim --n-frames 10 --rate-hz 30 "
                         "--out session",
                         "hmdo capture audit session",
+                        IMPORT_EXAMPLE,
                     ])
 
     p = add_command(sub, "emulate-trigger", cmd_emulate,

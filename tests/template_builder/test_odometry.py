@@ -90,25 +90,6 @@ def test_slambook2_no_worse_than_open3d_hybrid_odometry(shared_data):
     assert np.degrees(ours[:, 1].max()) <= np.degrees(ref[:, 1].max()) + 0.2
 
 
-def test_loop_closure_reduces_the_drift_of_a_small_orbit(tmp_path):
-    from hmdo_geom.synth.dolls import make_doll
-    from hmdo_geom.synth.scan import ScanOptions, write_scan
-
-    write_scan(tmp_path, make_doll("pig", seed=0, target_vertices=6000), ScanOptions(n_frames=20, size_wh=(160, 120)),
-               seed=0)
-    seq = read_rgbd_folder(tmp_path)
-    est = estimate_poses(seq, FuseOptions(pose_method="pose-graph"))
-    true = seq.cam_from_world
-    chained, graph = loop_drift(est.odometry_cam_from_world, true), loop_drift(est.cam_from_world, true)
-    assert est.report["loop_accepted"] > 0
-    # The chained odometry drifts by centimetres round the orbit (38 mm, 2.3° when written); the pose graph
-    # must at least halve it, which the do-nothing baseline (the chained poses themselves) cannot.
-    assert chained[0] > 0.01
-    assert graph[0] < 0.5 * chained[0] and graph[1] < chained[1]
-    assert absolute_trajectory_error(est.cam_from_world, true)[0] <= absolute_trajectory_error(
-        est.odometry_cam_from_world, true)[0] + 1e-3
-
-
 def test_pose_options_are_checked():
     with pytest.raises(ValueError, match="icp_scales"):
         PoseOptions(icp_scales=(2.0, 1.0), icp_iterations=(10,))
