@@ -106,7 +106,7 @@ def train_model(root: Path, out: Path, *, minutes: float, threads: int = 1, seed
     if not out.is_file():
         cmd = [sys.executable, "-m", "hmdo_geom.cli", "-q", "object", "train-segmenter",
                "--template", str(root / "truth" / "object.ply"), "--backgrounds", str(root / "background"),
-               "--out", str(out), "--steps", str(steps), "--max-minutes", str(minutes), "--threads", str(threads),
+               "--out", str(out), "--train-steps", str(steps), "--max-minutes", str(minutes), "--threads", str(threads),
                "--seed", str(seed)]
         subprocess.run(cmd, check=True)
     return json.loads(out.with_name(out.name + ".json").read_text())["training"]

@@ -105,18 +105,20 @@ def _register_board_calibrations(sub: argparse._SubParsersAction) -> None:
 
 
 def _register_check(sub: argparse._SubParsersAction) -> None:
-    from hmdo_geom.cli import add_command
+    from hmdo_geom.cli import add_command, add_deprecated_alias
 
     p = add_command(sub, "check", cmd_check, help="check a rig against a board session (rig held fixed): "
                                                   "reprojection per camera/frame, metric lengths",
-                    example="hmdo calib check rig.json session --board session/board.json --threads 2")
+                    example="hmdo calib check rig.json session --board session/board.json --truth-rig "
+                            "session/truth/rig.json --threads 2")
     p.add_argument("rig", type=Path)
     p.add_argument("session", type=Path)
     p.add_argument("--board", type=Path, help="board.json (default: SESSION/board.json)")
     p.add_argument("--out", type=Path, help="report JSON to write")
     _add_threads(p)
-    p.add_argument("--truth", type=Path, help="a true rig.json (synthetic sessions): compare, exit 1 when a "
-                                              "tolerance is exceeded")
+    p.add_argument("--truth-rig", type=Path, help="a true rig.json (synthetic sessions): compare, exit 1 when a "
+                                                  "tolerance is exceeded")
+    add_deprecated_alias(p, "--truth", "--truth-rig", dest="truth_rig", type=Path)
     p.add_argument("--max-rotation-deg", type=float, default=0.02)
     p.add_argument("--max-center-mm", type=float, default=0.5)
     p.add_argument("--max-focal-pct", type=float, default=0.1)
@@ -306,18 +308,19 @@ def cmd_check(args: argparse.Namespace) -> int:
     report = {**reprojection_report(res, [n for n in dets.cameras if n in rig.names]),
               "metric_check": metric_check(res, board)}
     status = 0
-    if args.truth:
+    if args.truth_rig:
         from calibration.diagnostics import compare_rigs
 
-        s = compare_rigs(rig, load_rig(args.truth)).summary()
+        s = compare_rigs(rig, load_rig(args.truth_rig)).summary()
         report["against_truth"] = s
         over = [f"{k} {v:.4g} > {lim:g}" for k, v, lim in (
             ("rotation_deg", s["max_rotation_deg"], args.max_rotation_deg),
             ("center_mm", s["max_center_mm"], args.max_center_mm),
             ("focal_pct", s["max_abs_focal_pct"], args.max_focal_pct), ("rms_px", res.rms_px, args.max_rms_px))
             if v > lim]
-        log.info("against %s: max rotation %.4f°, centre %.3f mm, focal %.4f %%, principal point %.2f px", args.truth,
-                 s["max_rotation_deg"], s["max_center_mm"], s["max_abs_focal_pct"], s["max_principal_px"])
+        log.info("against %s: max rotation %.4f°, centre %.3f mm, focal %.4f %%, principal point %.2f px",
+                 args.truth_rig, s["max_rotation_deg"], s["max_center_mm"], s["max_abs_focal_pct"],
+                 s["max_principal_px"])
         if over:
             log.warning("out of tolerance: %s", "; ".join(over))
             status = 1

@@ -152,7 +152,7 @@ def demo_steps(o: DemoOptions) -> list[Step]:
              argv=["calib", "charuco", s(board), "--board", s(board / "board.json"), "--out", s(calib / "rig.json"),
                    "--world-frame", "0"], done=(calib / "rig.json",)),
         Step(name="calib-check", what="the calibrated rig against the synthetic studio's true rig",
-             argv=["calib", "check", s(calib / "rig.json"), s(board), "--truth", s(board / "truth" / "rig.json"),
+             argv=["calib", "check", s(calib / "rig.json"), s(board), "--truth-rig", s(board / "truth" / "rig.json"),
                    "--out", s(calib / "check.json"), "--max-rotation-deg", "0.2", "--max-center-mm", "2",
                    "--max-focal-pct", "0.5", "--max-rms-px", "0.3"], done=(calib / "check.json",),
              ok_codes=(0, 1)),  # 1: out of the demo's tolerances, reported in the summary, not fatal

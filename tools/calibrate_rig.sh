@@ -26,6 +26,6 @@ hmdo calib charuco "$out/session" --board "$out/session/board.json" --out "$out/
   --threads "$workers" --easymocap "$out/calib/easymocap" --colmap "$out/calib/colmap"
 hmdo calib convert "$out/calib/easymocap" --to rig --out "$out/calib/rig_from_easymocap.json"
 # shellcheck disable=SC2086
-hmdo calib check "$out/calib/rig.json" "$out/session" --truth "$out/session/truth/rig.json" \
+hmdo calib check "$out/calib/rig.json" "$out/session" --truth-rig "$out/session/truth/rig.json" \
   --out "$out/check.json" ${CHECK_ARGS:-}
 echo "calibrated rig: $out/calib/rig.json (report: $out/calib/rig_report.json, coverage: $out/calib/coverage/)"

@@ -49,7 +49,7 @@ def register(groups: argparse._SubParsersAction) -> None:
                     help="train the encoder-decoder segmentation net on template composites, export ONNX (needs "
                          "the learn extra: torch)",
                     example="hmdo object train-segmenter --template template/ --backgrounds session/background "
-                            "--out net.onnx --steps 800 --size-px 128 --hand-crops crops/")
+                            "--out net.onnx --train-steps 800 --size-px 128 --hand-crops crops/")
     p.add_argument("--template", required=True, type=Path,
                    help="template folder (or its mesh) with vertex colours (object frame)")
     p.add_argument("--backgrounds", required=True, type=Path, help="folder of background images (e.g. the plates)")
@@ -58,7 +58,8 @@ def register(groups: argparse._SubParsersAction) -> None:
     add_deprecated_alias(p, "--hands", "--hand-crops", dest="hand_crops", type=Path)
     p.add_argument("--hand-poses", type=int, default=12,
                    help="random poses of the hand model rendered as occluders (0: none; building it takes ~10 s)")
-    p.add_argument("--steps", type=int, default=800, help="SGD steps (cosine learning-rate decay over them)")
+    p.add_argument("--train-steps", type=int, default=800, help="SGD steps (cosine learning-rate decay over them)")
+    add_deprecated_alias(p, "--steps", "--train-steps", dest="train_steps", type=int)
     p.add_argument("--batch", type=int, default=8, help="composites per step")
     p.add_argument("--size-px", type=int, default=CompositeOptions().size_wh[0],
                    help="network input width, pixels (height = 3/4 of it)")
@@ -127,8 +128,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     except ImportError:
         print("hmdo: error: train-segmenter needs torch: pip install 'hmdo-geom[learn]'", file=sys.stderr)
         return 2
-    if args.steps < 1:
-        raise ValueError(f"--steps: expected at least 1, got {args.steps}")
+    if args.train_steps < 1:
+        raise ValueError(f"--train-steps: expected at least 1, got {args.train_steps}")
     tpath = args.template / "template.ply" if args.template.is_dir() else args.template
     if not tpath.is_file():
         raise FileNotFoundError(f"{tpath}: no such template mesh")
@@ -136,7 +137,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         template = load_mesh(tpath)
     except Exception as exc:  # noqa: BLE001 - any loader failure is bad input naming the file
         raise ValueError(f"{tpath}: cannot load the template mesh ({exc})") from None
-    net_opts = NetOptions(width=args.width, steps=args.steps, batch=args.batch, lr=args.lr, threads=args.threads,
+    net_opts = NetOptions(width=args.width, steps=args.train_steps, batch=args.batch, lr=args.lr, threads=args.threads,
                           max_seconds=60.0 * args.max_minutes)
     size = input_size(args.size_px, net_opts.depth)
     backgrounds = load_backgrounds(args.backgrounds)
@@ -144,7 +145,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     hands = hand_occluders(args.hand_poses, args.seed) if args.hand_poses > 0 else []
     comp = CompositeOptions(size_wh=size)
     gen = CompositeGenerator(template, backgrounds, hand_meshes=hands, hand_crops=crops, options=comp)
-    with tqdm(total=args.steps, desc="train", unit="step") as bar:
+    with tqdm(total=args.train_steps, desc="train", unit="step") as bar:
         def progress(step: int, total: int, loss: float) -> None:
             bar.update(step - bar.n)
             bar.set_postfix(loss=f"{loss:.4f}")

@@ -78,7 +78,7 @@ def test_train_then_segment_with_net(session, tmp_path, capsys):
     pytest.importorskip("onnx", reason="the learn extra (onnx) is not installed")
     model = tmp_path / "net.onnx"
     rc = main(["-q", "object", "train-segmenter", "--template", str(tmp_path / "template.ply"),
-               "--backgrounds", str(session / "background"), "--out", str(model), "--steps", "2", "--batch", "2",
+               "--backgrounds", str(session / "background"), "--out", str(model), "--train-steps", "2", "--batch", "2",
                "--size-px", "32", "--width", "4", "--hand-poses", "0", "--threads", "1"])
     assert rc == 0 and model.is_file()
     meta = json.loads(model.with_name("net.onnx.json").read_text())
