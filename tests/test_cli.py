@@ -194,6 +194,7 @@ def _subcommands(p) -> list:
 def test_examples_use_no_deprecated_spelling(parser, caplog, capsys):
     """Every command's --help example parses without a deprecation warning."""
     import logging
+    import re
     import shlex
 
     from hmdo_geom.cli import parse_args
@@ -203,9 +204,7 @@ def test_examples_use_no_deprecated_spelling(parser, caplog, capsys):
     assert len(examples) > 30
     for example in examples:
         caplog.clear()
+        command = re.split(r"\s[>|]\s", example.split("#")[0])[0]  # the hmdo part of a shell line
         with caplog.at_level(logging.WARNING, logger="hmdo"):
-            try:
-                parse_args(shlex.split(example.split("#")[0])[1:], parser)
-            except SystemExit:  # an example with a shell redirection or a placeholder
-                pass
+            parse_args(shlex.split(command)[1:], parser)  # an example that does not parse exits 2: a failure
         assert not [r for r in caplog.records if "deprecated" in r.getMessage()], example
