@@ -23,12 +23,17 @@ from scipy.spatial.transform import Rotation
 from hmdo_geom.camera import Camera
 from hmdo_geom.mesh.trimesh import TriMesh
 from hmdo_geom.objpose.ga import compose_rotvec, genetic_search, sample_uniform_rotations, triangulate_centroids
-from hmdo_geom.objpose.silhouette import SilhouetteRenderer, mask_roi, project_bbox
+from hmdo_geom.objpose.silhouette import SilhouetteRenderer, mask_roi, project_bbox, restrict_to_boundary
 
 logger = logging.getLogger(__name__)
 
 __all__ = ["SearchMethod", "InitDistribution", "PoseSearchOptions", "Pose", "PoseResult", "PoseProblem",
            "estimate_pose", "pose_miou"]
+
+
+#: half-width (pixels at ``final_scale``) of the silhouette-boundary band the final refinement casts: the
+#: refinement's moves (0.5°, 1 mm steps) shift a silhouette by under a pixel at half of 512×384
+FINAL_BAND_PX = 4
 
 
 class SearchMethod(StrEnum):
@@ -37,7 +42,7 @@ class SearchMethod(StrEnum):
     GA_REFINE = "ga+refine"  #: the genetic search, then Nelder–Mead at ``refine_scale``
 
 
-_SCALES = ("coarse_scale", "search_scale", "tracking_scale", "refine_scale", "tracking_refine_scale")
+_SCALES = ("coarse_scale", "search_scale", "tracking_scale", "refine_scale", "tracking_refine_scale", "final_scale")
 
 
 class InitDistribution(StrEnum):
@@ -62,6 +67,12 @@ class PoseSearchOptions:
     init : InitDistribution of the first generation on a first frame
     coarse_scale, search_scale, refine_scale : ray resolutions relative to the masks (see ``level_width``)
     tracking_refine_scale : resolution of the refinement on frames with a previous pose
+    final_scale, final_evaluations : a last Nelder–Mead of ``final_evaluations`` at ``final_scale`` with a
+        small simplex (0.5°, 1 mm), on every frame (0 evaluations: none). A silhouette cast at the refinement's
+        1/8 or 1/4 resolution quantises the pose to about a coarse pixel (several millimetres at 512×384);
+        on plush interaction draws this step cut the later-frame pose error by a quarter to a half
+        (``benchmarks/pose_refinement.py``); it casts only the rays near the silhouette's boundary
+        (:meth:`PoseProblem.local_loss`), which about doubles a tracking frame's pose search
     tracking_scale : resolution of the search on frames with a previous pose
     level_width : the scales are fractions of a mask this many pixels wide (512: the benchmark's 512×384 views),
         so the search casts about as many rays whatever the masks' resolution (each scale × level_width / W,
@@ -119,6 +130,8 @@ class PoseSearchOptions:
     cma_popsize: int = 40
     refine_evaluations: int = 120
     tracking_refine_evaluations: int = 40
+    final_scale: float = 0.5
+    final_evaluations: int = 30
     min_mask_pixels: int = 20
     min_miou: float = 0.5
     flip_check: bool = True
@@ -132,7 +145,8 @@ class PoseSearchOptions:
         for name in ("population", "tracking_population"):
             if getattr(self, name) < 2:
                 raise ValueError(f"{name}: expected at least 2, got {getattr(self, name)}")
-        for name in ("iterations", "tracking_iterations", "refine_evaluations", "tracking_refine_evaluations"):
+        for name in ("iterations", "tracking_iterations", "refine_evaluations", "tracking_refine_evaluations",
+                     "final_evaluations"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)}")
         if self.level_width is not None and self.level_width < 1:
@@ -254,6 +268,19 @@ class PoseProblem:
     def loss(self, scale: float):
         def fn(x: np.ndarray) -> np.ndarray:
             return 1.0 - self.mean_iou(x, scale) + self.regulariser(x)
+        return fn
+
+    def local_loss(self, scale: float, x0: np.ndarray, radius_px: int):
+        """The loss at ``scale`` for samples near ``x0`` (6,): only the rays within ``radius_px`` of the
+        silhouette's boundary at ``x0`` are cast (:func:`restrict_to_boundary`); exact for poses
+        whose silhouettes move less than ``radius_px`` from ``x0``'s."""
+        full = self.frame(scale)
+        R0, t0 = self.pose_arrays(x0)
+        local = restrict_to_boundary(full, self.renderer.visible(full, R0, t0)[0], radius_px)
+
+        def fn(x: np.ndarray) -> np.ndarray:
+            R, t = self.pose_arrays(x)
+            return 1.0 - self.renderer.iou(local, R, t).mean(axis=1) + self.regulariser(x)
         return fn
 
 
@@ -444,6 +471,13 @@ def _estimate_pose(cameras, masks, template, *, hand_mesh, previous, options, se
             last_scale = o.refine_scale if prev_x is None else o.tracking_refine_scale
             best = refine_nelder_mead(problem, best, scale=last_scale, max_evaluations=budget,
                                       step_rotation=np.deg2rad(2.0), step_translation=0.004)
+        if o.final_evaluations > 0 and o.final_scale > last_scale:
+            from hmdo_geom.objpose.refine import refine_nelder_mead
+
+            last_scale = o.final_scale
+            best = refine_nelder_mead(problem, best, scale=last_scale, max_evaluations=o.final_evaluations,
+                                      step_rotation=np.deg2rad(0.5), step_translation=0.001,
+                                      loss=problem.local_loss(last_scale, best, FINAL_BAND_PX))
     fitness = float(problem.mean_iou(best, last_scale)[0])
     R, t = problem.pose_arrays(best)
     R, t = R[0], t[0]

@@ -30,15 +30,16 @@ def _from_tangent(x0: np.ndarray, y: np.ndarray, radius: float) -> np.ndarray:
 
 
 def refine_nelder_mead(problem, x0: np.ndarray, *, scale: float, max_evaluations: int,
-                       step_rotation: float, step_translation: float) -> np.ndarray:
+                       step_rotation: float, step_translation: float, loss=None) -> np.ndarray:
     """Nelder–Mead on the loss at ``scale`` from the sample ``x0`` (6,); returns the best sample seen.
 
     Parameters
     ----------
     problem : PoseProblem
     step_rotation : radians, step_translation : metres — the initial simplex's edge lengths
+    loss : callable (P, 6) -> (P,), optional; default ``problem.loss(scale)``
     """
-    loss = problem.loss(scale)
+    loss = problem.loss(scale) if loss is None else loss
     r = problem.radius
     x0 = np.asarray(x0, dtype=np.float64)
     best = {"x": x0.copy(), "f": float(loss(x0[None])[0])}

@@ -98,6 +98,53 @@ def project_bbox(camera: Camera, points: np.ndarray, *, margin_px: int = 4) -> B
     return (int(x0), int(y0), int(x1), int(y1)) if x1 > x0 and y1 > y0 else None
 
 
+def boundary_band(cover: np.ndarray, radius_px: int) -> np.ndarray:
+    """(H, W) bool: pixels within ``radius_px`` of the boundary of the silhouette ``cover`` (H, W) bool."""
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+    m = cover.astype(np.uint8)
+    edges = cv2.dilate(m, kernel).astype(bool) & ~cv2.erode(m, kernel).astype(bool)
+    big = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+    return cv2.dilate(edges.astype(np.uint8), big).astype(bool)
+
+
+def restrict_to_boundary(frame: FrameTarget, hits: np.ndarray, radius_px: int) -> FrameTarget:
+    """The rays of ``frame`` within ``radius_px`` of a silhouette's boundary; the others' cover held fixed.
+
+    A pose within a few pixels' motion of the one whose silhouette is ``hits`` changes the cover of boundary
+    pixels only: the rays left out keep their cover (``hits``), summed once into ``fixed_inter``/``fixed_area``,
+    so :meth:`SilhouetteRenderer.iou` gives the same value for such poses at a fraction of the rays.
+
+    Parameters
+    ----------
+    frame : FrameTarget (not itself restricted)
+    hits : (N,) bool, each ray's cover under the pose the band is drawn around
+    radius_px : int, pixels at the frame's resolution
+    """
+    N, V = frame.n_rays, len(frame.starts)
+    bounds = np.r_[frame.starts, N]
+    keep = np.zeros(N, bool)
+    fixed_inter, fixed_area = np.zeros(V), np.zeros(V)
+    for j in range(V):
+        a, b = bounds[j], bounds[j + 1]
+        px = frame.pixels[a:b]
+        w, h = frame.sizes_wh[frame.views[j]]
+        cover = np.zeros((h, w), bool)
+        cover[px[:, 1], px[:, 0]] = hits[a:b]
+        k = boundary_band(cover, radius_px)[px[:, 1], px[:, 0]]
+        if not k.any():
+            k[0] = True  # a view block is never empty (reduceat over an empty block reads its neighbour)
+        keep[a:b] = k
+        out = ~k
+        fixed_inter[j] = float(frame.target[a:b][out & hits[a:b]].sum(dtype=np.float64))
+        fixed_area[j] = float(np.count_nonzero(out & hits[a:b]))
+    counts = np.add.reduceat(keep.astype(np.int64), frame.starts) if V else np.zeros(0, np.int64)
+    starts = np.r_[0, np.cumsum(counts)[:-1]].astype(np.int64) if V else frame.starts
+    return FrameTarget(scale=frame.scale, origins=frame.origins[keep], directions=frame.directions[keep],
+                       target=frame.target[keep], starts=starts, views=frame.views, target_area=frame.target_area,
+                       rois=frame.rois, sizes_wh=frame.sizes_wh, pixels=frame.pixels[keep],
+                       fixed_inter=fixed_inter, fixed_area=fixed_area)
+
+
 @dataclass(kw_only=True, eq=False)
 class FrameTarget:
     """One frame's target masks and hand-scaled pixel rays at one resolution, every view concatenated.
@@ -113,6 +160,10 @@ class FrameTarget:
     target_area : (V,) float64, the mask's whole area at this resolution (pixels), inside the ROI or not
     rois : list of box per camera (at this resolution) or None
     sizes_wh : list of (w, h) per camera at this resolution
+    pixels : (N, 2) int32, (x, y) of each ray's pixel at this resolution
+    fixed_inter, fixed_area : (V,) float64, the target covered and the pixels covered by rays left out of a
+        frame restricted to a silhouette's boundary (:func:`restrict_to_boundary`), whose cover is held fixed;
+        zeros for a full frame
     """
 
     scale: float
@@ -124,7 +175,17 @@ class FrameTarget:
     target_area: np.ndarray
     rois: list[Box | None]
     sizes_wh: list[tuple[int, int]]
+    pixels: np.ndarray | None = None
+    fixed_inter: np.ndarray | None = None
+    fixed_area: np.ndarray | None = None
     _weights: np.ndarray | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        V = len(self.starts)
+        if self.fixed_inter is None:
+            self.fixed_inter = np.zeros(V)
+        if self.fixed_area is None:
+            self.fixed_area = np.zeros(V)
 
     @property
     def n_rays(self) -> int:
@@ -219,6 +280,7 @@ class SilhouetteRenderer:
         if rois is None:
             rois = [(0, 0, c.size_wh[0], c.size_wh[1]) for c in cameras]
         o_parts, d_parts, t_parts, starts, views, areas, level_rois, sizes = [], [], [], [], [], [], [], []
+        p_parts = []
         n = 0
         for i, cam in enumerate(cameras):
             c = cam.scaled(scale) if scale != 1.0 else cam
@@ -265,13 +327,18 @@ class SilhouetteRenderer:
                         t_hand = scene.cast_rays(o3d.core.Tensor.from_numpy(rays))["t_hit"].numpy()
                         depth[hy0 - y0:hy1 - y0, hx0 - x0:hx1 - x0] = np.where(
                             np.isfinite(t_hand), t_hand, FAR_DEPTH).reshape(hy1 - hy0, hx1 - hx0)
+            target = soft[y0:y1, x0:x1].ravel()
+            area = float(soft.sum(dtype=np.float64))
+            yy, xx = np.mgrid[y0:y1, x0:x1]
+            pix = np.stack([xx.ravel(), yy.ravel()], axis=1).astype(np.int32)
             depth = depth.ravel()
+            p_parts.append(pix)
             o_parts.append(np.array(origins, dtype=np.float32))
             d_parts.append(dirs * depth[:, None])
-            t_parts.append(soft[y0:y1, x0:x1].ravel())
+            t_parts.append(target)
             starts.append(n)
             views.append(i)
-            areas.append(float(soft.sum(dtype=np.float64)))
+            areas.append(area)
             n += len(dirs)
 
         def cat(parts: list[np.ndarray], k: int) -> np.ndarray:
@@ -280,7 +347,8 @@ class SilhouetteRenderer:
         return FrameTarget(scale=scale, origins=cat(o_parts, 3), directions=cat(d_parts, 3),
                            target=np.concatenate(t_parts) if t_parts else np.zeros(0, np.float32),
                            starts=np.asarray(starts, np.int64), views=np.asarray(views, np.int64),
-                           target_area=np.asarray(areas, np.float64), rois=level_rois, sizes_wh=sizes)
+                           target_area=np.asarray(areas, np.float64), rois=level_rois, sizes_wh=sizes,
+                           pixels=np.concatenate(p_parts) if p_parts else np.zeros((0, 2), np.int32))
 
     def visible(self, frame: FrameTarget, R: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Whether each ray sees the object (in front of the hand) under each pose.
@@ -340,6 +408,8 @@ class SilhouetteRenderer:
             area = np.add.reduceat(hf, frame.starts, axis=1).astype(np.float64)
         else:  # a population: per-view sums of target and of ones over the hit rays as one (P, N) x (N, 2V) product
             inter, area = np.split((hf @ frame.view_weights()).astype(np.float64), 2, axis=1)
+        inter = inter + frame.fixed_inter[None]
+        area = area + frame.fixed_area[None]
         union = area + frame.target_area[None] - inter
         return np.where(union > 0, inter / np.maximum(union, 1e-12), 1.0)
 

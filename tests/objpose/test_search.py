@@ -151,3 +151,24 @@ def test_poses_measured_in_one_pass_equal_separate_measurements(scene):
     assert shifted == [1] and len(res.extra_ious) == 1
     ref = pose_ious(renderer, cams, masks, res.R, res.t + [0.004, 0, 0], views=np.isfinite(res.ious))
     assert np.array_equal(res.extra_ious[0], ref, equal_nan=True)
+
+
+def test_final_half_resolution_refinement_makes_tracking_more_precise():
+    # 512×384 views, the default levels: the refinement at 1/8 leaves the pose a coarse pixel off (~2 mm here);
+    # the final refinement at 1/2 must bring every draw closer, and the mean error down by a quarter at least
+    cams = list(make_rig(SynthRigOptions(n_cameras=4, distortion=False), seed=0).scaled(1 / 4))
+    doll = chiral_object()
+    t = np.array([0.02, -0.01, 0.03])
+    errs = {0: [], 30: []}
+    for seed in range(4):
+        rv = np.array([0.3, -0.2, 2.0]) + 0.1 * seed
+        R = rotvec_to_matrix(rv)
+        masks = _masks(cams, doll, R, t)
+        prev = Pose(R=rotvec_to_matrix(rv + 0.015), t=t + np.array([0.003, -0.002, 0.002]))
+        for n in errs:
+            res = estimate_pose(cams, masks, doll, previous=prev, options=PoseSearchOptions(final_evaluations=n),
+                                seed=seed)
+            errs[n].append(_errors(res, R, t))
+    none, final = np.array(errs[0]), np.array(errs[30])
+    assert (final[:, 1] < none[:, 1]).all()
+    assert final.mean(axis=0)[0] < 0.8 * none.mean(axis=0)[0] and final.mean(axis=0)[1] < 0.75 * none.mean(axis=0)[1]

@@ -154,3 +154,26 @@ def test_render_pose_on_the_projected_box_equals_the_whole_image_render():
         np.testing.assert_array_equal(s, w)
     assert sils[0].sum() > 500 and not sils[2].any()
     assert (_full(rend, cams[:1], R, t)[0] & ~sils[0]).sum() > 50  # the hand hides part of the object
+
+
+def test_boundary_restricted_frame_gives_the_full_ious_for_poses_near_its_own_and_casts_fewer_rays():
+    from hmdo_geom.objpose.silhouette import restrict_to_boundary
+
+    obj = box((0.2, 0.12, 0.08))
+    cams = [_camera(eye=(0.0, 0.0, -1.0), name="a"), _camera(eye=(0.8, 0.2, -0.6), name="b")]
+    rend = SilhouetteRenderer(obj)
+    R0, t0 = rotvec_to_matrix(np.array([0.3, -0.1, 0.4])), np.array([0.01, -0.02, 0.0])
+    masks = np.stack(_full(rend, cams, rotvec_to_matrix(np.array([0.28, -0.1, 0.42])), np.array([0.0, -0.02, 0.004])))
+    hand = icosphere(0.04, 3, center=(0.05, 0.0, -0.3))
+    full = rend.prepare(cams, masks, rois=[mask_roi(m, margin=0.3) for m in masks], hand_mesh=hand)
+    local = restrict_to_boundary(full, rend.visible(full, R0[None], t0[None])[0], radius_px=4)
+    assert local.n_rays < 0.5 * full.n_rays
+    # poses moving the silhouette by about a pixel (400 px focal length at 1 m: 1 mm ≈ 0.4 px) and one that moves
+    # it by far more than the band: the first agree exactly, the last does not
+    rng = np.random.default_rng(1)
+    near = [(rotvec_to_matrix(np.array([0.3, -0.1, 0.4]) + rng.normal(0, 0.002, 3)), t0 + rng.normal(0, 0.001, 3))
+            for _ in range(6)]
+    Rs, ts = np.stack([R0] + [r for r, _ in near]), np.stack([t0] + [t for _, t in near])
+    np.testing.assert_allclose(rend.iou(local, Rs, ts), rend.iou(full, Rs, ts), atol=1e-9)
+    far_t = (t0 + np.array([0.03, 0.0, 0.0]))[None]
+    assert abs(rend.iou(local, R0[None], far_t) - rend.iou(full, R0[None], far_t)).max() > 0.01
