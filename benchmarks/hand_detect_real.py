@@ -7,9 +7,11 @@ from the ``_l``/``_r`` file suffix). Their keypoints are mapped to the project o
 
 Reference size: ``max(w, h)`` of the tight box of the labelled keypoints; PCK@0.2 of that size.
 ``measure_real_detector(data_root)`` returns the numbers (``benchmarks/hand_views.py`` uses the
-relative error to set the simulated detector's noise); run as a script it prints a markdown table::
+relative error to set the simulated detector's noise); ``measure_real_detector(data_root, search=SearchOptions())``
+the same with :func:`hmdo_geom.hand.detect.search.search_hands` around the backend. Run as a script it
+prints both, plain and search, side by side (one markdown table each, then per hand), with seconds per image::
 
-    .venv/bin/python benchmarks/hand_detect_real.py [--data ../shared/data] [--json out.json]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/hand_detect_real.py [--data ../shared/data] [--json out.json]
 """
 
 from __future__ import annotations
@@ -47,14 +49,17 @@ def labelled_hands(data_root: Path, dataset: str) -> list[LabelledHand]:
     return out
 
 
-def measure_real_detector(data_root: str | Path, *, options=None, pck_alpha: float = 0.2) -> dict:
+def measure_real_detector(data_root: str | Path, *, options=None, search=None, pck_alpha: float = 0.2) -> dict:
     """The MediaPipe backend on every labelled hand of ``data_root/hands``.
+
+    ``options``: MediaPipeOptions; ``search``: SearchOptions to wrap the backend in
+    :class:`~hmdo_geom.hand.detect.search.SearchingBackend` (None: plain MediaPipe).
 
     Returns
     -------
     dict with ``datasets`` ({name: summary}), ``overall`` (summary of all hands), ``hands`` (per hand:
     dataset, image, side, detected, mean error px, box px), ``backend`` (config), ``box`` (the
-    reference-size definition), ``seconds`` and ``n_images``. A summary is
+    reference-size definition), ``seconds``, ``seconds_per_image`` and ``n_images``. A summary is
     :func:`hmdo_geom.hand.detect.evaluate.summarise`'s dict.
     """
     from hmdo_geom.hand.detect.mediapipe_backend import MediaPipeBackend
@@ -62,7 +67,12 @@ def measure_real_detector(data_root: str | Path, *, options=None, pck_alpha: flo
     data_root = Path(data_root)
     t0 = time.perf_counter()
     scores = {}
-    with MediaPipeBackend(options) as backend:
+    backend = MediaPipeBackend(options)
+    if search is not None:
+        from hmdo_geom.hand.detect.search import SearchingBackend
+
+        backend = SearchingBackend(backend, search)
+    with backend:
         config = backend.config()
         for name in DATASETS:
             scores[name] = score_labelled_hands(backend, labelled_hands(data_root, name), dataset=name)
@@ -76,13 +86,17 @@ def measure_real_detector(data_root: str | Path, *, options=None, pck_alpha: flo
                    "detected_hand": s.detected_hand, "box_px": s.box_size,
                    "mean_error_px": float(np.nanmean(s.error_px)) if s.detected else None} for s in all_scores],
         "n_images": len({(s.dataset, s.image) for s in all_scores}),
-        "seconds": time.perf_counter() - t0,
+        "seconds": (seconds := time.perf_counter() - t0),
+        "seconds_per_image": seconds / max(1, len({(s.dataset, s.image) for s in all_scores})),
     }
 
 
-def measure_on_session(session_root: str | Path, *, options=None, pck_alpha: float = 0.2) -> dict:
+def measure_on_session(session_root: str | Path, *, options=None, search=False, rig=None,
+                       pck_alpha: float = 0.2) -> dict:
     """The MediaPipe backend on a synthetic session's renders, against the true 2D keypoints.
 
+    ``search``: False (plain), True or SearchOptions (see :func:`hmdo_geom.hand.detect.make_backend`);
+    ``rig``: a rig.json path for :func:`hmdo_geom.hand.detect.multiview.detect_session_multiview` instead.
     Truth: ``truth/hand_poses.json`` (``keypoints_2d`` per camera: exact projections, occluded ones
     included). The reference size is the true keypoints' tight-box ``max(w, h)`` in each view.
     """
@@ -91,7 +105,14 @@ def measure_on_session(session_root: str | Path, *, options=None, pck_alpha: flo
 
     root = Path(session_root)
     t0 = time.perf_counter()
-    kp = detect_session(root, backend="mediapipe", options=options)
+    if rig is not None:
+        from hmdo_geom.dataset import read_session
+        from hmdo_geom.hand.detect.multiview import detect_session_multiview
+        from hmdo_geom.rig import load_rig
+
+        kp = detect_session_multiview(read_session(root), load_rig(rig), mediapipe=options)
+    else:
+        kp = detect_session(root, backend="mediapipe", options=options, search=search)
     hands = read_json(root / "truth" / "hand_poses.json")["hands"]
     views, found, side_ok, errs, rels, boxes = 0, 0, 0, [], [], []
     for h in hands:
@@ -146,22 +167,31 @@ def main(argv=None) -> int:
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--json", type=Path, help="also write the result as JSON")
     ap.add_argument("--session", type=Path, action="append", default=[],
-                    help="also run on a synthetic session's renders against its truth (repeatable)")
+                    help="also run on a synthetic session's renders against its truth (repeatable): plain, search "
+                         "and multiview (with SESSION/truth/rig.json)")
     args = ap.parse_args(argv)
+    from hmdo_geom.hand.detect.search import SearchOptions
+
     res = measure_real_detector(args.data)
+    res["search"] = measure_real_detector(args.data, search=SearchOptions())
     print(f"MediaPipe {res['backend'].get('mediapipe')} ({res['backend'].get('api')}, model_complexity "
           f"{res['backend'].get('model_complexity')}) on {res['n_images']} images of {args.data / 'hands'}; "
-          f"box = {res['box']}; {res['seconds']:.1f} s\n")
-    print(markdown_table(res))
-    print("\nper hand:")
-    for h in res["hands"]:
-        err = f"{h['mean_error_px']:.1f} px" if h["detected"] else "missed"
+          f"box = {res['box']}\n")
+    for name, r in (("plain", res), ("search (SearchOptions() defaults)", res["search"])):
+        print(f"**{name}**: {r['seconds']:.1f} s, {r['seconds_per_image']:.3f} s per image\n")
+        print(markdown_table(r) + "\n")
+    print("per hand (plain | search):")
+    for h, g in zip(res["hands"], res["search"]["hands"], strict=True):
+        err = [f"{x['mean_error_px']:.1f} px" if x["detected"] else "missed" for x in (h, g)]
         print(f"  {h['dataset']:9s} {h['image']:24s} {h['hand'] or '?':5s} → {h['detected_hand'] or '-':5s} "
-              f"{err:>9s}  (box {h['box_px']:.0f} px)")
-    for root in args.session:
-        r = measure_on_session(root)
-        res.setdefault("sessions", {})[str(root)] = r
-        print(f"\nsynthetic renders {root}: hand found in {r['n_detected']}/{r['n_views']} views "
+              f"{err[0]:>9s} | {g['detected_hand'] or '-':5s} {err[1]:>9s}  (box {h['box_px']:.0f} px)")
+    runs = [(root, how) for root in args.session for how in ("plain", "search", "multiview")
+            if how != "multiview" or (root / "truth" / "rig.json").is_file()]
+    for root, how in runs:
+        r = measure_on_session(root, search=how == "search",
+                               rig=root / "truth" / "rig.json" if how == "multiview" else None)
+        res.setdefault("sessions", {}).setdefault(str(root), {})[how] = r
+        print(f"\nsynthetic renders {root} ({how}): hand found in {r['n_detected']}/{r['n_views']} views "
               f"({100 * r['detection_rate']:.0f}%), side right in {r['side_ok']}, mean error "
               f"{r['mean_error_px']:.1f} px (median {r['median_error_px']:.1f}) of a {r['mean_box_px']:.0f} px box "
               f"({r['mean_rel_error']:.3f}), PCK@0.2 {100 * r['pck']:.1f}% over the found views; "

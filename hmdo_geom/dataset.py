@@ -228,6 +228,26 @@ class Session:
     def has_truth(self) -> bool:
         return self.layout.truth.is_dir()
 
+    def recorded(self, camera: str, frame: int) -> bool:
+        """Whether ``camera`` recorded ``frame`` (False for a frame of its manifest ``missing_frames``)."""
+        return frame not in self.missing.get(camera, ())
+
+    def missing_views(self, frames: Iterable[int], cameras: Iterable[str] | None = None) -> dict[int, list[str]]:
+        """{frame: cameras (session order) that did not record it}, for the ``frames`` where any did not.
+
+        Parameters
+        ----------
+        frames : frame numbers
+        cameras : the cameras to consider (default all of the session's)
+        """
+        cams = list(self.camera_names) if cameras is None else list(cameras)
+        out = {}
+        for k in frames:
+            gone = [c for c in cams if not self.recorded(c, int(k))]
+            if gone:
+                out[int(k)] = gone
+        return out
+
     def image(self, camera: str, frame: int) -> np.ndarray:
         """(H, W, 3) uint8 RGB image of ``camera`` at ``frame``."""
         if camera not in self.camera_names:
@@ -240,6 +260,9 @@ class Session:
 
             cap = cv2.VideoCapture(str(self.videos[camera]))
             try:
+                # frames as stored: a kept video's rotation is 0 (the importer decodes a rotated one; a
+                # --rotate-deg 0 overrides its metadata), and the manifest's size_wh is the stored size
+                cap.set(cv2.CAP_PROP_ORIENTATION_AUTO, 0)
                 cap.set(cv2.CAP_PROP_POS_FRAMES, frame)
                 ok, img = cap.read()
             finally:

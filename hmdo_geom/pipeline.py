@@ -28,6 +28,12 @@ the deformation's warm start and temporal term in ``SEQ/deform/<frame>.npz``), a
 do not depend on where a run started. ``tests/test_pipeline.py`` checks it array by array, for a run
 interrupted in every stage in turn and for a ``kill -9``.
 
+Missing views. A camera that did not record a frame (the session manifest's ``missing_frames``, as
+``hmdo capture import`` writes it for a dropped frame) is absent from that frame in every stage: its keypoints
+are NaN with confidence 0 (a given keypoint file's entries there are cleared), no mask is made for it, the pose
+search and the silhouette term leave it out. A frame no camera recorded is skipped. Each stage logs the
+counts once and its record in ``reports/pipeline.json`` holds ``missing_views`` and ``skipped_frames``.
+
 Records: ``SEQ/manifest.json`` (provenance: configuration, versions, input hashes; a rerun with another
 configuration or other inputs into the same ``SEQ`` is refused) and ``SEQ/reports/pipeline.json`` (per run
 and stage: wall seconds, frames computed and kept, seconds per computed frame).
@@ -52,7 +58,7 @@ from hmdo_geom.fileio import read_json, write_json
 log = logging.getLogger(__name__)
 
 __all__ = ["Detector", "STAGES", "PipelineInputs", "ReconstructOptions", "ReconstructResult", "check_inputs",
-           "hand_stage", "hand_track_options", "reconstruct"]
+           "hand_stage", "hand_track_options", "log_absent_views", "reconstruct", "without_absent_views"]
 
 #: stage names, in run order (also the keys of ``reports/pipeline.json``)
 STAGES = ("keypoints", "hand", "masks", "object_pose", "deform")
@@ -174,8 +180,11 @@ class PipelineInputs:
     template : hmdo_geom.mesh.Mesh, the watertight genus-0 template (object frame, metres)
     graph : the template's deformation graph (``graph.npz``)
     keypoints : hmdo_geom.hand.kp2d.Keypoints2D or None, the given keypoint file in rig order
-    frames : tuple of int, the selected frames (ascending, within the session)
+    frames : tuple of int, the selected frames (ascending, within the session) that at least one camera recorded
     fps : float, the frame rate, Hz (the hand filter's time step)
+    missing : dict frame -> list of str, the cameras that did not record a frame of ``frames`` (the session
+        manifest's ``missing_frames``): those views are absent from every stage of that frame
+    skipped : tuple of int, selected frames no camera recorded (left out of ``frames``, named in the reports)
     """
 
     session: object
@@ -186,11 +195,17 @@ class PipelineInputs:
     keypoints: object | None
     frames: tuple[int, ...]
     fps: float
+    missing: dict = field(default_factory=dict)
+    skipped: tuple[int, ...] = ()
 
     @property
     def span(self) -> list[int]:
         """[first, last + 1] of the selected frames (the manifest's ``frames``)."""
         return [self.frames[0], self.frames[-1] + 1]
+
+    def views_record(self) -> dict:
+        """What each stage's record in ``reports/pipeline.json`` says of absent views and skipped frames."""
+        return {"missing_views": sum(len(v) for v in self.missing.values()), "skipped_frames": list(self.skipped)}
 
 
 # ----------------------------------------------------------------------------------------- checks
@@ -235,15 +250,20 @@ def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.Pa
     if a >= n:
         raise ValueError(f"frames: {a}:{b} selects none of the session's frames [0, {n})")
     frames = list(range(a, min(b, n)))
+    absent = session.missing_views(frames, names)
+    skipped = tuple(k for k, gone in absent.items() if len(gone) == len(names))
+    frames = [k for k in frames if k not in skipped]
+    if not frames:
+        raise ValueError(f"{session.root}: missing_frames: no camera recorded any of frames {a}..{min(b, n) - 1}")
     for cam in rig:
         paths = session.frames.get(cam.name, [])
-        for k in frames:
-            if k < len(paths):
-                _check_image(paths[k])
-        if paths:
-            img = read_image(paths[frames[0]])
+        shot = [k for k in frames if k < len(paths) and session.recorded(cam.name, k)]
+        for k in shot:
+            _check_image(paths[k])
+        if shot:
+            img = read_image(paths[shot[0]])
             if (img.shape[1], img.shape[0]) != tuple(cam.size_wh):
-                raise ValueError(f"{paths[frames[0]]}: image size {img.shape[1]}x{img.shape[0]} differs from rig "
+                raise ValueError(f"{paths[shot[0]]}: image size {img.shape[1]}x{img.shape[0]} differs from rig "
                                  f"camera {cam.name!r} size_wh {cam.size_wh[0]}x{cam.size_wh[1]} (give the rig at "
                                  "the images' scale)")
     template, graph = load_template_and_graph(template_dir)
@@ -260,7 +280,7 @@ def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.Pa
     if options.masks is not None:
         from hmdo_geom.objpose.track import mask_frames
 
-        have = set(mask_frames(Path(options.masks), names))
+        have = set(mask_frames(Path(options.masks), names, absent=absent))
         lack = [k for k in frames if k not in have]
         if lack:
             raise ValueError(f"{options.masks}: frames {lack[:5]} lack a mask in some rig camera "
@@ -283,8 +303,9 @@ def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.Pa
     fps = options.fps
     if fps is None:
         fps = session.manifest.fps if session.manifest is not None else 110.0
+    absent = {k: v for k, v in absent.items() if k not in skipped}
     return PipelineInputs(session=session, rig=rig, template_dir=Path(template_dir), template=template, graph=graph,
-                          keypoints=kp, frames=tuple(frames), fps=float(fps))
+                          keypoints=kp, frames=tuple(frames), fps=float(fps), missing=absent, skipped=skipped)
 
 
 def _input_files(session_root: Path, rig_path, template_dir: Path, options: ReconstructOptions) -> list[Path]:
@@ -357,8 +378,63 @@ class _Timer:
         write_json(self.path, {"stages": list(STAGES), "latest": latest, "runs": self.runs})
 
 
+def log_absent_views(stage: str, inputs: PipelineInputs) -> None:
+    """One log line for ``stage``: how many views the session lacks in the selected frames, and which frames
+    no camera recorded (skipped)."""
+    if inputs.missing:
+        per_cam: dict[str, int] = {}
+        for cams in inputs.missing.values():
+            for c in cams:
+                per_cam[c] = per_cam.get(c, 0) + 1
+        log.info("%s: %d view(s) absent in %d of %d frame(s) (not recorded, per camera: %s)", stage,
+                 sum(per_cam.values()), len(inputs.missing), len(inputs.frames),
+                 ", ".join(f"{c} {n}" for c, n in per_cam.items()))
+    if inputs.skipped:
+        log.info("%s: %d frame(s) skipped, recorded by no camera: %s", stage, len(inputs.skipped),
+                 list(inputs.skipped)[:10])
+
+
+def without_absent_views(kp, missing: dict):
+    """``kp`` with the views the session did not record (``missing``: {frame: [camera, ...]}) cleared: points
+    NaN, confidence 0 (a detection in an image that does not exist is not evidence).
+
+    Parameters
+    ----------
+    kp : hmdo_geom.hand.kp2d.Keypoints2D
+    missing : dict frame -> list of camera names
+
+    Returns
+    -------
+    (Keypoints2D, int): the keypoints and how many (frame, view, hand) entries held a detection that was cleared
+    """
+    if not missing:
+        return kp, 0
+    pts, conf = kp.points.copy(), kp.confidence.copy()
+    rows = {int(f): i for i, f in enumerate(kp.frames)}
+    cols = {c: j for j, c in enumerate(kp.cameras)}
+    cleared = 0
+    for k, cams in missing.items():
+        for c in cams:
+            if k in rows and c in cols:
+                i, j = rows[k], cols[c]
+                cleared += int(np.count_nonzero((conf[i, j] > 0).any(axis=-1)))
+                pts[i, j], conf[i, j] = np.nan, 0.0
+    return replace(kp, points=pts, confidence=conf), cleared
+
+
 def _keypoints_stage(inputs: PipelineInputs, layout: SequenceLayout, options: ReconstructOptions, detect, progress):
-    """Keypoints2D in rig order: the given file, a kept ``SEQ/kp2d.json``, or a new detection."""
+    """Keypoints2D in rig order (the given file, a kept ``SEQ/kp2d.json``, or a new detection), without the
+    views the session did not record."""
+    kp, path, n = _keypoints_source(inputs, layout, options, detect, progress)
+    kp, cleared = without_absent_views(kp, inputs.missing)
+    if cleared:
+        log.warning("%s: %d hand detection(s) in views the session did not record (missing_frames) ignored",
+                    path, cleared)
+    return kp, path, n
+
+
+def _keypoints_source(inputs: PipelineInputs, layout: SequenceLayout, options: ReconstructOptions, detect,
+                      progress):
     from hmdo_geom.hand.kp2d import read_kp2d, write_kp2d
 
     names = list(inputs.rig.names)
@@ -371,16 +447,14 @@ def _keypoints_stage(inputs: PipelineInputs, layout: SequenceLayout, options: Re
     if detect is not None:
         kp = detect(session.root)
     elif options.detector is Detector.MEDIAPIPE:
-        from hmdo_geom.hand.detect.base import detect_images
-        from hmdo_geom.hand.detect.mediapipe_backend import MediaPipeBackend
+        from hmdo_geom.hand.detect.multiview import detect_session_multiview
 
-        try:
-            backend = MediaPipeBackend()
+        try:  # tracked crops, multi-view bootstrapping, sides and confidences from the rig's 3D consistency
+            kp = detect_session_multiview(session, inputs.rig, frames=list(inputs.frames),
+                                          progress=None if progress is None else
+                                          (lambda d, n: progress("keypoints", d, n)))
         except ImportError as exc:  # names the extra to install (detect)
             raise ValueError(str(exc).splitlines()[0]) from None
-        with backend:
-            kp = detect_images(backend, session, frames=list(inputs.frames),
-                               progress=None if progress is None else (lambda d, n: progress("keypoints", d, n)))
     else:
         raise ValueError(f"detector: {options.detector} needs a detector function (the simulated detector reads "
                          "SESSION/truth; `hmdo reconstruct --detector simulated` supplies it)")
@@ -458,8 +532,8 @@ def _masks_stage(inputs: PipelineInputs, layout: SequenceLayout, options: Recons
                           frames=list(inputs.frames), background_dir=options.background,
                           template=TemplateLayout(inputs.template_dir).mesh,
                           progress=None if progress is None else (lambda d, n: progress("masks", d, n)))
-    n_cams = max(len(inputs.rig.names), 1)
-    return out, int(np.ceil(rep["views_written"] / n_cams)), rep
+    views = max(len(inputs.rig.names) * len(inputs.frames) - sum(len(v) for v in inputs.missing.values()), 1)
+    return out, int(np.ceil(rep["views_written"] * len(inputs.frames) / views)), rep
 
 
 def _stage_mean(path: Path, key: str, sub: str | None = None, scale: float = 1.0) -> float | None:
@@ -566,33 +640,40 @@ def reconstruct(session_root: str | os.PathLike, rig, template_dir: str | os.Pat
     timer = _Timer(layout, {"started_utc": prov["created_utc"], "frames": inputs.span})
     reports: dict = {}
     try:
+        absent = inputs.views_record()
         t0 = time.perf_counter()
+        log_absent_views("keypoints", inputs)
         kp, kp_path, n_kp = _keypoints_stage(inputs, layout, options, detect, progress)
         timer.record("keypoints", time.perf_counter() - t0, len(frames), n_kp, file=str(kp_path),
-                     given=options.keypoints is not None)
+                     given=options.keypoints is not None, **absent)
 
         t0 = time.perf_counter()
+        log_absent_views("hand", inputs)
         reports["hand"], n = hand_stage(layout, options, kp, kp_path, prov, progress, rig=inputs.rig,
                                         frames=inputs.frames, fps=inputs.fps)
         timer.record("hand", time.perf_counter() - t0, reports["hand"]["frames"], n,
-                     mean_fit_seconds=_stage_mean(layout.stage_report("hand"), "timings_ms", "fit", 1e-3))
+                     mean_fit_seconds=_stage_mean(layout.stage_report("hand"), "timings_ms", "fit", 1e-3),
+                     **absent)
 
         t0 = time.perf_counter()
+        log_absent_views("masks", inputs)
         masks_dir, n, reports["masks"] = _masks_stage(inputs, layout, options, progress)
         timer.record("masks", time.perf_counter() - t0, len(frames), n, folder=str(masks_dir),
-                     given=options.masks is not None)
+                     given=options.masks is not None, **absent)
 
         t0 = time.perf_counter()
+        log_absent_views("object_pose", inputs)
         reports["object_pose"], n = _pose_stage(inputs, layout, options, masks_dir, progress)
         rp = reports["object_pose"]
         timer.record("object_pose", time.perf_counter() - t0, len(frames), n, n_ok=rp["n_ok"],
                      miou_mean=rp["miou_mean"], seconds_first_frame=rp["seconds_initial_mean"],
-                     seconds_tracking=rp["seconds_tracking_mean"])
+                     seconds_tracking=rp["seconds_tracking_mean"], **absent)
 
         t0 = time.perf_counter()
+        log_absent_views("deform", inputs)
         reports["deform"], n_posed, n = _deform_stage(inputs, layout, options, masks_dir, progress)
         timer.record("deform", time.perf_counter() - t0, n_posed, n,
-                     mean_solve_seconds=_stage_mean(layout.stage_report("deform"), "seconds"))
+                     mean_solve_seconds=_stage_mean(layout.stage_report("deform"), "seconds"), **absent)
     except BaseException:
         timer.write("interrupted")
         raise

@@ -311,6 +311,8 @@ def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out,
             previous = None
         hand = read_hand(hands_dir, k)
         masks = read_masks(masks_dir, rig.names, k)
+        if masks is not None:  # a view the session did not record has no mask, whatever the masks folder holds
+            masks = [m if session.recorded(c, k) else None for c, m in zip(rig.names, masks, strict=True)]
         t0 = time.perf_counter()
         res: DeformResult = deformer.deform((R, t), hand, cameras=list(rig), masks=masks, previous=previous,
                                             diffuser=diffuser)

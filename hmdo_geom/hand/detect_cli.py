@@ -13,7 +13,12 @@ from pathlib import Path
 
 log = logging.getLogger("hmdo.hand")
 
+#: a session's own calibrated rig, looked for when ``--rig`` is not given
+RIG_FILE = "rig.json"
+
 EXAMPLE = ("hmdo hand detect session/ --backend mediapipe --out session/kp2d.json\n"
+           "  hmdo hand detect session/ --backend mediapipe --rig session/truth/rig.json --out kp2d.json\n"
+           "  hmdo hand detect session/ --backend mediapipe --no-search --no-multiview --out kp2d.json\n"
            "  hmdo hand detect session/ --backend file --source openpose_out/ --format openpose --out kp2d.json\n"
            "  hmdo hand detect session/ --backend simulated --noise-px 3 --outlier-rate 0.1 --seed 1 --out kp2d.json")
 
@@ -46,6 +51,15 @@ def register_detect(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     g.add_argument("--mirrored", action="store_true", help="the images are mirrored (selfie view)")
     g.add_argument("--duplicates", choices=("drop", "relabel"), default="drop",
                    help="a side found twice in one image: drop the weaker, or give it the other side")
+    g.add_argument("--search", action=argparse.BooleanOptionalAction, default=True,
+                   help="search crops, rotations and mirror images where the plain detection finds no hand or a "
+                        "low-score one (hmdo_geom.hand.detect.search); --no-search: plain MediaPipe")
+    g.add_argument("--rig", type=Path,
+                   help=f"rig.json at the images' scale, for --multiview ('{{session}}' in the path: the session "
+                        f"folder, e.g. '{{session}}/truth/rig.json'; default SESSION/{RIG_FILE} when it exists)")
+    g.add_argument("--multiview", action=argparse.BooleanOptionalAction, default=None,
+                   help="with a calibrated rig: tracking crops, multi-view bootstrapping, sides and confidences "
+                        "from 3D (hmdo_geom.hand.detect.multiview); default on when the session has a rig")
     for name in plugins:  # each plug-in detector's own flags, in its own group
         plugins[name].add_arguments(p.add_argument_group(plugins[name].title))
     return p
@@ -71,6 +85,53 @@ def _bar(total_desc: str, unit: str = "img"):
     return bar, progress
 
 
+def _rig_for(args: argparse.Namespace, session) -> Path | None:
+    """The rig file of ``--rig`` ('{session}' replaced), else ``SESSION/rig.json`` when it exists, else None."""
+    if args.rig is not None:
+        path = Path(str(args.rig).replace("{session}", str(session.root)))
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such rig file (--rig)")
+        return path
+    own = session.root / RIG_FILE
+    return own if own.is_file() else None
+
+
+def _detect_mediapipe(args: argparse.Namespace, session):
+    """``(Keypoints2D, config, rig path or None)`` of ``--backend mediapipe`` (plain, search or multi-view)."""
+    from hmdo_geom.hand.detect.base import detect_images
+    from hmdo_geom.hand.detect.mediapipe_backend import MediaPipeBackend, MediaPipeOptions
+    from hmdo_geom.hand.detect.search import SearchingBackend, SearchOptions
+
+    rig_path = _rig_for(args, session)
+    multiview = rig_path is not None if args.multiview is None else args.multiview
+    if multiview and rig_path is None:
+        raise ValueError(f"--multiview: needs a calibrated rig: give --rig PATH (or put {RIG_FILE} in "
+                         f"{session.root})")
+    opts = MediaPipeOptions(max_num_hands=args.max_hands, model_complexity=args.model_complexity,
+                            min_detection_confidence=args.min_detection_confidence, mirrored=args.mirrored,
+                            duplicates=args.duplicates)
+    search = SearchOptions() if args.search else SearchOptions(max_tries=0)
+    try:
+        backend = MediaPipeBackend(opts)
+    except ImportError as exc:
+        raise ValueError(str(exc)) from None
+    bar, progress = _bar("mediapipe multiview" if multiview else "mediapipe", "frame" if multiview else "img")
+    with backend, bar:
+        config = {**backend.config(), "search": asdict(search) if args.search else False, "multiview": multiview}
+        if multiview:
+            from hmdo_geom.hand.detect.multiview import MultiviewOptions, detect_session_multiview
+            from hmdo_geom.rig import load_rig
+
+            mv = MultiviewOptions(search=search)
+            config["rig"] = str(rig_path)
+            config["multiview_options"] = {k: v for k, v in asdict(mv).items() if k != "search"}
+            kp = detect_session_multiview(session, load_rig(rig_path), mv, progress=progress, backend=backend)
+        else:
+            det = SearchingBackend(backend, search) if args.search else backend
+            kp = detect_images(det, session, policy=opts.duplicates, progress=progress)
+    return kp, config, (rig_path if multiview else None)
+
+
 def cmd_detect(args: argparse.Namespace) -> int:
     from hmdo_geom.dataset import provenance, read_session
     from hmdo_geom.hand.kp2d import write_kp2d
@@ -80,6 +141,8 @@ def cmd_detect(args: argparse.Namespace) -> int:
     inputs: list[Path] = []
     if args.backend != "file" and (args.source is not None or args.format is not None):
         raise ValueError(f"--source/--format: only for --backend file, got --backend {args.backend}")
+    if args.backend != "mediapipe" and (args.rig is not None or args.multiview):
+        raise ValueError(f"--rig/--multiview: only for --backend mediapipe, got --backend {args.backend}")
     if args.backend == "file":
         from hmdo_geom.hand.detect import detect_session
         from hmdo_geom.hand.detect.file_backend import FileImportOptions
@@ -96,20 +159,9 @@ def cmd_detect(args: argparse.Namespace) -> int:
             inputs.append(args.source)
         seed = None
     elif args.backend == "mediapipe":
-        from hmdo_geom.hand.detect.base import detect_images
-        from hmdo_geom.hand.detect.mediapipe_backend import MediaPipeBackend, MediaPipeOptions
-
-        opts = MediaPipeOptions(max_num_hands=args.max_hands, model_complexity=args.model_complexity,
-                                min_detection_confidence=args.min_detection_confidence, mirrored=args.mirrored,
-                                duplicates=args.duplicates)
-        try:
-            backend = MediaPipeBackend(opts)
-        except ImportError as exc:
-            raise ValueError(str(exc)) from None
-        bar, progress = _bar("mediapipe")
-        with backend, bar:
-            config = backend.config()
-            kp = detect_images(backend, session, policy=opts.duplicates, progress=progress)
+        kp, config, rig_path = _detect_mediapipe(args, session)
+        if rig_path is not None:
+            inputs.append(rig_path)
         seed = None
     else:
         from hmdo_geom.plugins import KEYPOINT_DETECTORS, load_plugin

@@ -36,24 +36,38 @@ __all__ = ["read_masks", "mask_frames", "smooth_pose", "track_object"]
 STAGE = "object_pose"
 
 
-def mask_frames(masks_dir: Path, cameras: list[str]) -> list[int]:
-    """Frames with a mask PNG for every camera in ``cameras`` (sorted)."""
+def mask_frames(masks_dir: Path, cameras: list[str], absent: dict[int, list[str]] | None = None) -> list[int]:
+    """Frames with a mask PNG for every camera in ``cameras`` that recorded them (sorted).
+
+    Parameters
+    ----------
+    masks_dir : MASKS folder (``<camera>/<frame:06d>.png``)
+    cameras : camera names
+    absent : {frame: cameras that did not record it} (:meth:`hmdo_geom.dataset.Session.missing_views`), optional:
+        those views need no mask (a frame still needs one mask)
+    """
     masks_dir = Path(masks_dir)
     if not masks_dir.is_dir():
         raise FileNotFoundError(f"{masks_dir}: masks folder not found (expected MASKS/<camera>/<frame:06d>.png)")
     present = sorted(p.name for p in masks_dir.iterdir() if p.is_dir())
-    missing = [c for c in cameras if c not in present]
+    absent = absent or {}
+    unrecorded = {c for cams in absent.values() for c in cams}  # a camera that missed frames may have no folder
+    missing = [c for c in cameras if c not in present and c not in unrecorded]
     if missing:
         raise ValueError(f"{masks_dir}: rig/mask camera mismatch: no mask folder for rig camera(s) "
                          f"{', '.join(missing[:4])} (mask folders: {', '.join(present[:6]) or 'none'})")
     sets = [{int(p.stem) for p in (masks_dir / c).glob("*.png") if p.stem.isdigit()} for c in cameras]
-    return sorted(set.intersection(*sets)) if sets else []
+    if not sets:
+        return []
+    return sorted(k for k in set.union(*sets)
+                  if all(k in have or c in absent.get(k, ()) for c, have in zip(cameras, sets, strict=True)))
 
 
-def read_masks(masks_dir: Path, rig: Rig, frame: int) -> np.ndarray:
-    """(V, H, W) bool masks of one frame in rig order; raises ValueError on a size mismatch."""
+def read_masks(masks_dir: Path, rig: Rig, frame: int, absent=()) -> np.ndarray:
+    """(V, H, W) bool masks of one frame in rig order, less the cameras named in ``absent`` (views not recorded);
+    raises ValueError on a size mismatch."""
     out = []
-    for cam in rig:
+    for cam in (c for c in rig if c.name not in absent):
         path = Path(masks_dir) / cam.name / f"{frame:06d}.png"
         m = read_image(path, unchanged=True)
         if m.ndim == 3:
@@ -121,13 +135,16 @@ def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_di
     layout = SequenceLayout(out)
     session = read_session(session_root) if (session_root / "manifest.json").is_file() or \
         (session_root / "cams").is_dir() else None
-    frames = _select_frames(masks_dir, rig.names, session, frames)
+    absent = session.missing_views(range(session.n_frames), rig.names) if session is not None else {}
+    frames = _select_frames(masks_dir, rig.names, session, frames, absent)
+    _log_absent(absent, frames, len(rig.names))
     cfg = _track_config(o, smoothing=smoothing, smoothing_tolerance=smoothing_tolerance, seed=seed,
                         hands_dir=hands_dir, masks_dir=masks_dir)
     done = _resumable_records(layout, cfg)
     track = _Tracker(rig=rig, template=template, renderer=SilhouetteRenderer(template), options=o, seed=seed,
                      smoothing=smoothing, smoothing_tolerance=smoothing_tolerance, masks_dir=masks_dir,
-                     hands_dir=hands_dir, session=session, out=out, overlay_at=_overlay_frames(frames, overlay_frames))
+                     hands_dir=hands_dir, session=session, out=out, overlay_at=_overlay_frames(frames, overlay_frames),
+                     absent=absent)
     records: list[dict] = []
     history: list[Pose] = []
     previous: Pose | None = None
@@ -158,7 +175,8 @@ def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_di
 class _Tracker:
     """The inputs every frame's pose search shares (see :func:`track_object`'s parameters).
 
-    ``overlay_at`` is the set of frame indices that get overlays; ``session`` the capture session or None.
+    ``overlay_at`` is the set of frame indices that get overlays; ``session`` the capture session or None;
+    ``absent`` {frame: cameras that did not record it}: those views are left out of the frame's search.
     """
 
     rig: Rig
@@ -173,16 +191,27 @@ class _Tracker:
     session: object
     out: Path
     overlay_at: set
+    absent: dict
 
 
-def _select_frames(masks_dir: Path, names: list[str], session, frames: list[int] | None) -> list[int]:
-    """The frames to process: ``frames``, or every frame with a mask in each view (within the session's).
+def _log_absent(absent: dict, frames: list[int], n_cams: int) -> None:
+    """One line: the views left out of the selected frames (not recorded by their camera)."""
+    n = sum(len(absent.get(k, ())) for k in frames)
+    if n:
+        logger.debug("object pose: %d of %d view(s) not recorded (missing_frames), left out of %d frame(s)", n,
+                     n_cams * len(frames), sum(1 for k in frames if k in absent))
+
+
+def _select_frames(masks_dir: Path, names: list[str], session, frames: list[int] | None,
+                   absent: dict | None = None) -> list[int]:
+    """The frames to process: ``frames``, or every frame with a mask in each view that recorded it (within the
+    session's).
 
     Raises
     ------
     ValueError, no frame with every mask, a requested frame lacking one, or nothing left to process
     """
-    available = mask_frames(masks_dir, names)
+    available = mask_frames(masks_dir, names, absent)
     if not available:
         raise ValueError(f"{masks_dir}: no frame has a mask for every rig camera")
     if frames is None:
@@ -228,13 +257,17 @@ def _overlay_frames(frames: list[int], overlay_frames: int) -> set:
 
 
 def _frame_hand(hands_dir, k: int) -> TriMesh | None:
-    """The world-frame hand mesh of frame ``k`` (``hands_dir/hand/<k:06d>.ply``), or None (warned when missing)."""
+    """The world-frame hand mesh of frame ``k`` (``hands_dir/hand/<k:06d>.ply``, or ``<k:06d>_<side>.ply`` when the
+    tracker wrote several sides: merged), or None (warned when missing)."""
+    from hmdo_geom.dataset import hand_mesh_paths
+    from hmdo_geom.mesh.trimesh import concatenate
+
     if hands_dir is None:
         return None
-    hp = Path(hands_dir) / "hand" / f"{k:06d}.ply"
-    if hp.is_file():
-        return load_mesh(hp)
-    logger.warning("%s: no hand mesh for frame %d; no hand occlusion", hp, k)
+    paths = hand_mesh_paths(Path(hands_dir) / "hand", k)
+    if paths:
+        return concatenate([load_mesh(p) for p in paths])
+    logger.warning("%s: no hand mesh for frame %d; no hand occlusion", Path(hands_dir) / "hand" / f"{k:06d}.ply", k)
     return None
 
 
@@ -247,9 +280,10 @@ def _track_frame(tr: _Tracker, k: int, previous: Pose | None,
     (the frame's record, the raw pose the next frame starts from or None, the smoothed poses so far;
     ``history`` is appended to, or a new empty list after a failure)
     """
-    masks = read_masks(tr.masks_dir, tr.rig, k)
+    gone = tr.absent.get(k, ())
+    masks = read_masks(tr.masks_dir, tr.rig, k, gone)
     hand = _frame_hand(tr.hands_dir, k)
-    cams = list(tr.rig)
+    cams = [c for c in tr.rig if c.name not in gone]
     hist = list(history)
     smoothing = tr.smoothing
 
@@ -263,6 +297,8 @@ def _track_frame(tr: _Tracker, k: int, previous: Pose | None,
     rec = {"frame": k, "complete": True, "ok": res.ok, "reason": res.reason, "initial": previous is None,
            "n_evaluations": res.n_evaluations, "seconds": res.seconds, "fitness": res.fitness,
            "hand": hand is not None}
+    if gone:
+        rec["absent_views"] = list(gone)
     if not res.ok:
         if np.isfinite(res.t).all():  # the search ran but did not converge: keep its best, flagged
             rec.update({"R_raw": res.R, "t_raw": res.t, "miou_raw": res.miou})
@@ -275,18 +311,22 @@ def _track_frame(tr: _Tracker, k: int, previous: Pose | None,
         sm, miou_sm = raw, res.miou
     rec.update({"R": sm.R, "t": sm.t, "rotvec": sm.rotvec, "miou": miou_sm, "R_raw": raw.R, "t_raw": raw.t,
                 "miou_raw": res.miou, "smoothed": sm is not raw,
-                "ious": {c.name: (None if not np.isfinite(v) else float(v))
-                         for c, v in zip(cams, res.ious, strict=True)}})
+                "ious": _view_ious(tr.rig, cams, res.ious)})
     history.append(sm)
     if k in tr.overlay_at:
-        _write_overlays(tr, k, sm, hand, masks)
+        _write_overlays(tr, k, sm, hand, masks, cams)
     return rec, raw, history
 
 
-def _write_overlays(tr: _Tracker, k: int, pose: Pose, hand: TriMesh | None, masks) -> None:
+def _view_ious(rig: Rig, cams: list, ious) -> dict:
+    """{camera: IoU or None} in rig order (None: not finite, or a view the frame lacks)."""
+    by_name = {c.name: (None if not np.isfinite(v) else float(v)) for c, v in zip(cams, ious, strict=True)}
+    return {c.name: by_name.get(c.name) for c in rig}
+
+
+def _write_overlays(tr: _Tracker, k: int, pose: Pose, hand: TriMesh | None, masks, cams) -> None:
     """``SEQ/overlays/pose/<camera>/<k:06d>.png``: the mask and the template's silhouette at ``pose`` over the
-    session image (``masks``: (C, H, W) per rig camera)."""
-    cams = list(tr.rig)
+    session image (``masks``: (C, H, W) per camera of ``cams``, the rig's cameras that recorded frame ``k``)."""
     sils = tr.renderer.render_pose(cams, pose.R, pose.t, hand_mesh=hand)  # the projected box alone is cast
     for ci, cam in enumerate(cams):
         img = tr.session.image(cam.name, k) if tr.session is not None else None
@@ -307,7 +347,8 @@ def _report(records: list[dict], *, seconds_total: float, hands_dir, provenance_
         "seconds_total": seconds_total,
         "hands": None if hands_dir is None else str(hands_dir),
         "frames": [{k: r.get(k) for k in ("frame", "ok", "reason", "initial", "miou", "miou_raw", "fitness",
-                                          "seconds", "n_evaluations", "smoothed", "hand")} for r in records],
+                                          "seconds", "n_evaluations", "smoothed", "hand")}
+                   | ({"absent_views": r["absent_views"]} if r.get("absent_views") else {}) for r in records],
         "provenance": provenance_,
     }
 

@@ -131,7 +131,9 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
 
     Returns
     -------
-    dict report: method, cameras, frames, views written / kept, per-view ``area_px`` and seconds, mean seconds.
+    dict report: method, cameras, frames, views written / kept / absent (``missing_views``: ``camera/frame``
+    of the views the session did not record, manifest ``missing_frames``: no mask is written for them),
+    per-view ``area_px`` and seconds, mean seconds.
     """
     method = SegmentMethod(method)
     session = read_session(session_root)
@@ -177,6 +179,7 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
     total = len(cams) * len(frame_list)
     done = kept = written = 0
     seconds: list[float] = []
+    absent: list[str] = []  # camera/frame of the views the session did not record
 
     def one_view(cam: str, f: int) -> tuple[np.ndarray, float]:
         image = session.image(cam, f)
@@ -198,10 +201,12 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
     n_threads = 1 if net is not None else max(1, min(workers or os.cpu_count() or 1, len(cams)))
     with ThreadPoolExecutor(max_workers=n_threads) as pool:
         for f in frame_list:
-            todo = [cam for cam in cams if not (out / cam / f"{f:06d}.png").is_file()]
+            todo = [cam for cam in cams if session.recorded(cam, f) and not (out / cam / f"{f:06d}.png").is_file()]
             results = dict(zip(todo, pool.map(lambda c, f=f: one_view(c, f), todo), strict=True))
             for cam in cams:
-                if cam in results:
+                if not session.recorded(cam, f):
+                    absent.append(f"{cam}/{f:06d}")
+                elif cam in results:
                     mask, dt = results[cam]
                     seconds.append(dt)
                     views[f"{cam}/{f:06d}"] = {"area_px": int(mask.sum()), "seconds": round(dt, 4)}
@@ -211,12 +216,15 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
                 done += 1
                 if progress is not None:
                     progress(done, total)
+    if absent:
+        log.debug("%d view(s) not recorded (manifest missing_frames), no mask written: e.g. %s", len(absent),
+                  absent[0])
     empty = sorted(k for k, v in views.items() if v.get("area_px", 1) == 0)
     if empty:
         log.warning("%d view(s) have an empty object mask (e.g. %s)", len(empty), empty[0])
     report = {
         "method": method.value, "session": str(root), "cameras": cams, "frames": frame_list,
-        "views_written": written, "views_kept": kept, "empty_views": empty,
+        "views_written": written, "views_kept": kept, "missing_views": absent, "empty_views": empty,
         "mean_seconds_per_view": float(np.mean(seconds)) if seconds else None,
         "options": o.to_dict(), "model": None if net is None else net.describe(),
         "views": views,

@@ -314,3 +314,60 @@ def test_link_transfer(tmp_path):
     ses = read_session(out)
     assert ses.frames["a"][2].is_symlink() and ses.frames["a"][2].resolve() == (src / "a" / "shot_3.jpg").resolve()
     assert [decode(ses.image("b", k)) for k in range(3)] == [0, 1, 2]
+
+
+def declare_rotation(path: Path, clockwise_deg: int) -> Path:
+    """Declare a display rotation in an MP4 that OpenCV wrote (its ``VideoWriter`` cannot): the track header's
+    (``tkhd``) transformation matrix, where phones and FFmpeg's ``-display_rotation`` put it."""
+    import struct
+
+    a, b = {90: (0, 1), 180: (-1, 0), 270: (0, -1)}[clockwise_deg]  # [[a, b], [-b, a]] in 16.16 fixed point
+    data = bytearray(path.read_bytes())
+    i = data.find(b"tkhd")
+    assert i > 0 and data.find(b"tkhd", i + 4) < 0, "expected one video track"
+    version = data[i + 4]
+    # after the box's version/flags: times, track id, reserved, duration (v0 4-byte, v1 8-byte fields), then
+    # 8 reserved bytes, layer, alternate group, volume, reserved (2 bytes each): the 3×3 matrix
+    off = i + 8 + (32 if version == 1 else 20) + 16
+    assert struct.unpack(">9i", data[off:off + 36])[-1] == 1 << 30, "tkhd matrix not found where expected"
+    data[off:off + 36] = struct.pack(">9i", a << 16, b << 16, 0, -b << 16, a << 16, 0, 0, 0, 1 << 30)
+    path.write_bytes(bytes(data))
+    return path
+
+
+def test_video_rotation_metadata_and_override(tmp_path):
+    """Videos with a declared rotation: imported upright (rotated clockwise by it), the camera's size swapped;
+    ``--rotate-deg`` overrides the metadata (also when the video is kept as it is with ``--transfer copy``)."""
+    src = tmp_path / "src"
+    src.mkdir()
+    frames = list(range(4))
+    declare_rotation(write_video(src / "port_0.mp4", frames), 90)
+    write_video(src / "port_1.mp4", frames)
+    declare_rotation(write_video(src / "port_2.mp4", frames), 270)
+    cap = cv2.VideoCapture(str(src / "port_0.mp4"))
+    assert cap.get(cv2.CAP_PROP_ORIENTATION_META) == 90  # OpenCV reads the declaration back
+    cap.release()
+
+    def green(block):
+        return block[..., 1].mean() > 200 and block[..., 0].mean() < 50
+
+    for transfer in ("decode", "copy"):
+        out = tmp_path / transfer
+        assert main(["-q", "capture", "import", str(src), "--out", str(out), "--rotate-deg", "port_2=0",
+                     "--transfer", transfer]) == 0
+        ses = read_session(out)
+        m = read_json(out / "manifest.json")
+        size = {c["name"]: c["size_wh"] for c in m["cameras"]}
+        cams = m["import"]["cameras"]
+        assert size == {"port_0": [H, W], "port_1": [W, H], "port_2": [W, H]}
+        assert (cams["port_0"]["rotation_deg"], cams["port_0"]["rotation_from"]) == (90, "metadata")
+        assert (cams["port_2"]["rotation_deg"], cams["port_2"]["rotation_from"]) == (0, "flag")
+        assert cams["port_0"]["storage"] == "png"  # a rotated camera is decoded whatever --transfer says
+        for k in frames:
+            img = ses.image("port_0", k)
+            assert img.shape == (W, H, 3)  # 90° clockwise: 48 wide, 64 tall, as the manifest says
+            assert green(img[:16, -16:]) and not green(img[:16, :16])  # the top-left marker went top-right
+            assert decode(cv2.rotate(img[:, :, ::-1], cv2.ROTATE_90_COUNTERCLOCKWISE)[:, :, ::-1]) == k
+            for cam in ("port_1", "port_2"):  # port_2: its declared 270° overridden by --rotate-deg port_2=0
+                img = ses.image(cam, k)
+                assert img.shape == (H, W, 3) and green(img[:16, :16]) and decode(img) == k, (transfer, cam, k)

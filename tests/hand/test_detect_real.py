@@ -111,3 +111,26 @@ def test_mediapipe_on_real_hands_meets_a_measured_floor(shared_data):
     assert o["mean_rel_error"] < 0.2
     assert res["datasets"]["rhd"]["pck"] >= 0.9
     assert o["n_sided"] >= 8 and o["handedness_accuracy"] >= 0.9  # the mirrored-selfie label swap is right
+
+
+@pytest.mark.skipif(not mediapipe_available(), reason="mediapipe is not installed (make detect)")
+def test_search_finds_the_hands_plain_mediapipe_misses(shared_data):
+    """Measured (mediapipe 0.10.14, ``SearchOptions()`` defaults): 15/15 hands detected (plain: 12/15), every side
+    right, PCK@0.2 85.1% counting misses (plain: 66.3%). Floors leave room for other CPUs' numerics: 14/15
+    detected, PCK@0.2 counting misses ≥ 80% and above plain's, sides ≥ 90% right."""
+    import importlib.util
+    from pathlib import Path
+
+    from hmdo_geom.hand.detect.search import SearchOptions
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "hand_detect_real.py"
+    spec = importlib.util.spec_from_file_location("_hand_detect_real", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    plain = bench.measure_real_detector(shared_data)["overall"]
+    res = bench.measure_real_detector(shared_data, search=SearchOptions())
+    o = res["overall"]
+    assert res["backend"]["search"]["max_tries"] == SearchOptions().max_tries
+    assert o["n_detected"] >= 14 and o["n_detected"] >= plain["n_detected"]
+    assert o["pck_all"] >= 0.80 and o["pck_all"] > plain["pck_all"] + 0.1
+    assert o["handedness_accuracy"] >= 0.9

@@ -1,6 +1,9 @@
 """2D hand keypoint backends behind one interface (paper §4.1, first step of every frame).
 
-- ``mediapipe``: the real detector (:mod:`.mediapipe_backend`), an image backend;
+- ``mediapipe``: the real detector (:mod:`.mediapipe_backend`), an image backend, by default wrapped
+  in the search over crops, rotations and mirror images of :mod:`.search` (:class:`SearchingBackend`)
+  for the hands MediaPipe misses plain; with a calibrated rig, :mod:`.multiview` adds tracking crops
+  and multi-view bootstrapping;
 - ``file``: keypoints made elsewhere — OpenPose, MMPose or kp2d.json (:mod:`.file_backend`);
 - ``simulated``: the synthetic world's detector. It reads a session's ground truth, so it lives in
   :mod:`hmdo_geom.synth.keypoints` (reconstruction stages never import ``hmdo_geom.synth``) and reaches
@@ -30,28 +33,44 @@ from hmdo_geom.hand.detect.base import (
 )
 from hmdo_geom.hand.detect.file_backend import FileFormat, FileImportOptions, KeypointOrder, import_keypoints
 from hmdo_geom.hand.detect.mediapipe_backend import MediaPipeBackend, MediaPipeOptions, mediapipe_available
+from hmdo_geom.hand.detect.search import SearchingBackend, SearchOptions, detect_in_box, search_hands
 from hmdo_geom.hand.kp2d import Keypoints2D
 
 logger = logging.getLogger(__name__)
 
 __all__ = ["DetectBackend", "DuplicatePolicy", "FileFormat", "FileImportOptions", "HandDetection",
-           "KeypointBackend", "KeypointOrder", "MediaPipeBackend", "MediaPipeOptions", "SessionDetector",
-           "detect_images",
-           "detect_session", "import_keypoints", "make_backend", "mediapipe_available", "select_hands"]
+           "KeypointBackend", "KeypointOrder", "MediaPipeBackend", "MediaPipeOptions", "SearchOptions",
+           "SearchingBackend", "SessionDetector", "detect_images", "detect_in_box",
+           "detect_session", "import_keypoints", "make_backend", "mediapipe_available", "search_hands",
+           "select_hands"]
 
 
-def make_backend(backend: DetectBackend | str, options=None) -> KeypointBackend:
-    """An image backend by name (only ``mediapipe`` looks at images)."""
+def make_backend(backend: DetectBackend | str, options=None, *,
+                 search: SearchOptions | bool = True) -> KeypointBackend:
+    """An image backend by name (only ``mediapipe`` looks at images).
+
+    Parameters
+    ----------
+    backend : ``mediapipe``
+    options : MediaPipeOptions, optional
+    search : True (default: :class:`SearchOptions` defaults), a SearchOptions, or False for plain MediaPipe
+    """
     b = DetectBackend(backend)
     if b is DetectBackend.MEDIAPIPE:
         if options is not None and not isinstance(options, MediaPipeOptions):
             raise ValueError(f"mediapipe backend: expected MediaPipeOptions, got {type(options).__name__}")
-        return MediaPipeBackend(options)
+        if search is not False and search is not True and not isinstance(search, SearchOptions):
+            raise ValueError(f"search: expected True, False or SearchOptions, got {type(search).__name__}")
+        inner = MediaPipeBackend(options)
+        if search is False:
+            return inner
+        return SearchingBackend(inner, SearchOptions() if search is True else search)
     raise ValueError(f"backend {str(b)!r} is not an image backend; expected 'mediapipe'")
 
 
 def detect_session(session_root: str | os.PathLike, *, backend: DetectBackend | str, options=None,
-                   frames: Sequence[int] | None = None, progress: Progress | None = None) -> Keypoints2D:
+                   frames: Sequence[int] | None = None, progress: Progress | None = None,
+                   search: SearchOptions | bool = True) -> Keypoints2D:
     """2D hand keypoints of every camera and frame of a session.
 
     Parameters
@@ -62,6 +81,7 @@ def detect_session(session_root: str | os.PathLike, *, backend: DetectBackend | 
     options : MediaPipeOptions (mediapipe, optional) or FileImportOptions (file, required)
     frames : frame numbers for ``mediapipe``, default all
     progress : callable(done, total), optional (per image)
+    search : ``mediapipe`` only: see :func:`make_backend` (default on)
 
     Returns
     -------
@@ -87,5 +107,5 @@ def detect_session(session_root: str | os.PathLike, *, backend: DetectBackend | 
         raise ValueError("the simulated backend reads ground truth: call "
                          "hmdo_geom.synth.keypoints.simulate_session_keypoints (or hmdo hand detect --backend "
                          "simulated)")
-    with make_backend(b, options) as det:
+    with make_backend(b, options, search=search) as det:
         return detect_images(det, session, frames=frames, progress=progress)

@@ -201,8 +201,9 @@ def detect_images(backend: KeypointBackend, session, *, frames: Sequence[int] | 
     for fi, k in enumerate(frame_ids):
         for vi, cam in enumerate(cams):
             where = f"{session.root}: {cam} frame {k}"
-            image = check_image(session.image(cam, k), where)
-            found[fi, vi] = select_hands(backend.detect(image), policy, where)
+            if session.recorded(cam, k):  # a view the camera did not record (missing_frames): NaN, conf 0
+                image = check_image(session.image(cam, k), where)
+                found[fi, vi] = select_hands(backend.detect(image), policy, where)
             done += 1
             if progress is not None:
                 progress(done, total)
