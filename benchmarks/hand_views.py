@@ -2,15 +2,20 @@
 
 Ground truth: hand motions planned by the synthetic world (``hmdo_geom.synth.sequence.plan_motion``,
 squeeze interactions with procedural dolls, 110 fps); no images are rendered. 2D detections come from
-the SIMULATED detector (``hmdo_geom.synth.keypoints.detect_frame``): the true keypoints projected into
-the paper's 10-camera rig at 2048×1536, Gaussian pixel noise, outliers, and extra noise with low
-confidence where the doll (rigidly posed, not deformed: a stand-in for the deformed one) hides a
-keypoint.
+the SIMULATED detector (``hmdo_geom.synth.keypoints.detect_frame``), the true keypoints projected into
+the paper's 10-camera rig at 2048×1536, with the doll (rigidly posed, not deformed: a stand-in for the
+deformed one) hiding keypoints, under two models, side by side:
 
-Noise: the real detector's robust per-axis error relative to the hand box (MediaPipe on
-``../shared/data/hands``, ``benchmarks/hand_detect_real.measure_real_detector``; when MediaPipe or the
-data are unavailable, the floor alone) times the hand's median box size ``max(w, h)`` in the rig's
-views, never below σ = 6 px with 10 % outliers; plus one row at half that noise.
+- ``simulated (honest)`` (the default): MediaPipe's measured statistics
+  (``benchmarks/detector_statistics.py``): missed hands (more when hidden), left/right swaps, per-joint
+  bias, AR(1) noise across frames, a heavy tail, and one score per hand that says nothing about which
+  keypoints are hidden. The tracker's σ (fit and RANSAC threshold) is the model's median per-joint
+  spread times the hand's median box;
+- ``simulated (oracle)``: the former model. Gaussian noise i.i.d. per frame at the real detector's robust
+  per-axis error relative to the hand box (MediaPipe on ``../shared/data/hands``,
+  ``benchmarks/hand_detect_real.measure_real_detector``; when MediaPipe or the data are unavailable, the
+  floor alone) times the hand's median box size ``max(w, h)``, never below σ = 6 px with 10 % outliers,
+  and hidden keypoints and outliers flagged by a low confidence, which the tracker's 0.6 threshold drops.
 
 The views used for 4/6/8 are a spread subset: farthest-point sampling of the camera directions seen
 from the workspace centre, from ``cam_00``. Each row runs the tracking driver
@@ -95,29 +100,51 @@ def make_sequences(model: HandModel, n_seq: int, n_frames: int):
     return seqs
 
 
-def detections(model, rig, seqs, sigma_px: float, outlier_rate: float, box_px: float, seed: int):
-    """Per sequence a Keypoints2D of all cameras and the true keypoints (F, 21, 3)."""
-    from hmdo_geom.synth.keypoints import SimulatedDetectorOptions, detect_frame
+def oracle_options(sigma_px: float, outlier_rate: float, box_px: float):
+    """The oracle model at the given noise (module notes)."""
+    from hmdo_geom.synth.keypoints import SimulatedDetectorOptions
 
-    opts = SimulatedDetectorOptions(noise_px=sigma_px, occluded_noise_px=2.5 * sigma_px, outlier_rate=outlier_rate,
-                                    outlier_box_px=0.5 * box_px)
+    return SimulatedDetectorOptions(oracle=True, noise_px=sigma_px, occluded_noise_px=2.5 * sigma_px,
+                                    outlier_rate=outlier_rate, outlier_box_px=0.5 * box_px)
+
+
+def honest_sigma_px(options, box_px: float) -> float:
+    """The honest model's median per-joint per-axis spread at the hand's median box, pixels."""
+    return float(np.median(options.spread_rel)) * box_px
+
+
+def detections(model, rig, seqs, options, seed: int):
+    """Per sequence a Keypoints2D of all cameras (the right hand; a view where it is missed or labelled left
+    has none) and the true keypoints (F, 21, 3). The detector's AR(1) state runs through each sequence."""
+    from hmdo_geom.synth.keypoints import detect_frame
+
     rng = np.random.default_rng(seed)
     cams = list(rig)
     out = []
     for _, theta, dolls in seqs:
         F = len(theta)
-        pts = np.zeros((F, len(cams), 1, 21, 2))
+        pts = np.full((F, len(cams), 1, 21, 2), np.nan)
         conf = np.zeros((F, len(cams), 1, 21))
         truth = np.stack([model.keypoints(t) for t in theta])
+        raw = None
         for f in range(F):
-            _, raw = detect_frame(cams, [{"hand": "right", "keypoints": truth[f], "occluders": [dolls[f]]}], rng, opts)
+            views, raw = detect_frame(cams, [{"hand": "right", "keypoints": truth[f], "occluders": [dolls[f]]}], rng,
+                                      options, previous=raw)
             for v, c in enumerate(cams):
-                pts[f, v, 0] = raw[c.name][0].points
-                conf[f, v, 0] = raw[c.name][0].confidence
+                for det in views[c.name]:
+                    if det["hand"] == "right":
+                        pts[f, v, 0] = det["points"]
+                        conf[f, v, 0] = det["confidence"]
         kp = Keypoints2D(frames=np.arange(F), cameras=tuple(c.name for c in cams), hands=("right",), points=pts,
                          confidence=conf, backend="simulated")
         out.append((kp, truth))
     return out
+
+
+def detection_summary(data) -> dict:
+    """Views where the right hand is reported, and keypoints at confidence ≥ 0.6 (the tracker's threshold)."""
+    conf = np.concatenate([kp.confidence[:, :, 0] for kp, _ in data])  # (F, V, 21)
+    return {"views_found": float((conf.max(axis=2) > 0).mean()), "kp_usable": float((conf >= 0.6).mean())}
 
 
 def hand_box_px(model, rig, seqs) -> float:
@@ -223,30 +250,43 @@ def main(argv=None) -> int:
     noise = noise_model(rig, box, None if a.no_real else a.data)
     print(f"Table 1 — {a.sequences} squeeze sequences × {a.frames} frames (dolls {[s[0] for s in seqs]}), "
           f"rig 10 × {rig.cameras[0].size_wh[0]}×{rig.cameras[0].size_wh[1]}, hand box {box:.0f} px")
-    print(f"noise: {noise['source']}; σ = {noise['sigma_px']:.2f} px, outliers {100 * noise['outlier_rate']:.0f} %")
+    from hmdo_geom.synth.keypoints import SimulatedDetectorOptions
+
+    honest = SimulatedDetectorOptions()
+    models = [(honest, honest_sigma_px(honest, box)),
+              (oracle_options(noise["sigma_px"], noise["outlier_rate"], box), noise["sigma_px"])]
+    print(f"detector models: {honest.model} (MediaPipe's statistics, benchmarks/detector_statistics.py; tracker σ = "
+          f"{models[0][1]:.2f} px) and {models[1][0].model} (noise: {noise['source']}; σ = {noise['sigma_px']:.2f} px, "
+          f"outliers {100 * noise['outlier_rate']:.0f} %)")
     subsets = {n: spread_views(rig, n) for n in (4, 6, 8, 10)}
     print("views: " + "; ".join(f"{n}: {[rig.cameras[i].name for i in v]}" for n, v in subsets.items()))
-    head = (f"{'σ px':>6s} {'views':>5s} {'paper mm':>9s} {'triangulation mm':>17s} {'finite':>7s} "
+    head = (f"{'detector model':>18s} {'σ px':>6s} {'views':>5s} {'paper mm':>9s} {'triangulation mm':>17s} "
+            f"{'finite':>7s} "
             f"{'fit mm':>12s} {'tracked mm':>12s} {'joints16 mm':>12s} {'flagged':>7s} {'fit ms':>7s}")
     print(head)
     print("-" * len(head))
     results = []
     with tempfile.TemporaryDirectory() as tmp:
-        for sigma in (noise["sigma_px"], 0.5 * noise["sigma_px"]):
-            data = detections(model, rig, seqs, sigma, noise["outlier_rate"], box, a.seed)
+        for opts, sigma in models:
+            data = detections(model, rig, seqs, opts, a.seed)
+            summ = detection_summary(data)
+            print(f"{opts.model}: hand reported in {100 * summ['views_found']:.1f} % of the views; "
+                  f"{100 * summ['kp_usable']:.1f} % of the keypoints at confidence ≥ 0.6")
             for n, views in subsets.items():
-                r = run_views(model, rig, data, views, sigma, Path(tmp) / f"s{sigma:.2f}")
-                results.append((sigma, n, r))
-                print(f"{sigma:6.2f} {n:5d} {PAPER_MM[n]:9.2f} {r['tri'][0]:8.2f} ± {r['tri'][1]:5.2f} "
+                r = run_views(model, rig, data, views, sigma, Path(tmp) / f"{'o' if opts.oracle else 'h'}")
+                results.append((opts.model, n, r))
+                print(f"{opts.model:>18s} {sigma:6.2f} {n:5d} {PAPER_MM[n]:9.2f} "
+                      f"{r['tri'][0]:8.2f} ± {r['tri'][1]:5.2f} "
                       f"{100 * r['tri_finite']:6.1f}% {r['fit'][0]:5.2f} ± {r['fit'][1]:4.2f} "
                       f"{r['track'][0]:5.2f} ± {r['track'][1]:4.2f} {r['joints16'][0]:5.2f} ± {r['joints16'][1]:4.2f} "
                       f"{r['flagged']:7d} {r['fit_ms_median']:7.1f}", flush=True)
-            if sigma == noise["sigma_px"]:
+            if opts.oracle:
                 speed = fit_speed(model, rig, data, sigma)
-    full = [r for s, n, r in results if s == noise["sigma_px"]]
-    below = all(r["track"][0] < PAPER_MM[n] for (s, n, r) in results if s == noise["sigma_px"])
-    trend = all(full[i]["track"][0] > full[i + 1]["track"][0] for i in range(len(full) - 1))
-    print(f"below the paper at every view count: {below}; decreasing with views: {trend}")
+    for name in dict.fromkeys(m for m, _, _ in results):
+        full = [r for m, n, r in results if m == name]
+        below = all(r["track"][0] < PAPER_MM[n] for (m, n, r) in results if m == name)
+        trend = all(full[i]["track"][0] > full[i + 1]["track"][0] for i in range(len(full) - 1))
+        print(f"{name}: below the paper at every view count: {below}; decreasing with views: {trend}")
     print(f"\nHand fit speed (10 views, warm start from the previous frame, best of 3 passes; goal ≤ 50 ms): "
           f"{speed['warm_ms']:.1f} ms/frame wall, {speed['warm_cpu_ms']:.1f} ms/frame CPU; first frame (palm "
           f"alignment) {speed['palm_init_ms']:.1f} ms wall")

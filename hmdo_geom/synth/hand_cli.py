@@ -38,9 +38,16 @@ def register_synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rig", type=Path, help="rig.json (default: the synthetic 10-camera rig, seed 0)")
     p.add_argument("--scale", type=float, default=RenderOptions().scale,
                    help="image scale (0.25: 2048×1536 → 512×384)")
-    p.add_argument("--noise-px", type=float, default=det.noise_px, help="simulated detector noise, pixels")
+    p.add_argument("--oracle", action="store_true", default=det.oracle,
+                   help="simulated detector: the oracle model (for tests of other stages) instead of the honest one")
+    p.add_argument("--noise-px", type=float, default=det.noise_px,
+                   help="simulated detector noise, pixels (the oracle model's)")
     p.add_argument("--outlier-rate", type=float, default=det.outlier_rate,
                    help="simulated detector outlier fraction")
+    p.add_argument("--no-forearm", dest="forearm", action="store_false", default=seq.forearm,
+                   help="render the hand alone, without its forearm (the world before the forearm)")
+    p.add_argument("--no-skin", dest="skin", action="store_false", default=seq.skin,
+                   help="flat skin colour: no skin texture, palm/back contrast, nails or wrap lighting")
     p.add_argument("--material", choices=("plush", "stiff"), default="plush",
                    help="doll material preset: plush (25 mm presses, the suite's) or stiff (8 mm)")
     p.add_argument("--seed", type=int, default=RenderOptions().seed)
@@ -102,8 +109,10 @@ def cmd_sequence(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     model = HandModel.build("right")
     opts = sequence_options(args.material, form=args.form, n_frames=args.n_frames, fps=args.fps,
-                            render=RenderOptions(scale=args.scale, seed=args.seed),
-                            detector=SimulatedDetectorOptions(noise_px=args.noise_px, outlier_rate=args.outlier_rate))
+                            render=RenderOptions(scale=args.scale, seed=args.seed), forearm=args.forearm,
+                            skin=args.skin,
+                            detector=SimulatedDetectorOptions(oracle=args.oracle, noise_px=args.noise_px,
+                                                              outlier_rate=args.outlier_rate))
     try:
         with tqdm(total=args.n_frames, desc="sequence", unit="frame", disable=args.n_frames < 2) as bar:
             rep = write_interaction_sequence(args.out, rig, doll, options=opts, hand=model, seed=args.seed,

@@ -38,6 +38,9 @@ class SceneBody:
     instance_id : int, 1 for the object, 2, 3, ... for hands (see :mod:`hmdo_geom.conventions`)
     world_from_body : (R (3, 3), t (3,)) pose, metres
     color : (3,) uint8 albedo used when the mesh has no vertex colours
+    wrap : float >= 0, wrap lighting (a cheap sub-surface look for skin): the key light reaches ``wrap`` past the
+        terminator, ``max(n·l + wrap, 0) / (1 + wrap)``, and a cast shadow keeps ``wrap / (1 + wrap)`` of it;
+        0 is plain Lambert (see :data:`SKIN_WRAP`)
     """
 
     mesh: TriMesh
@@ -45,10 +48,13 @@ class SceneBody:
     world_from_body: tuple[np.ndarray, np.ndarray] = field(
         default_factory=lambda: (np.eye(3), np.zeros(3)))
     color: tuple[int, int, int] = tuple(int(c) for c in _SKIN)
+    wrap: float = 0.0
 
     def __post_init__(self) -> None:
         if not 1 <= self.instance_id <= 255:
             raise ValueError(f"SceneBody.instance_id: expected 1..255, got {self.instance_id}")
+        if not 0.0 <= self.wrap <= 1.0:
+            raise ValueError(f"SceneBody.wrap: expected 0..1, got {self.wrap}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -135,6 +141,112 @@ def table_albedo(points: np.ndarray) -> np.ndarray:
     base = np.array([0.74, 0.62, 0.47])
     shade = 0.88 + 0.07 * grain + 0.05 * n
     return base[None] * shade[:, None]
+
+
+#: wrap lighting of skin bodies (:attr:`SceneBody.wrap`)
+SKIN_WRAP = 0.3
+#: albedo factor of the back of the hand and forearm against the palm side: a little darker, hardly another hue
+#: (the classical segmenter tells skin from the doll by rg chromaticity near :data:`_SKIN`'s; a tanned, redder
+#: back took the tiger's orange side there and cost the pipeline test its object poses)
+DORSAL_TINT = (0.88, 0.875, 0.875)
+#: albedo factor of the palm side (lighter, a touch pinker)
+PALMAR_TINT = (1.04, 1.03, 1.03)
+#: nail albedo (lighter and pinker than the skin) and that of the nail's free edge
+NAIL_RGB = (238, 196, 192)
+NAIL_EDGE_RGB = (246, 226, 216)
+
+
+def skin_albedo(points: np.ndarray, seed: int = 4) -> np.ndarray:
+    """(N, 3) float albedo in [0, 1] of skin at points (N, 3) of a body's own frame (metres): the renderer's skin
+    colour with a low-frequency variation (±6 % brightness over ~5 cm, ±1 % redness over ~2 cm)."""
+    p = np.asarray(points, dtype=np.float64)
+
+    def fbm3(scale: float, s: int) -> np.ndarray:
+        q = p * scale
+        return (_fbm(q[:, 0], q[:, 1], s) + _fbm(q[:, 1], q[:, 2], s + 1) + _fbm(q[:, 2], q[:, 0], s + 2)) / 3
+
+    bright = 1.0 + 0.06 * fbm3(60.0, seed)
+    red = 0.01 * fbm3(150.0, seed + 10)
+    base = _SKIN.astype(np.float64) / 255.0
+    return np.clip(base[None] * bright[:, None] * np.column_stack([1 + red, 1 - 0.5 * red, 1 - 0.5 * red]), 0, 1)
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _dorsal_directions(model) -> np.ndarray:
+    """(16, 3) unit directions out of the back of each joint's segment of the rest hand: the bone direction crossed
+    with the flexion axis, signed against the middle finger's rest curl (its tip bends towards the palm); the
+    wrist's is the mean of the four finger knuckles'."""
+    from hmdo_geom.hand.skeleton import JOINT_KEYPOINT
+
+    kp = np.asarray(model.rest_keypoints, dtype=np.float64)
+    out = np.empty((len(JOINT_KEYPOINT), 3))
+    for j in range(1, len(JOINT_KEYPOINT)):
+        k = int(JOINT_KEYPOINT[j])
+        e = np.cross(kp[k + 1] - kp[k], np.asarray(model.axes[j])[:, 0])
+        out[j] = e / np.linalg.norm(e)
+    bone = (kp[10] - kp[9]) / np.linalg.norm(kp[10] - kp[9])
+    curl = kp[12] - kp[9]
+    palmar = curl - (curl @ bone) * bone
+    mcp = [list(JOINT_KEYPOINT).index(k) for k in (5, 9, 13, 17)]
+    if out[mcp[1]] @ palmar > 0:  # the flexion axes' sign convention: one flip for the whole hand
+        out[1:] *= -1
+    back = out[mcp].mean(axis=0)
+    out[0] = back / np.linalg.norm(back)
+    return out
+
+
+def hand_skin_colors(model) -> np.ndarray:
+    """(N, 3) uint8 albedo of the hand model's vertices (rest topology): skin with a low-frequency variation
+    (:func:`skin_albedo`), a darker back (:data:`DORSAL_TINT`) against a lighter palm (:data:`PALMAR_TINT`), faint
+    flexion creases on the palm side of the finger joints, and nails (:data:`NAIL_RGB`, a paler free edge) on
+    the back of each distal segment from 35 % of its length to the tip.
+
+    Parameters
+    ----------
+    model : hmdo_geom.hand.model.HandModel
+
+    Returns
+    -------
+    (N, 3) uint8, to set as the posed mesh's ``vertex_colors`` (they ride with the skinning)
+    """
+    from hmdo_geom.hand.skeleton import JOINT_KEYPOINT, KEYPOINT_JOINT, TIP_KEYPOINTS
+
+    V = np.asarray(model.vertices, dtype=np.float64)
+    normals = model.rest_mesh.compute_vertex_normals()
+    kp = np.asarray(model.rest_keypoints, dtype=np.float64)
+    owner = np.asarray(model.weights).argmax(axis=1)
+    dorsal = _dorsal_directions(model)
+    back = _smoothstep((np.einsum("ij,ij->i", normals, dorsal[owner]) + 0.25) / 0.6)[:, None]
+    tint = np.asarray(PALMAR_TINT) + back * (np.asarray(DORSAL_TINT) - np.asarray(PALMAR_TINT))
+    alb = skin_albedo(V) * tint
+    crease = np.zeros(len(V))
+    for j in range(2, len(JOINT_KEYPOINT)):  # the finger joints' planes (not the thumb's CMC, joint 1)
+        k = int(JOINT_KEYPOINT[j])
+        d = kp[k + 1] - kp[k]
+        d /= np.linalg.norm(d)
+        rel = V - kp[k]
+        near = np.linalg.norm(rel, axis=1) < 0.02
+        crease = np.maximum(crease, near * np.exp(-(rel @ d / 0.0009) ** 2))
+    alb *= (1.0 - 0.12 * crease * (1.0 - back[:, 0]))[:, None]
+    for t in TIP_KEYPOINTS:
+        j = int(KEYPOINT_JOINT[t])
+        base = kp[t - 1]
+        d = kp[t] - base
+        length = np.linalg.norm(d)
+        d /= length
+        rel = V - base
+        along = rel @ d / length
+        facing = normals @ dorsal[j]
+        w = (_smoothstep((along - 0.35) / 0.12) * _smoothstep((facing - 0.35) / 0.2)
+             * (owner == j) * (rel @ dorsal[j] > 0))[:, None]
+        edge = _smoothstep((along - 0.84) / 0.1)[:, None]
+        nail = (np.asarray(NAIL_RGB) + edge * (np.asarray(NAIL_EDGE_RGB) - np.asarray(NAIL_RGB))) / 255.0
+        alb = alb + w * (nail - alb)
+    return np.clip(np.round(alb * 255.0), 0, 255).astype(np.uint8)
 
 
 def backdrop_radiance(directions: np.ndarray) -> np.ndarray:
@@ -275,11 +387,14 @@ class RigRenderer:
         view = dirs[idx].astype(np.float64)
         view /= np.linalg.norm(view, axis=1, keepdims=True)
         normal[np.einsum("ij,ij->i", normal, view) > 0] *= -1  # seen from inside through a gap
-        lit_key = np.clip(normal @ self._light, 0, None)
+        n_dot_l = normal @ self._light
         head = np.clip(-np.einsum("ij,ij->i", normal, view), 0, None)
-        if o.shadows:
+        if o.shadows:  # a shadowed point keeps only its wrapped, unlit part: continuous across the terminator
             points = origins[idx] + dirs[idx] * t_hit[:, None]
-            lit_key = lit_key * ~self._occluded(caster, poses, points + normal * 1e-4)
+            shadowed = self._occluded(caster, poses, points + normal * 1e-4)
+            n_dot_l = np.where(shadowed, np.minimum(n_dot_l, 0.0), n_dot_l)
+        wrap = np.array([b.wrap for b in bodies], np.float64)[gid]
+        lit_key = np.clip((n_dot_l + wrap) / (1.0 + wrap), 0, None)
         radiance[idx] = albedo * (o.ambient + o.key * lit_key + o.headlight * head)[:, None]
         if o.shadows:
             self._table_shadows(caster, poses, bodies, batch, radiance, seen)

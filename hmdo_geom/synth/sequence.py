@@ -25,6 +25,7 @@ import numpy as np
 
 from hmdo_geom.hand.model import HandModel
 from hmdo_geom.mesh.trimesh import TriMesh
+from hmdo_geom.synth.arm import ForearmOptions, ForearmPose
 from hmdo_geom.synth.contact_truth import (  # noqa: F401  (re-exported: the truth's options live in the sequence's)
     ContactOptions,
     ContactResult,
@@ -575,6 +576,11 @@ class SequenceOptions:
     contact : ContactOptions
     detector : SimulatedDetectorOptions
     limits : hmdo_geom.synth.truth_check.TruthLimits or None (defaults): what every truth frame must meet
+    forearm : bool, render a forearm attached at the wrist (:mod:`hmdo_geom.synth.arm`; part of the hand's
+        instance, not of the hand model's truth); False renders the hand model alone (the world before it)
+    forearm_options : ForearmOptions, its shape and placement
+    skin : bool, shade the hand as skin (:func:`hmdo_geom.synth.render.hand_skin_colors`: texture, palm/back
+        contrast, nails; wrap lighting); False: one flat skin colour, plain Lambert
 
     :func:`sequence_options` fills ``motion`` and ``contact`` from a :class:`Material` preset.
     """
@@ -587,6 +593,9 @@ class SequenceOptions:
     contact: ContactOptions = field(default_factory=ContactOptions)
     detector: object = None
     limits: object = None
+    forearm: bool = True
+    forearm_options: ForearmOptions = field(default_factory=ForearmOptions)
+    skin: bool = True
 
     def __post_init__(self) -> None:
         if self.n_frames < 1:
@@ -734,20 +743,90 @@ def write_interaction_sequence(out, rig, doll: TriMesh, *, options: SequenceOpti
     done = _complete_frames(layout, renderer, o.n_frames)
     motion, results, checks, planned = _plan_or_replay(model, doll, o, seed, layout.truth / "contact.json",
                                                        replay=all(done))
+    look = hand_look(model, np.stack([model.keypoints(th) for th in motion.theta]),
+                     [doll.vertices @ R.T + t for R, t in zip(motion.object_R, motion.object_t, strict=True)],
+                     workspace_center(rig), o)
     rng_det = np.random.default_rng([seed, 11])
-    report, hand_frames, kp_frames = [], [], []
+    report, hand_frames, kp_frames, det_raw = [], [], [], None
     for k in range(o.n_frames):
         fk = model.forward(motion.theta[k])
-        deformed = _write_frame(layout, renderer, doll, model, motion, fk, k, results[k], done[k])
-        kp_frame, hand_frame = _frame_keypoints(renderer, model, motion, fk, deformed, k, rng_det, dopts)
+        deformed = _write_frame(layout, renderer, doll, model, motion, fk, k, results[k], done[k], look)
+        kp_frame, hand_frame, det_raw = _frame_keypoints(renderer, model, motion, fk, deformed, k, rng_det, dopts,
+                                                         det_raw)
         kp_frames.append(kp_frame)
         hand_frames.append(hand_frame)
         report.append(_frame_report(motion, k, results[k], checks[k]))
         if progress is not None:
             progress(k + 1, o.n_frames)
     _write_sequence_truth(layout, model, motion, planned, hand_frames, kp_frames, report, dopts, seed)
-    _write_timing_and_manifest(layout, rig, renderer, o, ropts, planned, seed, doll_name)
+    _write_timing_and_manifest(layout, rig, renderer, o, ropts, planned, seed, doll_name, look)
     return {"frames": report}
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class HandLook:
+    """How the hand is rendered in a sequence (not its truth).
+
+    Attributes
+    ----------
+    colors : (N, 3) uint8 or None, the hand model's vertex albedo (None: the model's flat skin colour)
+    wrap : float, wrap lighting of the skin (:attr:`hmdo_geom.synth.render.SceneBody.wrap`)
+    forearm : ForearmPose or None, the forearm relative to the hand (None: no forearm)
+    forearm_options : ForearmOptions
+    """
+
+    colors: np.ndarray | None = None
+    wrap: float = 0.0
+    forearm: ForearmPose | None = None
+    forearm_options: ForearmOptions = field(default_factory=ForearmOptions)
+
+    def bodies(self, model: HandModel, hand_mesh: TriMesh, keypoints: np.ndarray, instance_id: int = 2) -> list:
+        """The hand's scene bodies of one frame: the (coloured) hand mesh, and the forearm when there is one,
+        both with the hand's instance id (the forearm occludes as the hand does)."""
+        from hmdo_geom.synth.arm import forearm_mesh
+        from hmdo_geom.synth.render import SceneBody
+
+        mesh = hand_mesh if self.colors is None else hand_mesh.copy_with(vertex_colors=self.colors)
+        out = [SceneBody(mesh=mesh, instance_id=instance_id, wrap=self.wrap)]
+        if self.forearm is not None:
+            out.append(SceneBody(mesh=forearm_mesh(keypoints, self.forearm, side=model.side,
+                                                   options=self.forearm_options, colored=self.colors is not None),
+                                 instance_id=instance_id, wrap=self.wrap))
+        return out
+
+
+def workspace_center(rig) -> np.ndarray:
+    """(3,) metres: the rig's workspace centre (its metadata from :func:`hmdo_geom.synth.rig.make_rig`, else that
+    function's default)."""
+    from hmdo_geom.synth.rig import SynthRigOptions
+
+    meta = getattr(rig, "metadata", None) or {}
+    centre = (meta.get("options") or {}).get("workspace_center", SynthRigOptions().workspace_center)
+    return np.asarray(centre, dtype=np.float64)
+
+
+def hand_look(model: HandModel, keypoints: np.ndarray, doll_world: list[np.ndarray], center,
+              o: SequenceOptions) -> HandLook:
+    """How a sequence's hand is rendered: its skin colours (``o.skin``) and its forearm (``o.forearm``: one wrist
+    bend for every frame, clear of the doll as it moves, :func:`hmdo_geom.synth.arm.plan_forearm`).
+
+    Parameters
+    ----------
+    model : HandModel
+    keypoints : (K, 21, 3) metres, world, the hand's keypoints per frame
+    doll_world : K arrays (N, 3), metres, the (rest) doll's vertices in the world per frame
+    center : (3,) metres, the workspace centre (:func:`workspace_center`)
+    o : SequenceOptions
+    """
+    from hmdo_geom.synth.arm import plan_forearm
+    from hmdo_geom.synth.render import SKIN_WRAP, hand_skin_colors
+
+    arm = None
+    if o.forearm:
+        arm = plan_forearm(keypoints, doll_world, side=model.side, workspace_center=center, options=o.forearm_options)
+    if not o.skin:
+        return HandLook(forearm=arm, forearm_options=o.forearm_options)
+    return HandLook(colors=hand_skin_colors(model), wrap=SKIN_WRAP, forearm=arm, forearm_options=o.forearm_options)
 
 
 def _write_fixed_truth(layout, renderer, doll: TriMesh, model: HandModel) -> None:
@@ -792,8 +871,12 @@ def _plan_or_replay(model: HandModel, doll: TriMesh, o: SequenceOptions, seed: i
 
 
 def _write_frame(layout, renderer, doll: TriMesh, model: HandModel, motion: Motion, fk, k: int, res,
-                 done: bool) -> TriMesh:
-    """Frame ``k``'s deformed doll; unless ``done``, render and write its images, hand masks and truth meshes."""
+                 done: bool, look: HandLook | None = None) -> TriMesh:
+    """Frame ``k``'s deformed doll; unless ``done``, render and write its images, hand masks and truth meshes.
+
+    The forearm of ``look`` is rendered with the hand's instance id (in ``hand_masks``, not in the object's visible
+    ``masks``, in ``depth`` and ``instance``) and written to ``truth/arm/<frame>.ply`` (world frame); ``truth/hand``
+    holds the hand model's mesh alone."""
     from hmdo_geom.fileio import write_png
     from hmdo_geom.mesh.io import load_mesh, save_mesh
     from hmdo_geom.synth.render import SceneBody
@@ -806,30 +889,36 @@ def _write_frame(layout, renderer, doll: TriMesh, model: HandModel, motion: Moti
     if done:
         return deformed
     hand_mesh = model.posed_mesh(fk)
+    hand_bodies = (look or HandLook()).bodies(model, hand_mesh, fk.keypoints)
     views = renderer.render([SceneBody(mesh=deformed, instance_id=1, world_from_body=(motion.object_R[k],
                                                                                       motion.object_t[k])),
-                             SceneBody(mesh=hand_mesh, instance_id=2)], frame=k)
+                             *hand_bodies], frame=k)
     for v in views:
         write_view(layout, v, k)
         write_png(layout.truth_image("hand_masks", v.camera, k), v.hand_mask.astype(np.uint8) * 255)
     save_mesh(truth / "hand" / f"{k:06d}.ply", hand_mesh)
+    if len(hand_bodies) > 1:
+        save_mesh(truth / "arm" / f"{k:06d}.ply", hand_bodies[1].mesh)
     (truth / "contact").mkdir(parents=True, exist_ok=True)
     np.savez_compressed(truth / "contact" / f"{k:06d}.npz", displacement_mm=(Vd - doll.vertices) * 1e3)
     save_mesh(obj_path, deformed)  # last: marks the frame complete
     return deformed
 
 
-def _frame_keypoints(renderer, model: HandModel, motion: Motion, fk, deformed: TriMesh, k: int, rng, dopts):
-    """Frame ``k``'s simulated 2D detections (the doll occludes) and its hand truth record."""
+def _frame_keypoints(renderer, model: HandModel, motion: Motion, fk, deformed: TriMesh, k: int, rng, dopts,
+                     previous=None):
+    """Frame ``k``'s simulated 2D detections (the doll occludes), its hand truth record, and the detector's raw
+    output (``previous`` is the last frame's: the honest detector's noise is correlated in time)."""
     from hmdo_geom.synth.keypoints import detect_frame
 
     world_doll = deformed.transformed(motion.object_R[k], motion.object_t[k])
     views_kp, raw = detect_frame(renderer.cameras, [{"hand": model.side, "keypoints": fk.keypoints,
-                                                        "occluders": [world_doll]}], rng, dopts)
+                                                        "occluders": [world_doll]}], rng, dopts,
+                                   previous=previous)
     hand_frame = {"frame": k, "theta": motion.theta[k], "joints": fk.joints, "keypoints": fk.keypoints,
                   "keypoints_2d": {c: raw[c][0].true_points for c in raw},
                   "occluded": {c: raw[c][0].occluded.tolist() for c in raw}}
-    return {"frame": k, "views": views_kp}, hand_frame
+    return {"frame": k, "views": views_kp}, hand_frame, raw
 
 
 def _frame_report(motion: Motion, k: int, res, chk) -> dict:
@@ -865,7 +954,7 @@ def _write_sequence_truth(layout, model: HandModel, motion: Motion, planned: Mot
 
 
 def _write_timing_and_manifest(layout, rig, renderer, o: SequenceOptions, ropts, planned: MotionOptions, seed: int,
-                               doll_name: str) -> None:
+                               doll_name: str, look: HandLook | None = None) -> None:
     """``timestamps.csv`` (k / fps and a seeded per-camera offset of ~20 µs) and the session manifest."""
     from dataclasses import asdict
 
@@ -878,7 +967,9 @@ def _write_timing_and_manifest(layout, rig, renderer, o: SequenceOptions, ropts,
                                    for k in range(o.n_frames) for i, cam in enumerate(renderer.cameras)])
     cfg = {"form": str(InteractionForm(o.form)), "n_frames": o.n_frames, "fps": o.fps, "doll": doll_name,
            "limits": asdict(o.limits) if o.limits is not None else None,
-           "render": asdict(ropts), "motion": asdict(planned), "contact": asdict(o.contact)}
+           "render": asdict(ropts), "motion": asdict(planned), "contact": asdict(o.contact),
+           "forearm": asdict(look.forearm) if look is not None and look.forearm is not None else None,
+           "skin": bool(o.skin)}
     write_session_manifest(layout.root, SessionManifest(
         rig_name=rig.name, fps=o.fps, n_frames=o.n_frames,
         cameras=[{"name": c.name, "serial": c.serial} for c in renderer.cameras], synthetic=True,

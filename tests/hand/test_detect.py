@@ -269,7 +269,9 @@ def test_simulated_backend_noise_occlusion_and_seed(synth_session):
     from hmdo_geom.synth.keypoints import SimulatedDetectorOptions, occlusion, simulate_session_keypoints
 
     root, rig, truth_kp, centres = synth_session
-    opts = SimulatedDetectorOptions(noise_px=2.0, occluded_noise_px=6.0, outlier_rate=0.0)
+    # the oracle model: this test checks its configured pixel noise and occlusion-flagging confidences (the
+    # honest model misses hands and gives one score per hand; tests/synth/test_keypoints.py covers it)
+    opts = SimulatedDetectorOptions(oracle=True, noise_px=2.0, occluded_noise_px=6.0, outlier_rate=0.0)
     kp = simulate_session_keypoints(root, opts, seed=3)
     assert kp.backend == "simulated" and kp.cameras == tuple(rig.names) and kp.points.shape == (2, 4, 1, 21, 2)
     again = simulate_session_keypoints(root, opts, seed=3)
@@ -312,7 +314,8 @@ def test_simulated_backend_two_hands_occlude_each_other(tmp_path, synth_session)
     left[:4] += np.array([0.0, 0.05, 0.0])  # the left hand's own keypoints stay clear of its ball
     write_json(truth / "hand_poses.json", {"hands": [{"hand": "left", "frames": [{"frame": 0, "keypoints": left}]},
                                                      {"hand": "right", "frames": [{"frame": 0, "keypoints": right}]}]})
-    kp = simulate_session_keypoints(tmp_path / "s", SimulatedDetectorOptions(outlier_rate=0.0), seed=0)
+    # the oracle model: occlusion shows only in its confidences (the honest model's are per hand)
+    kp = simulate_session_keypoints(tmp_path / "s", SimulatedDetectorOptions(oracle=True, outlier_rate=0.0), seed=0)
     assert kp.hands == ("right", "left") and kp.points.shape == (1, 4, 2, 21, 2)
     conf = kp.confidence[0]
     seen = conf > 0
@@ -350,11 +353,12 @@ def hmdo(monkeypatch):
 def test_cli_simulated_and_file(hmdo, synth_session, tmp_path, capsys):
     root, rig, _, _ = synth_session
     out = tmp_path / "kp2d.json"
-    assert hmdo(["-q", "hand", "detect", str(root), "--backend", "simulated", "--noise-px", "3",
+    assert hmdo(["-q", "hand", "detect", str(root), "--backend", "simulated", "--oracle", "--noise-px", "3",
                  "--outlier-rate", "0.1", "--seed", "7", "--out", str(out)]) == 0
     kp = read_kp2d(out, camera_names=rig.names)
     doc = json.loads(out.read_text())
     assert doc["provenance"]["seed"] == 7 and doc["provenance"]["config"]["noise_px"] == 3.0
+    assert doc["provenance"]["config"]["model"] == "simulated (oracle)"
     out2 = tmp_path / "copy.json"
     assert hmdo(["-q", "hand", "detect", str(root), "--backend", "file", "--source", str(out),
                  "--out", str(out2)]) == 0

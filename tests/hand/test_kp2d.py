@@ -91,7 +91,7 @@ def test_simulated_writer_output_is_accepted(tmp_path):
     rng = np.random.default_rng(0)
     kps = rng.uniform(-0.05, 0.05, (21, 3))
     kps[20] = (5.0, 0.0, 0.0)  # far outside every image: confidence 0
-    opts = SimulatedDetectorOptions(outlier_rate=0.0)
+    opts = SimulatedDetectorOptions(oracle=True, outlier_rate=0.0)  # oracle: every hand found (the format is tested)
     frames = []
     for k in range(2):
         views, _ = detect_frame(cams, [{"hand": "right", "keypoints": kps, "occluders": []}], rng, opts)

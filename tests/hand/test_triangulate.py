@@ -244,7 +244,9 @@ def test_simulated_detector_outliers_rejected():
 
     rig = make_rig(SynthRigOptions(), seed=1).scaled(0.25)  # 512×384
     rng = np.random.default_rng(11)
-    det_opt = SimulatedDetectorOptions(noise_px=0.75, outlier_rate=0.10, outlier_box_px=15.0)
+    # the oracle model: a RANSAC test needs known pixel noise and flagged outliers on random points (not a hand,
+    # so no hand box, bias or misses: the honest model does not apply)
+    det_opt = SimulatedDetectorOptions(oracle=True, noise_px=0.75, outlier_rate=0.10, outlier_box_px=15.0)
     F = 40
     X = np.array([0.0, 0.0, 0.15]) + rng.uniform(-0.06, 0.06, (F, 1, 3)) + rng.uniform(-0.07, 0.07, (F, 21, 3))
     pts = np.empty((F, len(rig), 21, 2))

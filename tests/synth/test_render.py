@@ -80,3 +80,36 @@ def test_render_options_validate():
         RenderOptions(scale=0)
     with pytest.raises(ValueError, match="instance_id"):
         SceneBody(mesh=icosphere(0.01, 1), instance_id=0)
+    with pytest.raises(ValueError, match="wrap"):
+        SceneBody(mesh=icosphere(0.01, 1), wrap=1.5)
+
+
+def test_wrap_lighting_softens_the_terminator_only(rig):
+    """Wrap lighting (the skin's sub-surface look): unchanged where the key light falls square on, brighter past the
+    terminator and in cast shadows; with wrap 0 the old Lambert shading, pixel for pixel."""
+    r = RigRenderer(rig, RenderOptions(scale=0.25, noise_sigma=0.0))
+    ball = icosphere(0.05, 4)
+    pose = (np.eye(3), np.array([0.0, 0.0, 0.12]))
+    plain = r.render([SceneBody(mesh=ball, world_from_body=pose, color=(200, 160, 140))])
+    again = r.render([SceneBody(mesh=ball, world_from_body=pose, color=(200, 160, 140), wrap=0.0)])
+    wrapped = r.render([SceneBody(mesh=ball, world_from_body=pose, color=(200, 160, 140), wrap=0.3)])
+    light = np.asarray(RenderOptions().light_dir) / np.linalg.norm(RenderOptions().light_dir)
+    seen = [0, 0]
+    for cam, vp, va, vw in zip(r.cameras, plain, again, wrapped, strict=True):
+        assert np.array_equal(vp.color, va.color)
+        m = vp.object_mask
+        # the ball's normal at each pixel, from the depth: the point on the ray minus the centre
+        origins, dirs = cam.pixel_rays(normalize=False)
+        p = origins + dirs * vp.depth.reshape(-1)[:, None]
+        n = (p - pose[1]) / 0.05
+        ndl = (n @ light).reshape(m.shape)
+        lum_p, lum_w = vp.color.astype(float).sum(axis=2), vw.color.astype(float).sum(axis=2)
+        square = m & (ndl > 0.97)
+        past = m & (ndl < -0.05) & (ndl > -0.2)
+        if square.sum() > 5:
+            assert np.abs(lum_w[square] - lum_p[square]).mean() < 6.0
+            seen[0] += 1
+        if past.sum() > 5:
+            assert (lum_w[past] - lum_p[past]).mean() > 20.0
+            seen[1] += 1
+    assert min(seen) >= 1  # both regions were measured

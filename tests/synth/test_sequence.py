@@ -90,14 +90,47 @@ def test_sequence_session_truth_and_determinism(hand, tiger, poke_session, tmp_p
     masks = sorted((truth / "hand_masks").rglob("*.png"))
     assert len(masks) == 3 * N_CAMERAS
     kp2d = json.loads((a / "kp2d.json").read_text())
-    assert kp2d["backend"] == "simulated" and len(kp2d["frames"]) == 3
-    v = kp2d["frames"][1]["views"][s.camera_names[0]][0]
-    assert len(v["points"]) == 21 and len(v["confidence"]) == 21
+    assert kp2d["backend"] == "simulated" and kp2d["model"] == "simulated (honest)" and len(kp2d["frames"]) == 3
+    views = kp2d["frames"][1]["views"]
+    assert set(views) == set(s.camera_names)  # every camera listed; the honest model may miss the hand in some
+    for v in (d for dets in views.values() for d in dets):
+        assert len(v["points"]) == 21 and len(v["confidence"]) == 21 and len(set(v["confidence"]) - {0.0}) <= 1
     # same seed, same everything
     _write(tmp_path / "b", hand, tiger)
     for rel in ("truth/hand_poses.json", "truth/contact.json", "kp2d.json", "truth/object/000001.ply",
                 f"cams/{s.camera_names[3]}/000001.png"):
         assert (a / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
+
+
+def test_forearm_is_hand_in_the_masks_but_not_in_the_hand_truth(hand, poke_session):
+    """The default world renders a forearm with the hand's instance id: it is in ``hand_masks`` (and never in the
+    object's visible ``masks``), is recorded in ``truth/arm``, and is not part of ``truth/hand`` (the model's mesh)."""
+    from hmdo_geom.fileio import read_image
+    from hmdo_geom.rig import load_rig
+    from hmdo_geom.synth.render import RenderOptions, RigRenderer, SceneBody
+
+    a, _ = poke_session
+    truth = a / "truth"
+    rig = load_rig(truth / "rig.json")
+    renderer = RigRenderer(rig, RenderOptions(scale=1.0, noise_sigma=0.0, shadows=False))
+    arm_pixels = 0
+    for k in range(3):
+        hm, arm = load_mesh(truth / "hand" / f"{k:06d}.ply"), load_mesh(truth / "arm" / f"{k:06d}.ply")
+        assert len(hm.vertices) == len(hand.vertices)  # the hand model alone
+        # attached at the wrist: the wrist keypoint is inside the arm's end
+        wrist = hand.keypoints(np.array(json.loads((truth / "hand_poses.json").read_text())["hands"][0]["frames"][k]
+                                        ["theta"]))[0]
+        assert np.linalg.norm(arm.vertices - wrist, axis=1).min() < 0.03
+        hand_only = renderer.render([SceneBody(mesh=hm, instance_id=2)], frame=k)
+        arm_only = renderer.render([SceneBody(mesh=arm, instance_id=2)], frame=k)
+        for v_h, v_a in zip(hand_only, arm_only, strict=True):
+            written = read_image(truth / "hand_masks" / v_h.camera / f"{k:06d}.png", unchanged=True) > 0
+            obj = read_image(truth / "masks" / v_h.camera / f"{k:06d}.png", unchanged=True) > 0
+            only_arm = v_a.hand_mask & ~v_h.hand_mask
+            assert not np.any(written & obj)
+            assert not np.any(written & ~(v_h.hand_mask | v_a.hand_mask))  # nothing else is hand
+            arm_pixels += int((written & only_arm).sum())
+    assert arm_pixels > 50  # the arm shows as hand in the written masks
 
 
 def test_synth_check_remeasures_a_written_session(poke_session, tmp_path):
@@ -126,7 +159,8 @@ def test_simulated_detector_noise_matches_configuration(hand, uv_sphere):
     cam = make_rig(seed=0)[0]
     kp = hand.rest_keypoints + np.array([0.0, 0.0, 0.15])
     rng = np.random.default_rng(0)
-    opts = SimulatedDetectorOptions(noise_px=2.0, outlier_rate=0.0)
+    # the oracle model's configured noise, outliers and occlusion confidences (the honest model: test_keypoints.py)
+    opts = SimulatedDetectorOptions(oracle=True, noise_px=2.0, outlier_rate=0.0)
     res = [detect(cam, kp, [], rng, opts) for _ in range(400)]
     err = np.concatenate([r.points - r.true_points for r in res])
     assert np.abs(err.mean(axis=0)).max() < 0.05
@@ -134,13 +168,13 @@ def test_simulated_detector_noise_matches_configuration(hand, uv_sphere):
     conf = np.concatenate([r.confidence for r in res])
     assert conf.mean() == pytest.approx(0.9, abs=0.01)
     # outliers at the configured rate (binomial, 4 sigma)
-    opts = SimulatedDetectorOptions(noise_px=2.0, outlier_rate=0.1)
+    opts = SimulatedDetectorOptions(oracle=True, noise_px=2.0, outlier_rate=0.1)
     out = np.concatenate([detect(cam, kp, [], rng, opts).outlier for _ in range(400)])
     assert abs(out.mean() - 0.1) < 4 * np.sqrt(0.1 * 0.9 / out.size)
     # an occluder between the camera and the hand: every keypoint hidden, confidence drops, more noise
     mid = 0.5 * (cam.center + kp.mean(axis=0))
     wall = uv_sphere(0.08, mid)
-    opts = SimulatedDetectorOptions(noise_px=2.0, occluded_noise_px=6.0, outlier_rate=0.0)
+    opts = SimulatedDetectorOptions(oracle=True, noise_px=2.0, occluded_noise_px=6.0, outlier_rate=0.0)
     occ = [detect(cam, kp, [wall], rng, opts) for _ in range(200)]
     assert all(r.occluded.all() for r in occ)
     assert np.concatenate([r.confidence for r in occ]).mean() == pytest.approx(0.3, abs=0.02)
