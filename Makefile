@@ -4,6 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.hmdo-installed
 EXTRAS := $(VENV)/.hmdo-extras
+DETECT := $(VENV)/.hmdo-detect
 DEMO_OUT ?= demo_out
 
 .PHONY: setup sysdeps demo test bench lint detect extras clean
@@ -19,11 +20,12 @@ $(STAMP): pyproject.toml Makefile
 	$(BIN)/python -m pip install --quiet -e '.[dev]' --config-settings editable_mode=compat
 	@touch $@
 
-demo: setup
+# The demo detects its hands with mediapipe (the detect extra); `hmdo demo --detector simulated` does not need it.
+demo: setup $(DETECT)
 	$(BIN)/hmdo demo --out $(DEMO_OUT)
 
 # The tests exercise the optional extras too (mediapipe detector, torch training + ONNX export),
-# so `make test` installs them; `make demo` does not need them.
+# so `make test` installs them; `make demo` needs mediapipe alone.
 test: setup extras
 	$(BIN)/python -m pytest tests
 
@@ -33,10 +35,13 @@ bench: setup extras
 lint: setup
 	$(BIN)/ruff check hmdo_geom template_builder calibration tests benchmarks
 
-# Optional: the mediapipe hand detector (its own deps would replace our OpenCV, hence --no-deps).
-detect: setup
+# The mediapipe hand detector (its own deps would replace our OpenCV, hence --no-deps).
+detect: setup $(DETECT)
+
+$(DETECT): $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[detect]' --config-settings editable_mode=compat
 	$(BIN)/python -m pip install --quiet --no-deps mediapipe==0.10.14
+	@touch $@
 
 # detect + learn + scale extras, and the benchmark peers (aniposelib without its opencv-contrib dependency).
 extras: $(EXTRAS)
@@ -44,7 +49,7 @@ extras: $(EXTRAS)
 $(EXTRAS): $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[dev,detect,learn,scale,bench]' --config-settings editable_mode=compat
 	$(BIN)/python -m pip install --quiet --no-deps mediapipe==0.10.14 aniposelib==0.8.0
-	@touch $@
+	@touch $@ $(DETECT)
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache

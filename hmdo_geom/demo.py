@@ -43,6 +43,17 @@ log = logging.getLogger(__name__)
 __all__ = ["DemoOptions", "Step", "demo_steps", "run_demo", "shell_script", "summarise"]
 
 
+#: the demo's 2D keypoint sources: the real detector on the images, or the synthetic world's simulated one
+DETECTORS = ("mediapipe", "simulated")
+
+
+def keypoint_arguments(o: DemoOptions) -> list[str]:
+    """``hmdo reconstruct``'s keypoint flags for the demo's detector."""
+    if o.detector == "simulated":
+        return ["--keypoints", str(SessionLayout(Path(o.out) / "world").keypoints)]
+    return ["--detector", "mediapipe"]
+
+
 @dataclass(frozen=True, kw_only=True)
 class DemoOptions:
     """Attributes
@@ -59,6 +70,9 @@ class DemoOptions:
     cameras : cameras of the synthetic studio (the paper's 10)
     rate_hz : trigger rate of the capture (the paper's 110 Hz)
     workers : processes rendering the board session
+    detector : ``mediapipe`` (default: MediaPipe run by ``hmdo reconstruct`` on the captured images — tracked crops,
+        multi-view bootstrapping) or ``simulated`` (the synthetic world's SIMULATED detector, its
+        ``world/kp2d.json``, honest model: MediaPipe-like errors, misses and swaps, one score per hand)
     seed : int
     """
 
@@ -74,9 +88,12 @@ class DemoOptions:
     cameras: int = 10
     rate_hz: float = 110.0
     workers: int = 2
+    detector: str = "mediapipe"
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.detector not in DETECTORS:
+            raise ValueError(f"detector: expected one of {', '.join(DETECTORS)}, got {self.detector!r}")
         if self.frames < 2:
             raise ValueError(f"frames: expected at least 2, got {self.frames}")
         if not 0 < self.scale <= 1:
@@ -173,8 +190,8 @@ def demo_steps(o: DemoOptions) -> list[Step]:
              ok_codes=(0, 1)),
         Step(name="reconstruct", what="reconstruction: hand tracking, masks, object pose, deformation, report",
              argv=["reconstruct", s(out / "session"), "--rig", s(calib / "rig.json"), "--template", s(tpl),
-                   "--background", s(out / "plates"), "--keypoints", s(SessionLayout(world).keypoints), "--out",
-                   s(out / "seq"), "--seed", s(o.seed)]),
+                   "--background", s(out / "plates"), *keypoint_arguments(o), "--out", s(out / "seq"),
+                   "--seed", s(o.seed)]),
         Step(name="evaluate", what="every accuracy metric against the synthetic world's truth",
              argv=["evaluate", s(out / "seq"), "--truth", s(world), "--json",
                    s(SequenceLayout(out / "seq").evaluation)]),
@@ -303,6 +320,7 @@ def summarise(o: DemoOptions) -> dict:
                         "cameras": len(audit.get("cameras") or []), "trigger pulses": audit.get("trigger_pulses"),
                         "max skew ms": (audit.get("skew_max_s") or 0.0) * 1e3,
                         "problems": _problems(audit.get("problems") or [])}
+    s["keypoints"] = keypoint_source(o)
     ev = _read(SequenceLayout(out / "seq").evaluation)
     if ev is not None:
         s["reconstruction"] = {k: ev.get(k) for k in ("seq", "truth", "n_frames", "summary")}
@@ -311,6 +329,15 @@ def summarise(o: DemoOptions) -> dict:
         s["timings"] = {st: {k: v for k, v in rec.items() if k in ("seconds", "frames", "seconds_per_frame")}
                         for st, rec in (run.get("latest") or {}).items()}
     return s
+
+
+def keypoint_source(o: DemoOptions) -> dict:
+    """Which detector produced the keypoints the reconstruction used: ``{"detector", "file", "model"}``."""
+    path = (SessionLayout(Path(o.out) / "world").keypoints if o.detector == "simulated"
+            else SequenceLayout(Path(o.out) / "seq").keypoints)
+    doc = _read(path) or {}
+    model = doc.get("model") or ((doc.get("provenance") or {}).get("config") or {}).get("detector")
+    return {"detector": o.detector, "file": str(path), "model": model}
 
 
 def _problems(problems: list[str]) -> str:
@@ -360,6 +387,12 @@ def summary_markdown(summary: dict, steps: dict, seconds: float) -> str:
     if cap:
         lines += ["## Capture audit", "", "| " + " | ".join(cap) + " |", "|" + "---|" * len(cap),
                   "| " + " | ".join(_fmt(v) for v in cap.values()) + " |", ""]
+    kp = summary.get("keypoints")
+    if kp:
+        what = ("MediaPipe Hands on the captured images (tracked crops, multi-view bootstrapping, sides and "
+                "confidences from the rig)" if kp["detector"] == "mediapipe" else
+                f"the synthetic world's SIMULATED detector ({kp.get('model') or 'simulated'}), not a real detector")
+        lines += ["## 2D hand keypoints", "", f"Produced by **{kp['detector']}**: {what}; `{kp['file']}`.", ""]
     if summary.get("reconstruction"):
         lines += ["## Reconstruction against the truth", "", markdown_table(summary["reconstruction"]), ""]
     tim = summary.get("timings")

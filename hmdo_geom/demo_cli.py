@@ -11,13 +11,14 @@ log = logging.getLogger("hmdo.demo")
 
 EXAMPLE = ("hmdo demo --out demo_out                 # everything, 3–6 min on 2 cores\n"
            "  hmdo demo --out demo_out --print > demo.sh   # the same chain as a shell script\n"
-           "  hmdo demo --out demo_out --steps reconstruct,evaluate")
+           "  hmdo demo --out demo_out --steps reconstruct,evaluate\n"
+           "  hmdo demo --out demo_sim --detector simulated  # the synthetic world's simulated 2D detector")
 
 
 def register(groups: argparse._SubParsersAction) -> None:
     """Add the top-level ``demo`` command."""
     from hmdo_geom.cli import add_command, add_n_frames_argument
-    from hmdo_geom.demo import DemoOptions
+    from hmdo_geom.demo import DETECTORS, DemoOptions
 
     d = DemoOptions()  # every default is the options' own
     p = add_command(groups, "demo", cmd_demo,
@@ -35,6 +36,9 @@ def register(groups: argparse._SubParsersAction) -> None:
                    help="vertices of the remeshed template")
     p.add_argument("--graph-nodes", type=int, default=d.graph_nodes, help="deformation-graph nodes")
     p.add_argument("--workers", type=int, default=d.workers, help="processes rendering the board")
+    p.add_argument("--detector", default=d.detector, choices=DETECTORS,
+                   help="2D hand keypoints: mediapipe on the captured images, or the synthetic world's simulated "
+                        "detector (world/kp2d.json)")
     p.add_argument("--steps", help="comma-separated step names to run (default: all; see --print)")
     p.add_argument("--print", action="store_true", help="print the hmdo commands as a bash script; run nothing")
     p.add_argument("--seed", type=int, default=d.seed)
@@ -47,7 +51,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     o = DemoOptions(out=args.out, doll=args.doll, form=args.form, frames=args.n_frames, scale=args.scale,
                     board_frames=args.board_frames, cameras=args.cameras, scan_frames=args.scan_frames,
                     template_vertices=args.template_vertices, graph_nodes=args.graph_nodes, workers=args.workers,
-                    seed=args.seed)
+                    detector=args.detector, seed=args.seed)
     if args.print:
         sys.stdout.write(shell_script(demo_steps(o)))
         return 0

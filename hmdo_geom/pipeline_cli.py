@@ -289,7 +289,7 @@ def _prefetch_on_cluster(args: argparse.Namespace, session: Path, rig: Path, opt
         rep = prefetch_session(client, session, args.out, list(inputs.frames), detect=detect, segment=segment,
                                cameras=list(inputs.rig.names), chunk=args.chunk, method=opts.segment,
                                model=opts.segment_model, template=TemplateLayout(args.template).mesh,
-                               background=getattr(opts, "background", None))
+                               background=getattr(opts, "background", None), rig=inputs.rig)
     finally:
         close_client(client, cluster=args.dask_workers is not None)
     log.info("on the cluster: %d detection and %d segmentation tasks, %d views segmented (%.1f s)",

@@ -8,14 +8,15 @@ task that Dask reschedules after a lost worker, or a whole rerun of the command,
 and yields the same output as a serial run. A failing session is reported by name with its one-line error;
 the others finish (:class:`SessionStatus`).
 
-One session (``hmdo reconstruct SESSION --out SEQ --workers N``): its per-frame work that does not depend
-on the previous frame runs as Dask tasks of ``--chunk`` frames before the pipeline starts
-(:func:`prefetch_session`): MediaPipe hand detection (``--detector mediapipe``, :func:`detect_distributed`:
-one backend per task, the chunks merged in rig camera order into ``SEQ/kp2d.json``) and the object
-segmentation (:func:`segment_distributed`, into ``SEQ/masks``). The pipeline's keypoints and masks stages
-then keep those files. Both are per image (MediaPipe in static-image mode), so the result equals a serial
-run's. The simulated detector stays in the pipeline (one cheap pass over the truth); a resumed run (SEQ
-has a manifest) skips the prefetch and lets the stages fill what is missing.
+One session (``hmdo reconstruct SESSION --out SEQ --workers N``): its detection and segmentation run as
+Dask tasks before the pipeline starts (:func:`prefetch_session`): the MediaPipe hand detection
+(``--detector mediapipe``) as one task (the pipeline's multi-view detection tracks each view's crop from
+the previous frame, so it is sequential) beside the object segmentation in tasks of ``--chunk`` frames
+(:func:`segment_distributed`, into ``SEQ/masks``); :func:`detect_distributed` is plain per-image MediaPipe in
+chunks (one backend per task, merged in rig camera order). The pipeline's keypoints and masks stages then
+keep those files, so the result equals a serial run's. The simulated detector stays in the pipeline (one
+cheap pass over the truth); a resumed run (SEQ has a manifest) skips the prefetch and lets the stages fill
+what is missing.
 
 Clusters
 --------
@@ -557,6 +558,18 @@ def write_detected(out_kp2d: str | os.PathLike, parts: Sequence, cameras: Sequen
     return kp
 
 
+def _detect_session_multiview(session: str, frames: list[int], rig) -> object:
+    """The pipeline's MediaPipe detection of a whole session (:func:`~hmdo_geom.hand.detect.multiview.
+    detect_session_multiview`: each frame starts from the previous frame's track, so it is one task)."""
+    from hmdo_geom.dataset import read_session
+    from hmdo_geom.hand.detect.multiview import detect_session_multiview
+
+    try:
+        return detect_session_multiview(read_session(session), rig, frames=frames)
+    except ImportError as exc:  # names the extra (detect) in one line, on whichever worker lacks it
+        raise ValueError(str(exc).splitlines()[0]) from None
+
+
 def detect_distributed(client, session_root: str | os.PathLike, out_kp2d: str | os.PathLike, frames: Sequence[int],
                        *, chunk: int = 4, cameras: Sequence[str] | None = None, options=None):
     """MediaPipe hand detection of a session's frames as Dask tasks of ``chunk`` frames each.
@@ -590,11 +603,15 @@ def detect_distributed(client, session_root: str | os.PathLike, out_kp2d: str | 
 def prefetch_session(client, session_root: str | os.PathLike, seq: str | os.PathLike, frames: Sequence[int], *,
                      detect: bool, segment: bool, cameras: Sequence[str] | None = None, chunk: int = 4,
                      method: str = "classical", model: str | os.PathLike | None = None,
-                     template: str | os.PathLike | None = None, background: str | os.PathLike | None = None) -> dict:
-    """One session's per-frame detection (``SEQ/kp2d.json``) and segmentation (``SEQ/masks``) as Dask tasks.
+                     template: str | os.PathLike | None = None, background: str | os.PathLike | None = None,
+                     rig=None) -> dict:
+    """One session's detection (``SEQ/kp2d.json``) and per-frame segmentation (``SEQ/masks``) as Dask tasks.
 
     Both sets of tasks are submitted at once (detection first) so the workers stay busy; the pipeline then
     keeps both (a ``SEQ/kp2d.json``, the views on disk); a ``SEQ/kp2d.json`` already there is kept here too.
+    With ``rig`` (:class:`~hmdo_geom.rig.Rig` at the images' scale) the detection is the pipeline's own
+    multi-view detection, one task for the whole session (it tracks from frame to frame), so the keypoints
+    equal a serial ``hmdo reconstruct --detector mediapipe``'s; without, plain MediaPipe in ``chunk``-frame tasks.
     Returns ``{"kp2d": path or None, "detect_tasks", "segment_tasks", "views_written"}``.
     """
     from hmdo_geom.dataset import SequenceLayout
@@ -603,7 +620,10 @@ def prefetch_session(client, session_root: str | os.PathLike, seq: str | os.Path
     seq = Path(seq)
     kp_path = SequenceLayout(seq).keypoints
     detect = detect and not kp_path.is_file()
-    det = submit_detect(client, session_root, frames, chunk=chunk, cameras=cameras) if detect else []
+    if detect and rig is not None:
+        det = [client.submit(_detect_session_multiview, str(session_root), [int(f) for f in frames], rig, pure=False)]
+    else:
+        det = submit_detect(client, session_root, frames, chunk=chunk, cameras=cameras) if detect else []
     seg = submit_segment(client, session_root, SequenceLayout(seq).masks, frames, method=method, model=model,
                          template=template, background=background, chunk=chunk) if segment else []
     if det:

@@ -120,3 +120,40 @@ def assert_same_outputs(a: Path, b: Path) -> int:
 def same_outputs():
     """``same_outputs(a, b) -> n_files``: assert two SEQ folders hold the same stage outputs (see above)."""
     return assert_same_outputs
+
+
+def make_pipeline_case(root: Path, *, n_frames: int = 3, oracle: bool = False) -> dict:
+    """A 4-camera 256×192 synthetic tiger session (with truth/), its true-shape template (template.ply + a
+    120-node graph) and the open hand model (hand.npz) under ``root``; the paths as a dict.
+
+    ``oracle``: the session's kp2d.json from the simulated detector's oracle model (the honest one otherwise).
+    """
+    from hmdo_geom.dataset import provenance, write_template
+    from hmdo_geom.hand.model import HandModel
+    from hmdo_geom.mesh.topology import topology_report
+    from hmdo_geom.synth.dolls import make_doll
+    from hmdo_geom.synth.keypoints import SimulatedDetectorOptions
+    from hmdo_geom.synth.render import RenderOptions
+    from hmdo_geom.synth.rig import SynthRigOptions, make_rig
+    from hmdo_geom.synth.sequence import SequenceOptions, write_interaction_sequence
+    from template_builder.graph import GraphOptions, build_deformation_graph
+
+    model = HandModel.build("right")
+    model.save(root / "hand.npz")
+    rig = make_rig(SynthRigOptions(n_cameras=4), seed=0)
+    doll = make_doll("tiger", seed=0, target_vertices=6000)
+    session = root / "session"
+    write_interaction_sequence(session, rig, doll, hand=model, seed=0,
+                               options=SequenceOptions(n_frames=n_frames, render=RenderOptions(scale=0.125),
+                                                       detector=SimulatedDetectorOptions(oracle=oracle)))
+    graph = build_deformation_graph(doll, GraphOptions(n_nodes=120))
+    write_template(root / "template", doll, topology_report(doll).to_dict(), graph=graph.to_npz_dict(),
+                   prov=provenance("test: synthetic tiger template"))
+    return {"root": root, "session": session, "rig": session / "truth" / "rig.json", "template": root / "template",
+            "hand_model": root / "hand.npz", "keypoints": session / "kp2d.json"}
+
+
+@pytest.fixture(scope="session")
+def pipeline_case():
+    """:func:`make_pipeline_case`, for module fixtures that build their own case."""
+    return make_pipeline_case

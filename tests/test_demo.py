@@ -39,13 +39,19 @@ def test_the_demo_runs_every_stage_and_reports_its_accuracy(demo):
     assert s["capture"]["frames"] == 3 and s["capture"]["cameras"] == 6 and s["capture"]["trigger pulses"] == 3
     r = s["reconstruction"]["summary"]
     # calibrated rig + scanned template + classical masks against the world's truth
-    assert r["hand_joint_error_mm"] < 5.0
+    # MediaPipe on 6 views of 3 frames at 512×384: its landmarks sit a few mm from the model's keypoints (the wrist
+    # ~1 cm), ~7.5 mm measured; 10 mm still fails a hand fitted to the wrong detections (tens of mm)
+    assert r["hand_joint_error_mm"] < 10.0
     assert r["pose_rotation_error_deg"] < 4.0 and r["pose_translation_error_mm"] < 5.0
     assert r["miou"] > 0.85
     assert r["truth_correspondence"]["mean_mm"] < 2.0 and r["vertex_error_mm"] < 6.0
     md = (demo / "demo.md").read_text()
-    for head in ("## Template", "## Calibration", "## Capture audit", "## Reconstruction against the truth"):
+    for head in ("## Template", "## Calibration", "## Capture audit", "## 2D hand keypoints",
+                 "## Reconstruction against the truth"):
         assert head in md
+    # the keypoints were detected on the captured images (the default detector), and demo.md says by what
+    assert s["keypoints"]["detector"] == "mediapipe" and "Produced by **mediapipe**" in md
+    assert json.loads((demo / "seq" / "kp2d.json").read_text())["backend"] == "mediapipe"
     seq = demo / "seq"
     assert (seq / "report.html").is_file() and (seq / "archive.npz").is_file()
     assert len(list((seq / "contact").glob("*.png"))) == 3 and len(list((seq / "export").glob("*.ply"))) == 3

@@ -21,30 +21,12 @@ from hmdo_geom.cli import main
 
 N_FRAMES = 3
 @pytest.fixture(scope="module")
-def case(tmp_path_factory):
+def case(tmp_path_factory, pipeline_case):
     """session/ (with truth/), template/ (template.ply + graph.npz) and hand.npz (the open hand model)."""
-    from hmdo_geom.dataset import provenance, write_template
-    from hmdo_geom.hand.model import HandModel
-    from hmdo_geom.mesh.topology import topology_report
-    from hmdo_geom.synth.dolls import make_doll
-    from hmdo_geom.synth.render import RenderOptions
-    from hmdo_geom.synth.rig import SynthRigOptions, make_rig
-    from hmdo_geom.synth.sequence import SequenceOptions, write_interaction_sequence
-    from template_builder.graph import GraphOptions, build_deformation_graph
-
-    root = tmp_path_factory.mktemp("pipeline")
-    model = HandModel.build("right")
-    model.save(root / "hand.npz")
-    rig = make_rig(SynthRigOptions(n_cameras=4), seed=0)
-    doll = make_doll("tiger", seed=0, target_vertices=6000)
-    session = root / "session"
-    write_interaction_sequence(session, rig, doll, hand=model, seed=0,
-                               options=SequenceOptions(n_frames=N_FRAMES, render=RenderOptions(scale=0.125)))
-    graph = build_deformation_graph(doll, GraphOptions(n_nodes=120))
-    write_template(root / "template", doll, topology_report(doll).to_dict(), graph=graph.to_npz_dict(),
-                   prov=provenance("test: synthetic tiger template"))
-    return {"root": root, "session": session, "rig": session / "truth" / "rig.json", "template": root / "template",
-            "hand_model": root / "hand.npz", "keypoints": session / "kp2d.json"}
+    # the oracle detector: these tests check the pipeline's mechanics and a < 10 mm hand bound at 256×192 over
+    # 4 views, which the honest model (MediaPipe's misses, swaps, bias) is not meant to meet (benchmarks/hand_views.py
+    # measures it)
+    return pipeline_case(tmp_path_factory.mktemp("pipeline"), n_frames=N_FRAMES, oracle=True)
 
 
 def _options(case, **over):
@@ -205,8 +187,11 @@ def test_reconstruct_cli_with_the_simulated_detector(case, tmp_path):
             "--hand-model", str(case["hand_model"]), "--frames", "1:3", "--population", "40", "--generations", "3",
             "--tracking-population", "30", "--deform-iterations", "1", "--no-deform-metrics"]
     assert main(argv) == 0
-    # the same seed and options reproduce the session's own simulated keypoints
-    mine, theirs = read_kp2d(out / "kp2d.json"), read_kp2d(case["keypoints"])
+    # the CLI's detector is the plug-in's default (the honest model; the session's own kp2d.json is the oracle's,
+    # see case): the same seed reproduces simulate_session_keypoints
+    from hmdo_geom.synth.keypoints import simulate_session_keypoints
+
+    mine, theirs = read_kp2d(out / "kp2d.json"), simulate_session_keypoints(case["session"], seed=0)
     np.testing.assert_array_equal(mine.points, theirs.points)
     assert sorted(p.name for p in (out / "object").glob("*.ply")) == ["000001.ply", "000002.ply"]
     assert (out / "report.json").is_file() and (out / "report.html").is_file()

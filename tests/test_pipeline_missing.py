@@ -28,30 +28,10 @@ GONE = "cam_01"  #: the camera that misses frames
 
 
 @pytest.fixture(scope="module")
-def case(tmp_path_factory):
-    from hmdo_geom.dataset import provenance, write_template
-    from hmdo_geom.hand.model import HandModel
-    from hmdo_geom.mesh.topology import topology_report
-    from hmdo_geom.synth.dolls import make_doll
-    from hmdo_geom.synth.render import RenderOptions
-    from hmdo_geom.synth.rig import SynthRigOptions, make_rig
-    from hmdo_geom.synth.sequence import SequenceOptions, write_interaction_sequence
-    from template_builder.graph import GraphOptions, build_deformation_graph
-
-    root = tmp_path_factory.mktemp("missing")
-    model = HandModel.build("right")
-    model.save(root / "hand.npz")
-    rig = make_rig(SynthRigOptions(n_cameras=4), seed=0)
-    doll = make_doll("tiger", seed=0, target_vertices=6000)
-    session = root / "session"
-    write_interaction_sequence(session, rig, doll, hand=model, seed=0,
-                               options=SequenceOptions(n_frames=N_FRAMES, render=RenderOptions(scale=0.125)))
-    graph = build_deformation_graph(doll, GraphOptions(n_nodes=120))
-    write_template(root / "template", doll, topology_report(doll).to_dict(), graph=graph.to_npz_dict(),
-                   prov=provenance("test: synthetic tiger template"))
-    assert GONE in read_json(session / "manifest.json")["cameras"][1]["name"]
-    return {"root": root, "session": session, "rig": session / "truth" / "rig.json", "template": root / "template",
-            "hand_model": root / "hand.npz", "keypoints": session / "kp2d.json"}
+def case(tmp_path_factory, pipeline_case):
+    c = pipeline_case(tmp_path_factory.mktemp("missing"), n_frames=N_FRAMES)
+    assert GONE in read_json(c["session"] / "manifest.json")["cameras"][1]["name"]
+    return c
 
 
 def _options(case, **over):

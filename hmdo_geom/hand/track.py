@@ -72,6 +72,10 @@ class TrackOptions:
     reinit_after : int, frames without an accepted fit after which the fit restarts from the palm
     checkpoint_every : int, frames between rewrites of ``track.json``
     write_meshes : bool
+    sides_from_3d : bool, first give every view's detection the side of the 3D hand it fits
+        (:func:`hmdo_geom.hand.detect.multiview.relabel_by_3d`): a detector that labels each image on its own
+        swaps left and right in some views (MediaPipe: 11 % of the views of a rendered session,
+        ``benchmarks/detector_statistics.py``); such a view would start a hand of the other side
     """
 
     triangulation: TriangulationOptions = field(default_factory=TriangulationOptions)
@@ -85,6 +89,7 @@ class TrackOptions:
     reinit_after: int = 5
     checkpoint_every: int = 10
     write_meshes: bool = True
+    sides_from_3d: bool = True
 
     def __post_init__(self) -> None:
         if self.min_views < 2:
@@ -333,6 +338,17 @@ def track_hands(cameras: Sequence[Camera], keypoints: Keypoints2D, out: str | Pa
     if [c.name for c in cams] != list(keypoints.cameras):
         raise ValueError(f"track_hands: rig/keypoint camera mismatch: rig cameras {[c.name for c in cams]}, "
                          f"keypoint cameras {list(keypoints.cameras)} (use Keypoints2D.for_cameras)")
+    if o.sides_from_3d:
+        from hmdo_geom.hand.detect.multiview import relabel_by_3d
+
+        keypoints, changed = relabel_by_3d(keypoints, cams)
+        if changed:
+            logger.info("%d view detection(s) took the side of the 3D hand they fit, or fit none and were left out",
+                        changed)
+        if sides is not None and any(s not in keypoints.hands for s in sides):
+            logger.info("sides %s: %s not seen by two views in any frame", list(sides),
+                        [s for s in sides if s not in keypoints.hands])
+            sides = [s for s in sides if s in keypoints.hands]
     sides = list(keypoints.hands if sides is None else sides)
     for s in sides:
         keypoints.hand_index(s)

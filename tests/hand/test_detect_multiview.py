@@ -245,3 +245,29 @@ def test_the_search_runs_when_no_view_finds_the_hand_plain():
     assert len(res.points_3d) == 1
     side = next(iter(res.points_3d))
     assert err(res.views[2][side].points, truth[2]) < 2.0
+
+
+def test_relabel_by_3d_undoes_a_swapped_view_and_drops_a_lone_one():
+    from hmdo_geom.hand.detect.multiview import relabel_by_3d
+    from hmdo_geom.hand.kp2d import Keypoints2D
+    from hmdo_geom.hand.model import HandModel
+    from hmdo_geom.synth.rig import SynthRigOptions, make_rig
+
+    rig = make_rig(SynthRigOptions(n_cameras=6, distortion=False), seed=0).scaled(0.25)
+    model = HandModel.build("right")
+    X = model.rest_keypoints + np.array([0.0, 0.0, 0.15])  # a right hand above the table, in every view
+    cams = list(rig)
+    pts = np.full((1, 6, 2, 21, 2), np.nan)
+    conf = np.zeros((1, 6, 2, 21))
+    for v, cam in enumerate(cams):
+        pts[0, v, 0] = cam.project(X)[0]
+        conf[0, v, 0] = 0.95
+    pts[0, 2, 1], pts[0, 2, 0] = pts[0, 2, 0], np.nan  # view 2: the right hand labelled left
+    conf[0, 2, 1], conf[0, 2, 0] = 0.95, 0.0
+    pts[0, 4, 1], conf[0, 4, 1] = pts[0, 4, 0] + 60.0, 0.9  # view 4: a second "left" hand nowhere else
+    kp = Keypoints2D(frames=[0], cameras=tuple(rig.names), hands=("right", "left"), points=pts, confidence=conf,
+                     backend="simulated")
+    out, changed = relabel_by_3d(kp, cams)
+    assert out.hands == ("right",) and changed == 2
+    np.testing.assert_array_equal(out.points[0, :, 0], np.concatenate([pts[0, :2, 0], pts[0, 2:3, 1], pts[0, 3:, 0]]))
+    np.testing.assert_array_equal(out.confidence[0, :, 0], np.full((6, 21), 0.95))

@@ -322,8 +322,11 @@ def _evidence_confidence(det: HandDetection, projected: np.ndarray, options: Mul
     """(21,) ``c_detector · exp(−(d/σ)²)`` (module notes); ``c_detector · single_view_factor`` without a 3D point."""
     sigma = options.agreement_sigma * max(hand_size(projected), 1.0)
     d = np.linalg.norm(det.points - projected, axis=1)
-    return np.where(np.isfinite(d), det.confidence * np.exp(-(np.nan_to_num(d) / sigma) ** 2),
+    conf = np.where(np.isfinite(d), det.confidence * np.exp(-(np.nan_to_num(d) / sigma) ** 2),
                     det.confidence * options.single_view_factor)
+    # to 1e-9: the triangulation's last bits depend on the BLAS threads of the process (a Dask worker's differ), and
+    # the hand stage resumes by a hash of its inputs
+    return np.round(conf, 9)
 
 
 def _group(cams, candidates, options: MultiviewOptions) -> tuple[list, list]:
@@ -492,3 +495,61 @@ def _stack(results: list[FrameHands], frame_ids, names, backend_name: str) -> Ke
                 "consistency", len(frame_ids), len(names), n_boot, n_rel)
     return Keypoints2D(frames=np.array(frame_ids, dtype=np.int64), cameras=tuple(names), hands=sides,
                        points=pts, confidence=conf, backend=backend_name)
+
+
+def relabel_by_3d(keypoints: Keypoints2D, cameras, options: MultiviewOptions | None = None
+                  ) -> tuple[Keypoints2D, int]:
+    """Sides from 3D consistency for keypoints labelled image by image (the simulated detector, a keypoint file).
+
+    Per frame, the views' detections are grouped into 3D hands and each hand gets one side (module notes, steps 2
+    and 4: triangulation with RANSAC, re-assignment by agreement with the reprojection, chirality plus label
+    votes); every detection of a hand takes its side — a detector's left/right swap in one view is undone. A
+    detection that fits no 3D hand of a frame that has one is dropped (a lone view cannot be triangulated and
+    would start a hand of its own); a frame with no 3D hand keeps its labels. Points and confidences are kept.
+
+    Parameters
+    ----------
+    keypoints : Keypoints2D, views in ``cameras`` order
+    cameras : V Camera (or a Rig), cam_from_world, at the keypoints' pixel scale
+    options : MultiviewOptions (its grouping and side settings)
+
+    Returns
+    -------
+    (Keypoints2D with the sides found, same frames, cameras and backend; the number of view detections
+    relabelled or dropped)
+    """
+    o = options or MultiviewOptions()
+    cams = list(cameras)
+    kp = keypoints
+    if len(cams) != len(kp.cameras):
+        raise ValueError(f"relabel_by_3d: {len(cams)} cameras for keypoints of {len(kp.cameras)} views")
+    frames_views, changed = [], 0
+    for fi in range(len(kp.frames)):
+        candidates = [[HandDetection(hand=side, points=kp.points[fi, v, h], confidence=kp.confidence[fi, v, h],
+                                     score=float(kp.confidence[fi, v, h].max()))
+                       for h, side in enumerate(kp.hands) if kp.confidence[fi, v, h].max() > 0]
+                      for v in range(len(cams))]
+        hands_3d, groups = _group(cams, candidates, o)
+        if not hands_3d:
+            frames_views.append([{d.hand: d for d in c} for c in candidates])
+            continue
+        views: list[dict[str, HandDetection]] = [{} for _ in cams]
+        for g, side in zip(groups, _sides(hands_3d, groups, o), strict=True):
+            for v, d in enumerate(g):
+                if d is not None:
+                    views[v][side] = HandDetection(hand=side, points=d.points, confidence=d.confidence, score=d.score)
+        changed += sum(1 for v, c in enumerate(candidates) for d in c
+                       if not (d.hand in views[v]
+                               and np.array_equal(views[v][d.hand].points, d.points, equal_nan=True)))
+        frames_views.append(views)
+    sides = order_hands([s for f in frames_views for v in f for s in v])
+    pts, conf = empty_keypoints(list(kp.frames), list(kp.cameras), sides, backend=kp.backend)
+    for fi, views in enumerate(frames_views):
+        for v, per_side in enumerate(views):
+            for side, d in per_side.items():
+                pts[fi, v, sides.index(side)] = d.points
+                conf[fi, v, sides.index(side)] = d.confidence
+    if changed:
+        logger.info("%d view detection(s) relabelled or dropped by 3D consistency", changed)
+    return Keypoints2D(frames=np.asarray(kp.frames), cameras=tuple(kp.cameras), hands=sides, points=pts,
+                       confidence=conf, backend=kp.backend), changed
