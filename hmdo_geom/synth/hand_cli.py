@@ -108,6 +108,10 @@ def cmd_sequence(args: argparse.Namespace) -> int:
     rig = load_rig(args.rig) if args.rig is not None else make_rig(seed=0)
     t0 = time.perf_counter()
     model = HandModel.build("right")
+    det_defaults = SimulatedDetectorOptions()
+    if not args.oracle and (args.noise_px != det_defaults.noise_px or args.outlier_rate != det_defaults.outlier_rate):
+        log.warning("--noise-px/--outlier-rate set the oracle model's noise; without --oracle the honest model "
+                    "(MediaPipe's measured errors) ignores them")
     opts = sequence_options(args.material, form=args.form, n_frames=args.n_frames, fps=args.fps,
                             render=RenderOptions(scale=args.scale, seed=args.seed), forearm=args.forearm,
                             skin=args.skin,
