@@ -1,6 +1,6 @@
 """Tracking crops, multi-view bootstrapping, sides and confidences from 3D (hmdo_geom.hand.detect.multiview).
 
-The image backend is the stand-in of ``test_detect_search.py`` (:class:`BlobHandBackend`: three discs per
+The image backend is the stand-in of ``blob_hands.py`` (:class:`BlobHandBackend`: three discs per
 "hand", answered only in an upright crop of the right size; its side is the image chirality, so a camera
 behind the hand's plane labels it the other side). The scene: a blob hand in 3D and a calibrated ring of
 cameras (one rolled 90° so the hand lies sideways in it, one behind the hand, one looking away). Truth is
@@ -28,10 +28,10 @@ from hmdo_geom.hand.detect.multiview import (
 from hmdo_geom.hand.detect.search import SearchOptions
 from hmdo_geom.rig import Rig
 
-_spec = importlib.util.spec_from_file_location("_blob_stand_in", Path(__file__).with_name("test_detect_search.py"))
-_stub = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_stub)
-BlobHandBackend, TEMPLATE, COLOURS = _stub.BlobHandBackend, _stub.TEMPLATE, _stub.COLOURS
+_spec = importlib.util.spec_from_file_location("blob_hands", Path(__file__).with_name("blob_hands.py"))
+blob_hands = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(blob_hands)
+BlobHandBackend, TEMPLATE, COLOURS = blob_hands.BlobHandBackend, blob_hands.TEMPLATE, blob_hands.COLOURS
 
 W, H, F = 320, 240, 300.0
 L = 0.08  # palm → tips, metres
@@ -145,7 +145,7 @@ def test_chirality_of_a_flexed_hand():
 def test_a_view_with_two_hands_of_one_side_keeps_the_3d_consistent_one():
     rig, hand = ring(), blob_hand((0, 0, 0))
     images, truth = render(rig, [hand]), truth_2d(rig, hand)
-    _stub.draw_hand(images[2], (60, 70), 0.0, 40)  # a second upright "right hand", seen by view 2 only
+    blob_hands.draw_hand(images[2], (60, 70), 0.0, 40)  # a second upright "right hand", seen by view 2 only
     assert len(BlobHandBackend().detect(images[2])) == 2
     res = detect_frame_multiview(BlobHandBackend(), images, rig, MultiviewOptions(search=PLAIN))
     assert err(res.views[2]["right"].points, truth[2]) < 2.0
