@@ -20,12 +20,9 @@ at a time under ``--dir`` (default: the system temp folder) and deletes it; abou
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import queue
 import shutil
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -36,6 +33,7 @@ import numpy as np
 from hmdo_geom.capture.audit import AuditReport, audit_session
 from hmdo_geom.capture.client import TriggerClient
 from hmdo_geom.capture.emulator import EmulatorOptions, TriggerEmulator
+from hmdo_geom.capture.host_load import cpu_load
 from hmdo_geom.capture.recorder import FrameWriter, ImageFormat, RecordOptions, record_session
 from hmdo_geom.fileio import read_json, write_json
 
@@ -135,18 +133,6 @@ def trigger_timing(rate: float, n: int) -> dict:
     return {"n": len(seen), "late_mean_us": late.mean() * 1e6, "late_p99_us": np.percentile(late, 99) * 1e6,
             "late_max_us": late.max() * 1e6, "report_p99_us": np.percentile(np.abs(report_lat), 99) * 1e6,
             "report_max_us": np.abs(report_lat).max() * 1e6}
-
-
-@contextlib.contextmanager
-def cpu_load(n: int):
-    """``n`` busy-looping processes while the block runs (killed by pid afterwards)."""
-    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
-    try:
-        yield
-    finally:
-        for p in procs:
-            p.kill()
-            p.wait()
 
 
 def record_and_audit(root: Path, world, *, rate: float, n: int, serial: bool, source: str = "trigger",

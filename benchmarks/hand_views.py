@@ -116,7 +116,7 @@ def honest_sigma_px(options, box_px: float) -> float:
 def detections(model, rig, seqs, options, seed: int):
     """Per sequence a Keypoints2D of all cameras (the right hand; a view where it is missed or labelled left
     has none) and the true keypoints (F, 21, 3). The detector's AR(1) state runs through each sequence."""
-    from hmdo_geom.synth.keypoints import detect_frame
+    from hmdo_geom.synth.keypoints import definition_keypoints, detect_frame
 
     rng = np.random.default_rng(seed)
     cams = list(rig)
@@ -128,17 +128,51 @@ def detections(model, rig, seqs, options, seed: int):
         truth = np.stack([model.keypoints(t) for t in theta])
         raw = None
         for f in range(F):
-            views, raw = detect_frame(cams, [{"hand": "right", "keypoints": truth[f], "occluders": [dolls[f]]}], rng,
-                                      options, previous=raw)
+            # the honest model centres on the true pose's MediaPipe keypoints (its 3D keypoint definition)
+            hand = {"hand": "right", "keypoints": truth[f], "occluders": [dolls[f]],
+                    "detector_keypoints": definition_keypoints(model, theta[f], options)}
+            views, raw = detect_frame(cams, [hand], rng, options, previous=raw)
             for v, c in enumerate(cams):
                 for det in views[c.name]:
                     if det["hand"] == "right":
                         pts[f, v, 0] = det["points"]
                         conf[f, v, 0] = det["confidence"]
         kp = Keypoints2D(frames=np.arange(F), cameras=tuple(c.name for c in cams), hands=("right",), points=pts,
-                         confidence=conf, backend="simulated")
+                         confidence=conf, backend="simulated", model=options.model)
         out.append((kp, truth))
     return out
+
+
+def mediapipe_data(sessions: list[Path], work: Path) -> dict:
+    """MediaPipe's detections on rendered sessions (cached by ``benchmarks/keypoint_definition.py``) and each
+    session's true model keypoints: ``{"data": [(Keypoints2D, (F, 21, 3))], "model", "rig", "describe"}``.
+
+    The sessions must share one rig (the synthetic 10-camera rig at the render's scale)."""
+    from hmdo_geom.rig import load_rig
+
+    kd = _benchmark_module("keypoint_definition")
+    work.mkdir(parents=True, exist_ok=True)
+    rig = load_rig(sessions[0] / "truth" / "rig.json")
+    data, model = [], None
+    for s in sessions:
+        r = load_rig(s / "truth" / "rig.json")
+        if list(r.names) != list(rig.names) or any(not np.allclose(c.K, d.K) or not np.allclose(c.t, d.t)
+                                                   for c, d in zip(r, rig, strict=True)):
+            raise ValueError(f"{s}: truth/rig.json: expected the rig of {sessions[0]}")
+        model, thetas, side = kd.session_truth(s)
+        if side != "right":
+            raise ValueError(f"{s}: truth/hand_poses.json: expected a right hand, got {side}")
+        kp = kd.mediapipe_keypoints(s, rig, work)
+        keep = [f for f in kp.frames if int(f) in thetas]
+        kp = kp.for_frames(keep)
+        truth = np.stack([model.keypoints(thetas[int(f)]) for f in kp.frames])
+        data.append((Keypoints2D(frames=np.arange(kp.n_frames), cameras=kp.cameras, hands=kp.hands,
+                                 points=kp.points, confidence=kp.confidence, backend=kp.backend, model=kp.model)
+                     if "right" in kp.hands else kp, truth))
+    n = sum(len(t) for _, t in data)
+    return {"data": data, "model": model, "rig": rig,
+            "describe": f"{len(sessions)} rendered sessions, {n} frames, {rig.cameras[0].size_wh[0]}×"
+                        f"{rig.cameras[0].size_wh[1]}, MediaPipe 0.10.14 multi-view; tracker σ 2 px (the pipeline's)"}
 
 
 def detection_summary(data) -> dict:
@@ -159,18 +193,22 @@ def hand_box_px(model, rig, seqs) -> float:
     return float(np.median(sizes))
 
 
-def run_views(model, rig, data, views: list[int], sigma_px: float, workdir: Path) -> dict:
-    """Track every sequence with the given views; errors (mm) of triangulation, fit and smoothed track."""
+def run_views(model, rig, data, views: list[int], sigma_px: float, workdir: Path, definition: str = "model",
+              noise_px: float | None = None) -> dict:
+    """Track every sequence with the given views; errors (mm) of triangulation, fit and smoothed track.
+
+    ``definition``: the fit's keypoint definition (``model``: map off; ``mediapipe``: on); ``noise_px``: the
+    RANSAC threshold's σ when it differs from the fit's (the pipeline's 2 px for MediaPipe on renders)."""
     cams = [rig.cameras[i] for i in views]
     names = [c.name for c in cams]
     e_tri, e_fit, e_trk, e_j, fit_ms, n_tri, n_all, flagged = [], [], [], [], [], 0, 0, 0
     # the RANSAC inlier threshold follows the detector's noise: 4σ (B1's default, 1 % of the diagonal, is
     # 25.6 px: below the real detector's σ scaled to the rig)
-    thr = max(4.0 * sigma_px, 0.01 * float(np.hypot(*cams[0].size_wh)))
+    thr = max(4.0 * (noise_px or sigma_px), 0.01 * float(np.hypot(*cams[0].size_wh)))
     opts = TrackOptions(triangulation=TriangulationOptions(min_confidence=0.6, ransac=True, inlier_threshold_px=thr),
-                        fit=FitOptions(sigma_px=sigma_px), write_meshes=False)
+                        fit=FitOptions(sigma_px=sigma_px), write_meshes=False, keypoint_definition=definition)
     for i, (kp, truth) in enumerate(data):
-        out = workdir / f"v{len(views)}_s{i}"
+        out = workdir / f"v{len(views)}_s{i}_{definition}"
         track_hands(cams, kp.for_cameras(names), out, model=model, fps=110.0, options=opts)
         tr = read_track(out)["right"]
         from hmdo_geom.fileio import read_json
@@ -238,6 +276,12 @@ def main(argv=None) -> int:
     ap.add_argument("--no-peer", action="store_true", help="skip aniposelib in the triangulation speed rows")
     ap.add_argument("--speed-frames", type=int, default=2000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--mediapipe-sessions", nargs="+", type=Path, default=None, metavar="SESSION",
+                    help="rendered synthetic sessions (hmdo synth sequence) for the MediaPipe rows")
+    ap.add_argument("--mediapipe-work", type=Path, default=None,
+                    help="cache of MediaPipe's detections (benchmarks/keypoint_definition.py --work)")
+    ap.add_argument("--no-simulated", action="store_true", help="only the MediaPipe rows")
+    ap.add_argument("--no-speed", action="store_true", help="skip the speed rows")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     from hmdo_geom.synth.rig import make_rig
@@ -253,43 +297,59 @@ def main(argv=None) -> int:
     from hmdo_geom.synth.keypoints import SimulatedDetectorOptions
 
     honest = SimulatedDetectorOptions()
-    models = [(honest, honest_sigma_px(honest, box)),
-              (oracle_options(noise["sigma_px"], noise["outlier_rate"], box), noise["sigma_px"])]
+    models = [(honest, honest_sigma_px(honest, box), ("model", "mediapipe")),
+              (oracle_options(noise["sigma_px"], noise["outlier_rate"], box), noise["sigma_px"], ("model",))]
     print(f"detector models: {honest.model} (MediaPipe's statistics, benchmarks/detector_statistics.py; tracker σ = "
           f"{models[0][1]:.2f} px) and {models[1][0].model} (noise: {noise['source']}; σ = {noise['sigma_px']:.2f} px, "
           f"outliers {100 * noise['outlier_rate']:.0f} %)")
     subsets = {n: spread_views(rig, n) for n in (4, 6, 8, 10)}
     print("views: " + "; ".join(f"{n}: {[rig.cameras[i].name for i in v]}" for n, v in subsets.items()))
-    head = (f"{'detector model':>18s} {'σ px':>6s} {'views':>5s} {'paper mm':>9s} {'triangulation mm':>17s} "
-            f"{'finite':>7s} "
+    head = (f"{'detector model':>18s} {'map':>9s} {'σ px':>6s} {'views':>5s} {'paper mm':>9s} "
+            f"{'triangulation mm':>17s} {'finite':>7s} "
             f"{'fit mm':>12s} {'tracked mm':>12s} {'joints16 mm':>12s} {'flagged':>7s} {'fit ms':>7s}")
     print(head)
     print("-" * len(head))
     results = []
+    speed = None
     with tempfile.TemporaryDirectory() as tmp:
-        for opts, sigma in models:
-            data = detections(model, rig, seqs, opts, a.seed)
+        runs = []
+        if not a.no_simulated:
+            runs = [(opts.model, detections(model, rig, seqs, opts, a.seed), model, rig, subsets, sigma, None, defs,
+                     opts) for opts, sigma, defs in models]
+        if a.mediapipe_sessions:
+            mp = mediapipe_data(a.mediapipe_sessions, a.mediapipe_work or Path(tmp) / "mediapipe")
+            runs.append(("MediaPipe (renders)", mp["data"], mp["model"], mp["rig"],
+                         {n: spread_views(mp["rig"], n) for n in (4, 6, 8, 10)}, 2.0, 2.0, ("model", "mediapipe"),
+                         None))
+            print(f"MediaPipe rows: {mp['describe']}")
+        for name, data, mdl, rg, subs, sigma, noise_px, defs, opts in runs:
             summ = detection_summary(data)
-            print(f"{opts.model}: hand reported in {100 * summ['views_found']:.1f} % of the views; "
+            print(f"{name}: hand reported in {100 * summ['views_found']:.1f} % of the views; "
                   f"{100 * summ['kp_usable']:.1f} % of the keypoints at confidence ≥ 0.6")
-            for n, views in subsets.items():
-                r = run_views(model, rig, data, views, sigma, Path(tmp) / f"{'o' if opts.oracle else 'h'}")
-                results.append((opts.model, n, r))
-                print(f"{opts.model:>18s} {sigma:6.2f} {n:5d} {PAPER_MM[n]:9.2f} "
-                      f"{r['tri'][0]:8.2f} ± {r['tri'][1]:5.2f} "
-                      f"{100 * r['tri_finite']:6.1f}% {r['fit'][0]:5.2f} ± {r['fit'][1]:4.2f} "
-                      f"{r['track'][0]:5.2f} ± {r['track'][1]:4.2f} {r['joints16'][0]:5.2f} ± {r['joints16'][1]:4.2f} "
-                      f"{r['flagged']:7d} {r['fit_ms_median']:7.1f}", flush=True)
-            if opts.oracle:
+            for d in defs:
+                for n, views in subs.items():
+                    r = run_views(mdl, rg, data, views, sigma, Path(tmp) / name.replace(" ", "_"), definition=d,
+                                  noise_px=noise_px)
+                    results.append((f"{name}, map {'on' if d != 'model' else 'off'}", n, r))
+                    print(f"{name:>18s} {'on' if d != 'model' else 'off':>9s} {sigma:6.2f} {n:5d} {PAPER_MM[n]:9.2f} "
+                          f"{r['tri'][0]:8.2f} ± {r['tri'][1]:5.2f} "
+                          f"{100 * r['tri_finite']:6.1f}% {r['fit'][0]:5.2f} ± {r['fit'][1]:4.2f} "
+                          f"{r['track'][0]:5.2f} ± {r['track'][1]:4.2f} {r['joints16'][0]:5.2f} ± "
+                          f"{r['joints16'][1]:4.2f} {r['flagged']:7d} {r['fit_ms_median']:7.1f}", flush=True)
+            if opts is not None and opts.oracle and not a.no_speed:
                 speed = fit_speed(model, rig, data, sigma)
     for name in dict.fromkeys(m for m, _, _ in results):
         full = [r for m, n, r in results if m == name]
         below = all(r["track"][0] < PAPER_MM[n] for (m, n, r) in results if m == name)
         trend = all(full[i]["track"][0] > full[i + 1]["track"][0] for i in range(len(full) - 1))
         print(f"{name}: below the paper at every view count: {below}; decreasing with views: {trend}")
-    print(f"\nHand fit speed (10 views, warm start from the previous frame, best of 3 passes; goal ≤ 50 ms): "
-          f"{speed['warm_ms']:.1f} ms/frame wall, {speed['warm_cpu_ms']:.1f} ms/frame CPU; first frame (palm "
-          f"alignment) {speed['palm_init_ms']:.1f} ms wall")
+    if speed is not None:
+        print(f"\nHand fit speed (10 views, warm start from the previous frame, best of 3 passes; goal ≤ 50 ms): "
+              f"{speed['warm_ms']:.1f} ms/frame wall, {speed['warm_cpu_ms']:.1f} ms/frame CPU; first frame (palm "
+              f"alignment) {speed['palm_init_ms']:.1f} ms wall")
+    if a.no_speed:
+        print(f"\n({time.perf_counter() - t0:.0f} s)")
+        return 0
     print("\nTriangulation speed (B1's rows: 21 keypoints × 10 views, σ 2 px + one wrong view per frame)")
     try:
         tri_bench = _benchmark_module("hand_triangulation")

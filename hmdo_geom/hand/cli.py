@@ -52,6 +52,12 @@ def register(groups: argparse._SubParsersAction) -> None:
                    help="2D detector noise σ, pixels of the keypoint images (fit weights, RANSAC threshold 4σ "
                         "or 1%% of the image diagonal, whichever is larger)")
     p.add_argument("--no-meshes", action="store_true", help="write track.json only (no PLY per frame)")
+    from hmdo_geom.hand.keypoint_definition import DEFINITIONS
+
+    p.add_argument("--keypoint-definition", choices=("auto", *DEFINITIONS), default=TrackOptions().keypoint_definition,
+                   help="what the detections' keypoints are: auto (from kp2d.json's backend and model: MediaPipe's and "
+                        "the honest simulated detector's are mediapipe), model (the hand model's keypoints) or "
+                        "mediapipe (the model's keypoints plus MediaPipe's fitted offsets)")
 
     p = add_command(sub, "personalise", cmd_personalise,
                     help="estimate the subject's hand shape (bone lengths, scale) from frames of a calibration motion",
@@ -178,11 +184,13 @@ def cmd_track(args: argparse.Namespace) -> int:
                                     inlier_threshold_px=max(4.0 * args.noise_px, 0.01 * diag))
     opts = TrackOptions(triangulation=tri_opts, fit=FitOptions(min_confidence=args.min_confidence,
                                                                 sigma_px=args.noise_px), smooth=not args.no_smooth,
-                        min_views=args.min_views, write_meshes=not args.no_meshes)
+                        min_views=args.min_views, write_meshes=not args.no_meshes,
+                        keypoint_definition=args.keypoint_definition)
     inputs = [args.rig, kp_path] + ([args.shape] if args.shape is not None else [])
     prov = provenance("hmdo hand track", config={"session": str(args.session), "sides": sides, "frames": args.frames,
                                                  "fps": fps, "smooth": not args.no_smooth, "noise_px": args.noise_px,
-                                                 "min_confidence": args.min_confidence, "min_views": args.min_views},
+                                                 "min_confidence": args.min_confidence, "min_views": args.min_views,
+                                                 "keypoint_definition": args.keypoint_definition},
                       inputs=inputs)
     n = (len(frames) if frames is not None else kp.n_frames) * len(sides)
     with tqdm(total=n, desc="hand track", unit="frame", disable=n < 2) as bar:

@@ -18,6 +18,11 @@ time in a threaded SVD of the tall Jacobian, 20–50× slower on a shared machin
 ``FitOptions.sigma_px`` should be the detector's pixel noise at the keypoint images' scale: 2D residuals
 are measured in units of it and the robust loss starts at ``loss_scale`` of them.
 
+With ``FitOptions.keypoint_definition`` other than ``"model"``, ``f_j(θ)`` is the *detector's* keypoint
+``j`` predicted by the model (:mod:`.keypoint_definition`: the model's keypoint plus an offset rigid with
+its bone), in the 2D and 3D terms and the palm alignment alike; the reported joints and keypoints stay the
+model's own.
+
 Initialisation: the previous frame's θ, or on the first frame a rigid alignment (Kabsch) of the
 model's palm (wrist, thumb CMC and the four finger MCPs) to the triangulated palm keypoints, then a
 global-pose-only solve before the full one.
@@ -34,6 +39,7 @@ from enum import StrEnum
 import numpy as np
 
 from hmdo_geom.camera import Camera
+from hmdo_geom.hand.keypoint_definition import DEFINITIONS, detector_keypoints, load_definition, rest_offsets
 from hmdo_geom.hand.model import HandModel, keypoints_moved_by
 from hmdo_geom.hand.skeleton import anatomical_dofs
 from hmdo_geom.transforms import matrix_to_rotvec
@@ -71,6 +77,9 @@ class FitOptions:
     tolerance : float, relative cost / step tolerance of the solve
     min_observations : int, fewest valid 2D detections plus triangulated keypoints for a fit
     min_palm_points : int, fewest triangulated palm keypoints for the palm-alignment initialisation
+    keypoint_definition : str, what the detections' keypoints are: ``"model"`` (the model's keypoints) or a
+        detector's definition (``"mediapipe"``, :mod:`hmdo_geom.hand.keypoint_definition`), whose offsets
+        the fit adds to the model's keypoints before comparing them with the detections
     """
 
     min_confidence: float = 0.6
@@ -84,9 +93,13 @@ class FitOptions:
     tolerance: float = 1e-6
     min_observations: int = 12
     min_palm_points: int = 3
+    keypoint_definition: str = "model"
 
     def __post_init__(self) -> None:
         RobustLoss(self.loss)
+        if self.keypoint_definition not in DEFINITIONS:
+            raise ValueError(f"FitOptions.keypoint_definition: expected one of {', '.join(DEFINITIONS)}, got "
+                             f"{self.keypoint_definition!r}")
         if self.sigma_px <= 0 or self.sigma_3d <= 0 or self.loss_scale <= 0:
             raise ValueError("FitOptions: sigma_px, sigma_3d and loss_scale must be positive")
         if self.prior_sigma < 0:
@@ -105,14 +118,18 @@ class HandFit:
     keypoints : (21, 3) float64, metres, world frame
     joints : (16, 3) float64, metres, world frame
     reprojection_error_px : (V,) float64, mean pixel distance (distorted image) between the model's projected
-        keypoints and the valid detections of each view (NaN for a view with none)
-    keypoint_error_m : float, mean distance to the finite triangulated keypoints (NaN when there are none)
+        detector keypoints (:attr:`detector_keypoints`) and the valid detections of each view (NaN for a view
+        with none)
+    keypoint_error_m : float, mean distance of the detector keypoints to the finite triangulated keypoints
+        (NaN when there are none)
     converged : bool
     reason : str, "ok" or why the fit failed or stopped
     n_iterations : int, function evaluations
     n_observations : int, valid 2D detections used
     init : str, "previous", "palm" or "given"
     time_s : float, seconds
+    detector_keypoints : (21, 3) float64 or None, metres, the fitted pose's detector keypoints (the model's
+        keypoints plus the definition's offsets; equal to ``keypoints`` for the ``"model"`` definition)
     """
 
     theta: np.ndarray
@@ -126,6 +143,7 @@ class HandFit:
     n_observations: int = 0
     init: str = "given"
     time_s: float = 0.0
+    detector_keypoints: np.ndarray | None = None
 
     @property
     def mean_reprojection_px(self) -> float:
@@ -213,16 +231,20 @@ def reprojection_errors(cameras: Sequence[Camera], keypoints: np.ndarray, points
         return np.where(n > 0, np.sum(np.where(valid, d, 0.0), axis=1) / n, np.nan)
 
 
-def keypoint_jacobian(model: HandModel, theta: np.ndarray, shape: np.ndarray | None = None
-                      ) -> tuple[np.ndarray, np.ndarray]:
+def keypoint_jacobian(model: HandModel, theta: np.ndarray, shape: np.ndarray | None = None,
+                      offsets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """:meth:`HandModel.keypoint_jacobian` (anatomical mode) with the per-DoF cross products vectorised.
+
+    With ``offsets`` ((21, 3) metres, :func:`~hmdo_geom.hand.keypoint_definition.rest_offsets`), of the
+    detector keypoints instead: each is rigid with its carrier bone, which the same joints move as the
+    model's keypoint, so the same cross products apply to the offset point.
 
     Returns keypoints ``(21, 3)`` and ``J`` ``(21, 3, 28)``; equal to the model's to rounding (tested).
     """
     from hmdo_geom.hand.skeleton import right_jacobian, rodrigues, skew
 
     fk = model.forward(theta, shape=shape)
-    X = fk.keypoints
+    X = detector_keypoints(fk.keypoints, fk.rotations, offsets, model.parents)
     J = np.empty((N_KP, 3, len(theta)))
     jp0 = fk.joints[0] - theta[3:6]
     R0 = fk.rotations[0]
@@ -275,12 +297,13 @@ def kabsch(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def palm_alignment(model: HandModel, keypoints_3d: np.ndarray, *, shape: np.ndarray | None = None,
-                   min_points: int = 3) -> np.ndarray | None:
+                   min_points: int = 3, offsets: np.ndarray | None = None) -> np.ndarray | None:
     """θ with zero joint angles whose palm keypoints best match the triangulated ones (Kabsch).
 
     Parameters
     ----------
     keypoints_3d : (21, 3) float64, metres, NaN where not triangulated
+    offsets : (21, 3) float64, metres, the detector's keypoint offsets (None: the model's keypoints)
 
     Returns
     -------
@@ -291,6 +314,8 @@ def palm_alignment(model: HandModel, keypoints_3d: np.ndarray, *, shape: np.ndar
         return None
     theta = model.zero_pose()
     rest = model.keypoints(theta, shape=shape)
+    if offsets is not None:
+        rest = rest + offsets  # at the zero pose every carrier frame is the identity
     R, c = kabsch(rest[idx], keypoints_3d[idx])
     # θ[:3] rotates about the shaped rest wrist j0: X = R (x − j0) + j0 + θ[3:6]
     j0 = model.shaped_rest(shape)[0][0]
@@ -305,8 +330,8 @@ class _Problem:
 
     def __init__(self, model: HandModel, proj: Projector, obs: np.ndarray, w2d: np.ndarray, kp3d: np.ndarray,
                  w3d: np.ndarray, prior: np.ndarray | None, prior_w: np.ndarray | None, shape, free: np.ndarray,
-                 theta_full: np.ndarray) -> None:
-        self.model, self.proj, self.shape = model, proj, shape
+                 theta_full: np.ndarray, offsets: np.ndarray | None = None) -> None:
+        self.model, self.proj, self.shape, self.offsets = model, proj, shape, offsets
         self.vi, self.ki = np.nonzero(w2d > 0)
         self.obs = obs[self.vi, self.ki]
         self.w2 = w2d[self.vi, self.ki]
@@ -333,7 +358,7 @@ class _Problem:
         if key == self._key:
             return
         th = self.full(x)
-        X, J = keypoint_jacobian(self.model, th, shape=self.shape)
+        X, J = keypoint_jacobian(self.model, th, shape=self.shape, offsets=self.offsets)
         J = J[:, :, self.free]
         uv, D = self.proj.jacobian(X)
         r2 = (uv[self.vi, self.ki] - self.obs) * self.w2[:, None]
@@ -459,9 +484,10 @@ def _solve(problem: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, o:
 
 
 def _failed(model: HandModel, theta: np.ndarray, n_views: int, reason: str, n_obs: int, init: str, t0: float,
-            shape) -> HandFit:
+            shape, offsets=None) -> HandFit:
     fk = model.forward(theta, shape=shape)
     return HandFit(theta=theta, keypoints=fk.keypoints, joints=fk.joints,
+                   detector_keypoints=detector_keypoints(fk.keypoints, fk.rotations, offsets, model.parents),
                    reprojection_error_px=np.full(n_views, np.nan), keypoint_error_m=float("nan"), converged=False,
                    reason=reason, n_iterations=0, n_observations=n_obs, init=init, time_s=time.perf_counter() - t0)
 
@@ -525,17 +551,18 @@ def fit_hand(model: HandModel, cameras: Sequence[Camera], points_2d: np.ndarray,
     w2d = np.where(valid, (np.sqrt(np.clip(conf, 0, 1)) if o.confidence_weighting else 1.0) / o.sigma_px, 0.0)
     w3d = np.where(has3d, 1.0 / o.sigma_3d, 0.0)
     n_iter = 0
+    offsets = rest_offsets(load_definition(o.keypoint_definition), model.side, model.shaped_rest(shape)[0])
     if theta0 is None:
-        th = palm_alignment(model, kp3d, shape=shape, min_points=o.min_palm_points)
+        th = palm_alignment(model, kp3d, shape=shape, min_points=o.min_palm_points, offsets=offsets)
         if th is None:
             return _failed(model, model.zero_pose(), V, f"palm alignment: only {int(has3d[list(PALM_KEYPOINTS)].sum())}"
-                           " palm keypoints triangulated", n_obs, "palm", t0, shape)
+                           " palm keypoints triangulated", n_obs, "palm", t0, shape, offsets)
         init = "palm"
         # the global pose first (palm only, rigid), then everything
         glob = np.arange(6)
         pw = np.zeros(N_KP)
         pw[list(PALM_KEYPOINTS)] = 1.0
-        pr = _Problem(model, proj, obs, w2d * pw[None], kp3d, w3d * pw, None, None, shape, glob, th)
+        pr = _Problem(model, proj, obs, w2d * pw[None], kp3d, w3d * pw, None, None, shape, glob, th, offsets)
         res = _solve(pr, th[glob], lo[glob], hi[glob], o)
         th = pr.full(res.x)
         n_iter += int(res.nfev)
@@ -548,21 +575,22 @@ def fit_hand(model: HandModel, cameras: Sequence[Camera], points_2d: np.ndarray,
         prior_w = np.zeros_like(th)
         prior_w[6:] = 1.0 / o.prior_sigma
     free = np.arange(len(th))
-    pr = _Problem(model, proj, obs, w2d, kp3d, w3d, prior, prior_w, shape, free, th)
+    pr = _Problem(model, proj, obs, w2d, kp3d, w3d, prior, prior_w, shape, free, th, offsets)
     res = _solve(pr, th, lo, hi, o)
     n_iter += int(res.nfev)
     theta = np.clip(res.x, lo, hi)
     if not np.all(np.isfinite(theta)):
         return _failed(model, model.clamp(theta0) if theta0 is not None else model.zero_pose(), V,
-                       "solver returned a non-finite pose", n_obs, init, t0, shape)
+                       "solver returned a non-finite pose", n_obs, init, t0, shape, offsets)
     fk = model.forward(theta, shape=shape)
-    rep = reprojection_errors(cameras, fk.keypoints, pts, valid)
-    kerr = float(np.mean(np.linalg.norm(fk.keypoints[has3d] - kp3d[has3d], axis=1))) if has3d.any() else float("nan")
+    det = detector_keypoints(fk.keypoints, fk.rotations, offsets, model.parents)
+    rep = reprojection_errors(cameras, det, pts, valid)
+    kerr = float(np.mean(np.linalg.norm(det[has3d] - kp3d[has3d], axis=1))) if has3d.any() else float("nan")
     converged = bool(res.converged)
     reason = "ok" if converged else f"stopped after {res.nfev} evaluations ({res.message})"
     return HandFit(theta=theta, keypoints=fk.keypoints, joints=fk.joints, reprojection_error_px=rep,
                    keypoint_error_m=kerr, converged=converged, reason=reason, n_iterations=n_iter,
-                   n_observations=n_obs, init=init, time_s=time.perf_counter() - t0)
+                   n_observations=n_obs, init=init, time_s=time.perf_counter() - t0, detector_keypoints=det)
 
 
 __all__ = ["FitOptions", "HandFit", "PALM_KEYPOINTS", "Projector", "RobustLoss", "fit_hand", "kabsch",

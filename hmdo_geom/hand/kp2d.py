@@ -29,7 +29,7 @@ import logging
 import math
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +57,9 @@ class Keypoints2D:
     points : (F, V, H, 21, 2) float64, pixels (OpenCV convention), NaN where missing
     confidence : (F, V, H, 21) float64 in [0, 1], 0 where missing
     backend : str, what produced them (``mediapipe``, ``file``, ``simulated``, ...)
+    model : str or None, the detector model when the file names one (``kp2d.json``'s optional ``model``,
+        e.g. ``"simulated (honest)"``); it selects the keypoint definition of the fit
+        (:func:`hmdo_geom.hand.keypoint_definition.definition_for_detector`)
     """
 
     frames: np.ndarray
@@ -65,6 +68,7 @@ class Keypoints2D:
     points: np.ndarray
     confidence: np.ndarray
     backend: str
+    model: str | None = None
 
     def __post_init__(self) -> None:
         frames = np.asarray(self.frames, dtype=np.int64).reshape(-1)
@@ -140,13 +144,15 @@ class Keypoints2D:
                              f"{missing}; keypoint cameras are {list(self.cameras)}")
         idx = [self.cameras.index(n) for n in names]
         return Keypoints2D(frames=self.frames, cameras=tuple(names), hands=self.hands,
-                           points=self.points[:, idx], confidence=self.confidence[:, idx], backend=self.backend)
+                           points=self.points[:, idx], confidence=self.confidence[:, idx], backend=self.backend,
+                           model=self.model)
 
     def for_frames(self, frames: Sequence[int]) -> Keypoints2D:
         """The keypoints of the given frame numbers (ascending); ValueError for a frame that is absent."""
         idx = [self.frame_index(int(f)) for f in sorted(set(int(f) for f in frames))]
         return Keypoints2D(frames=self.frames[idx], cameras=self.cameras, hands=self.hands,
-                           points=self.points[idx], confidence=self.confidence[idx], backend=self.backend)
+                           points=self.points[idx], confidence=self.confidence[idx], backend=self.backend,
+                           model=self.model)
 
     def to_frames(self) -> list[dict]:
         """The JSON ``frames`` list: missing keypoints as ``[null, null]``, wholly missing hands left out."""
@@ -360,13 +366,18 @@ def read_kp2d(path: str | os.PathLike, *, camera_names: Sequence[str] | None = N
             raise ValueError(f"{src}: cameras: expected the {len(kp.cameras)} cameras of the frames "
                              f"{sorted(kp.cameras)}, got {order!r}")
         kp = kp.for_cameras(order)
-    return kp
+    model = doc.get("model")
+    if model is not None and not isinstance(model, str):
+        raise ValueError(f"{src}: model: expected the detector model's name, got {model!r}")
+    return replace(kp, model=model) if model else kp
 
 
 def write_kp2d(path: str | os.PathLike, kp: Keypoints2D, *, provenance: dict | None = None) -> Path:
     """Write ``kp`` as ``kp2d.json`` atomically (with its camera order, hand sides and provenance)."""
     doc = {"schema_version": KP2D_SCHEMA_VERSION, "backend": kp.backend, "cameras": list(kp.cameras),
            "hands": list(kp.hands), "frames": kp.to_frames()}
+    if kp.model:
+        doc["model"] = kp.model
     if provenance is not None:
         doc["provenance"] = provenance
     return write_json(Path(path), doc)

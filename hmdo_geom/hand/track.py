@@ -32,7 +32,7 @@ import json
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import partial
 from pathlib import Path
 
@@ -42,6 +42,7 @@ from hmdo_geom.camera import Camera
 from hmdo_geom.dataset import SequenceLayout
 from hmdo_geom.fileio import read_json, write_json
 from hmdo_geom.hand.fit import FitOptions, HandFit, fit_hand
+from hmdo_geom.hand.keypoint_definition import DEFINITIONS, definition_for_detector
 from hmdo_geom.hand.kp2d import Keypoints2D
 from hmdo_geom.hand.model import HandModel
 from hmdo_geom.hand.triangulate import Triangulation, TriangulationOptions, triangulate
@@ -76,6 +77,11 @@ class TrackOptions:
         (:func:`hmdo_geom.hand.detect.multiview.relabel_by_3d`): a detector that labels each image on its own
         swaps left and right in some views (MediaPipe: 11 % of the views of a rendered session,
         ``benchmarks/detector_statistics.py``); such a view would start a hand of the other side
+    keypoint_definition : str, what the detections' keypoints are (:mod:`hmdo_geom.hand.keypoint_definition`):
+        ``"auto"`` (from the keypoints' backend and model:
+        :func:`~hmdo_geom.hand.keypoint_definition.definition_for_detector`; MediaPipe's, and the honest
+        simulated detector's which imitates it, are ``"mediapipe"``, anything else ``"model"``), ``"model"`` or
+        ``"mediapipe"``; it replaces ``fit.keypoint_definition``
     """
 
     triangulation: TriangulationOptions = field(default_factory=TriangulationOptions)
@@ -90,8 +96,12 @@ class TrackOptions:
     checkpoint_every: int = 10
     write_meshes: bool = True
     sides_from_3d: bool = True
+    keypoint_definition: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.keypoint_definition != "auto" and self.keypoint_definition not in DEFINITIONS:
+            raise ValueError(f"TrackOptions.keypoint_definition: expected auto or one of {', '.join(DEFINITIONS)}, "
+                             f"got {self.keypoint_definition!r}")
         if self.min_views < 2:
             raise ValueError(f"TrackOptions.min_views: expected at least 2, got {self.min_views}")
         if self.min_keypoints < 3 or self.min_view_keypoints < 1:
@@ -309,6 +319,17 @@ def _load_previous(path: Path, cfg_hash: str) -> dict[str, list[dict]]:
     return {h["hand"]: h.get("frames", []) for h in doc.get("hands", [])}
 
 
+def resolve_keypoint_definition(options: TrackOptions, keypoints: Keypoints2D) -> TrackOptions:
+    """``options`` with the fit's keypoint definition set from ``options.keypoint_definition`` (``"auto"``:
+    from the keypoints' backend and model name)."""
+    name = options.keypoint_definition
+    if name == "auto":
+        name = definition_for_detector(keypoints.backend, keypoints.model)
+        logger.info("keypoint definition %r (detections from %s%s)", name, keypoints.backend,
+                    f", {keypoints.model}" if keypoints.model else "")
+    return replace(options, fit=replace(options.fit, keypoint_definition=name))
+
+
 def track_hands(cameras: Sequence[Camera], keypoints: Keypoints2D, out: str | Path, *,
                 model: HandModel | None = None, shapes: dict | None = None, sides: Sequence[str] | None = None,
                 frames: Sequence[int] | None = None, fps: float = 110.0, options: TrackOptions | None = None,
@@ -334,6 +355,7 @@ def track_hands(cameras: Sequence[Camera], keypoints: Keypoints2D, out: str | Pa
     TrackSummary
     """
     o = options or TrackOptions()
+    o = resolve_keypoint_definition(o, keypoints)
     cams = list(cameras)
     if [c.name for c in cams] != list(keypoints.cameras):
         raise ValueError(f"track_hands: rig/keypoint camera mismatch: rig cameras {[c.name for c in cams]}, "

@@ -12,7 +12,14 @@ of :class:`SimulatedDetectorOptions`. Per hand and view:
   (ray cast, as below) and always when its box is below ``min_box_px`` or it is (nearly) out of the image;
 - a found hand carries the **other side's label** with ``swap_rate``;
 - each keypoint's error, relative to the hand box ``max(w, h)`` and in the hand's own 2D frame
-  (:func:`hand_axes`), is a per-joint **bias** plus per-joint Gaussian **spread** (times
+  (:func:`hand_axes`), is a per-joint **bias** plus per-joint Gaussian **spread**. Where the caller gives the
+  hand's pose (``detector_keypoints``: the true pose's *MediaPipe keypoints*, the model's keypoints plus the 3D
+  offsets of MediaPipe's keypoint definition, :mod:`hmdo_geom.hand.keypoint_definition`, see
+  :func:`definition_keypoints`), the errors are added to their projection and the bias is the 2D residual
+  left after the definition (``definition_bias_rel``, with the residual's spread ``definition_spread_rel``):
+  the bias is then what the 3D definition offset projects
+  to plus MediaPipe's measured residual, consistent with the map the tracker fits with. Without the pose the
+  bias is the whole measured 2D one (``bias_rel``); (times
   ``occluded_spread_ratio`` for hidden keypoints), scaled per hand view by a log-normal **difficulty**,
   plus with ``tail_rate`` a broad **outlier** component;
 - the Gaussian part, the difficulty and the miss/swap/score draws are **AR(1) across frames** per hand and
@@ -59,6 +66,24 @@ MEASURED_BIAS_REL: tuple[tuple[float, float], ...] = (
     (0.0352, 0.0081), (0.0397, 0.01), (0.0066, 0.0148), (0.0075, 0.0105),
     (0.0349, 0.0159),
 )
+#: per-joint median 2D error / box in the hand frame left after MediaPipe's 3D keypoint definition (the error
+#: against the projected true-pose MediaPipe keypoints), measured by ``benchmarks/keypoint_definition.py --fit``
+#: on the training renders of ``hmdo_geom/hand/data/keypoint_definition_mediapipe.json`` (its provenance)
+MEASURED_DEFINITION_BIAS_REL: tuple[tuple[float, float], ...] = (
+    (0.002, -0.0028), (-0.0019, -0.0061), (0.0031, -0.0016), (0.0261, 0.005),
+    (0.0467, -0.01), (-0.0085, 0.0012), (-0.0005, -0.0007), (0.0001, -0.0015),
+    (0.0026, 0.0056), (-0.0029, 0.0016), (0.0033, -0.0007), (0.0062, 0.0034),
+    (0.0062, 0.0084), (0.0018, 0.0039), (-0.0014, 0.0078), (0.0041, 0.0093),
+    (0.0078, 0.0074), (-0.0008, 0.0069), (-0.0002, 0.016), (0.0114, 0.0048),
+    (0.0144, 0.0034),
+)
+#: per-joint robust per-axis std / box of that residual, same measurement (smaller than ``MEASURED_SPREAD_REL``,
+#: whose error against the true keypoints includes the definition offset's view-dependent projection)
+MEASURED_DEFINITION_SPREAD_REL: tuple[float, ...] = (
+    0.0301, 0.0337, 0.0431, 0.051, 0.0633, 0.0256, 0.0194,
+    0.0179, 0.0192, 0.0221, 0.022, 0.0245, 0.0283, 0.0237,
+    0.0249, 0.0307, 0.0338, 0.0242, 0.0311, 0.0342, 0.0402,
+)
 #: per-joint robust per-axis std / box of the residual after the bias, same measurement
 MEASURED_SPREAD_REL: tuple[float, ...] = (
     0.0691, 0.0782, 0.0683, 0.1194, 0.179, 0.0388, 0.0265,
@@ -88,7 +113,13 @@ class SimulatedDetectorOptions:
 
     Honest model (``oracle=False``), errors relative to the hand box ``max(w, h)`` of the true keypoints:
 
-    bias_rel : 21 (x, y) pairs, per-joint bias in the hand frame (:func:`hand_axes`)
+    bias_rel : 21 (x, y) pairs, per-joint bias in the hand frame (:func:`hand_axes`), of detections given only the
+        true keypoints
+    keypoint_definition : str, the detector's keypoint definition (:mod:`hmdo_geom.hand.keypoint_definition`)
+        whose 3D keypoints :func:`definition_keypoints` gives; ``"model"``: none (``bias_rel`` always)
+    definition_bias_rel : 21 (x, y) pairs, per-joint bias in the hand frame of detections given the detector
+        keypoints (``detector_keypoints``): the 2D residual after the definition
+    definition_spread_rel : 21 floats, per-joint per-axis std of those detections (replaces ``spread_rel``)
     spread_rel : 21 floats, per-joint per-axis Gaussian std
     occluded_spread_ratio : float, spread factor of keypoints hidden by the doll or another hand
     hand_log_spread : float, std of the log-normal per-hand-view difficulty that scales the spread
@@ -120,6 +151,9 @@ class SimulatedDetectorOptions:
 
     oracle: bool = False
     bias_rel: tuple[tuple[float, float], ...] = MEASURED_BIAS_REL
+    keypoint_definition: str = "mediapipe"
+    definition_bias_rel: tuple[tuple[float, float], ...] = MEASURED_DEFINITION_BIAS_REL
+    definition_spread_rel: tuple[float, ...] = MEASURED_DEFINITION_SPREAD_REL
     spread_rel: tuple[float, ...] = MEASURED_SPREAD_REL
     occluded_spread_ratio: float = 2.87  # occluded_spread_ratio
     hand_log_spread: float = 0.63  # hand_log_spread
@@ -153,6 +187,14 @@ class SimulatedDetectorOptions:
             raise ValueError("noise_px, occluded_noise_px: expected non-negative pixel stds")
         bias = np.asarray(self.bias_rel, dtype=np.float64)
         spread = np.asarray(self.spread_rel, dtype=np.float64)
+        if np.asarray(self.definition_bias_rel, dtype=np.float64).shape != (21, 2) or \
+                np.asarray(self.definition_spread_rel, dtype=np.float64).shape != (21,):
+            raise ValueError("definition_bias_rel, definition_spread_rel: expected 21 (x, y) pairs and 21 stds")
+        from hmdo_geom.hand.keypoint_definition import DEFINITIONS
+
+        if self.keypoint_definition not in DEFINITIONS:
+            raise ValueError(f"keypoint_definition: expected one of {', '.join(DEFINITIONS)}, got "
+                             f"{self.keypoint_definition!r}")
         if bias.shape != (21, 2) or spread.shape != (21,) or (spread < 0).any():
             raise ValueError(f"bias_rel, spread_rel: expected 21 (x, y) pairs and 21 non-negative stds, got shapes "
                              f"{bias.shape} and {spread.shape}")
@@ -224,9 +266,27 @@ def occlusion(camera: Camera, keypoints: np.ndarray, occluders: Sequence[TriMesh
     return hits.hit & (hits.t_hit * dist < dist - tolerance)
 
 
+def definition_keypoints(model, theta: np.ndarray, options: SimulatedDetectorOptions | None = None,
+                         shape: np.ndarray | None = None) -> np.ndarray | None:
+    """The true pose's detector keypoints ``(21, 3)`` (world, metres) under ``options.keypoint_definition``.
+
+    The model's keypoints plus the definition's offsets (:mod:`hmdo_geom.hand.keypoint_definition`); None for
+    the oracle model or the ``"model"`` definition (the detections then centre on the true keypoints).
+    """
+    from hmdo_geom.hand.keypoint_definition import detector_keypoints, load_definition, rest_offsets
+
+    o = options or SimulatedDetectorOptions()
+    if o.oracle or o.keypoint_definition == "model":
+        return None
+    fk = model.forward(np.asarray(theta, dtype=np.float64), shape=shape)
+    off = rest_offsets(load_definition(o.keypoint_definition), model.side, model.shaped_rest(shape)[0])
+    return detector_keypoints(fk.keypoints, fk.rotations, off, model.parents)
+
+
 def detect(camera: Camera, keypoints: np.ndarray, occluders: Sequence[TriMesh], rng: np.random.Generator,
            options: SimulatedDetectorOptions | None = None, *, side: str | None = "right",
-           previous: SimulatedDetections | None = None) -> SimulatedDetections:
+           previous: SimulatedDetections | None = None,
+           detector_keypoints: np.ndarray | None = None) -> SimulatedDetections:
     """Simulated detections of one hand's 21 true keypoints ``(21, 3)`` (world, metres) in one camera.
 
     Parameters
@@ -238,6 +298,9 @@ def detect(camera: Camera, keypoints: np.ndarray, occluders: Sequence[TriMesh], 
     options : SimulatedDetectorOptions (default: the honest model)
     side : the hand's true side (the honest model's hand frame is mirrored for a left hand)
     previous : the same hand in the same camera one frame earlier (honest: continues its AR(1) latents)
+    detector_keypoints : (21, 3) float64, world, metres, optional: the true pose's detector keypoints
+        (:func:`definition_keypoints`); honest: the errors are added to their projection, with
+        ``definition_bias_rel`` (module notes). Visibility, occlusion and the hand box stay the true keypoints'.
     """
     o = options or SimulatedDetectorOptions()
     kp = np.asarray(keypoints, dtype=np.float64)
@@ -248,6 +311,10 @@ def detect(camera: Camera, keypoints: np.ndarray, occluders: Sequence[TriMesh], 
     seen = (z > 0) & camera.in_image(uv)
     if o.oracle:
         return _detect_oracle(uv, occ, seen, rng, o)
+    if detector_keypoints is not None and o.keypoint_definition != "model":
+        centre = camera.project(np.asarray(detector_keypoints, dtype=np.float64))[0]
+        o = replace(o, bias_rel=o.definition_bias_rel, spread_rel=o.definition_spread_rel)
+        return _detect_honest(uv, occ, seen, rng, o, side, previous, centre=centre)
     return _detect_honest(uv, occ, seen, rng, o, side, previous)
 
 
@@ -275,7 +342,8 @@ def _norm_cdf(x: float) -> float:
     return 0.5 * (1.0 + erf(x / sqrt(2.0)))
 
 
-def _detect_honest(uv, occ, seen, rng, o: SimulatedDetectorOptions, side, previous) -> SimulatedDetections:
+def _detect_honest(uv, occ, seen, rng, o: SimulatedDetectorOptions, side, previous, *,
+                   centre=None) -> SimulatedDetections:
     """The measured model (module notes). Draws, in this order: 46 AR(1) innovations, 21 tail flags, 21×2 tail
     errors — always, so that a seed reproduces a session whatever is missed."""
     eta = rng.normal(size=46)
@@ -297,7 +365,7 @@ def _detect_honest(uv, occ, seen, rng, o: SimulatedDetectorOptions, side, previo
     scale = np.exp(o.hand_log_spread * d - 0.5 * o.hand_log_spread ** 2)
     spread = np.asarray(o.spread_rel)[:, None] * np.where(occ, o.occluded_spread_ratio, 1.0)[:, None] * scale
     err_hand = np.asarray(o.bias_rel) + spread * e + np.where(tail[:, None], tail_err, 0.0)
-    pts = uv + box * err_hand @ hand_axes(uv, side)
+    pts = (uv if centre is None else centre) + box * err_hand @ hand_axes(uv, side)
     c = o.score_coupling
     lo, hi = o.score_range
     score = float(np.clip(o.score_mean + o.score_std * (-c * d + np.sqrt(1.0 - c * c) * q), lo, hi))
@@ -326,7 +394,8 @@ def detect_frame(cameras: Sequence[Camera], hands: Sequence[dict], rng: np.rando
     ----------
     cameras : the (scaled) cameras of the session
     hands : ``[{"hand": "right" | "left", "keypoints": (21, 3) world metres, "occluders": [TriMesh, ...]}]``,
-        the occluders being the doll and the other hands in the world frame
+        the occluders being the doll and the other hands in the world frame; optionally
+        ``"detector_keypoints"`` (21, 3) (:func:`definition_keypoints`, see :func:`detect`)
     rng : np.random.Generator
     options : SimulatedDetectorOptions (default: the honest model)
     previous : the ``raw`` of the previous frame (honest: its AR(1) latents continue, matched by camera and
@@ -347,7 +416,7 @@ def detect_frame(cameras: Sequence[Camera], hands: Sequence[dict], rng: np.rando
         raw[cam.name] = []
         for h in hands:
             det = detect(cam, h["keypoints"], h["occluders"], rng, options, side=h["hand"],
-                         previous=prev.get(h["hand"]))
+                         previous=prev.get(h["hand"]), detector_keypoints=h.get("detector_keypoints"))
             raw[cam.name].append(replace(det, hand=h["hand"]))
         views[cam.name] = _view_entries(raw[cam.name])
     return views, raw
@@ -411,6 +480,8 @@ def simulate_session_keypoints(session_root: str | Path, options: SimulatedDetec
     if not isinstance(hands, list) or not hands:
         raise ValueError(f"{poses_path}: hands: expected a list of hands with per-frame keypoints")
     per_hand: list[tuple[str, dict[int, np.ndarray]]] = []
+    det_kps: dict[str, dict[int, np.ndarray]] = {}
+    model = _truth_model(truth, o)
     for i, h in enumerate(hands):
         side = h.get("hand")
         if side not in ("right", "left"):
@@ -422,6 +493,9 @@ def simulate_session_keypoints(session_root: str | Path, options: SimulatedDetec
                 raise ValueError(f"{poses_path}: hands[{i}].frames[{j}].keypoints: expected shape (21, 3), "
                                  f"got {kp.shape}")
             kps[int(fr["frame"])] = kp
+            if model is not None and fr.get("theta") is not None and h.get("shape") is None:
+                m = model if model.side == side else model.mirrored()
+                det_kps.setdefault(side, {})[int(fr["frame"])] = definition_keypoints(m, fr["theta"], o)
         per_hand.append((side, kps))
     frame_ids = sorted(set().union(*(set(k) for _, k in per_hand)))
     object_R_t = {}
@@ -450,14 +524,24 @@ def simulate_session_keypoints(session_root: str | Path, options: SimulatedDetec
                 path = truth / "hand" / f"{k:06d}_{s}.ply"
                 if path.is_file():
                     hand_meshes[s] = load_mesh(path)
-        entries = [{"hand": s, "keypoints": kps[k],
+        entries = [{"hand": s, "keypoints": kps[k], "detector_keypoints": det_kps.get(s, {}).get(k),
                     "occluders": occluders + [m for s2, m in hand_meshes.items() if s2 != s]}
                    for s, kps in per_hand if k in kps]
         views, raw = detect_frame(list(rig.cameras), entries, rng, o, previous=raw)
         frames.append({"frame": k, "views": views})
         if progress is not None:
             progress(n + 1, len(frame_ids))
-    return keypoints_from_frames(frames, backend=BACKEND, camera_names=rig.names, source=str(poses_path))
+    return replace(keypoints_from_frames(frames, backend=BACKEND, camera_names=rig.names, source=str(poses_path)),
+                   model=o.model)
+
+
+def _truth_model(truth: Path, o: SimulatedDetectorOptions):
+    """The world's hand model (``truth/hand_model.npz``) when the honest model centres on detector keypoints."""
+    if o.oracle or o.keypoint_definition == "model" or not (truth / "hand_model.npz").is_file():
+        return None
+    from hmdo_geom.hand.model import HandModel
+
+    return HandModel.load(truth / "hand_model.npz")
 
 
 @dataclass(frozen=True)

@@ -909,10 +909,13 @@ def _frame_keypoints(renderer, model: HandModel, motion: Motion, fk, deformed: T
                      previous=None):
     """Frame ``k``'s simulated 2D detections (the doll occludes), its hand truth record, and the detector's raw
     output (``previous`` is the last frame's: the honest detector's noise is correlated in time)."""
-    from hmdo_geom.synth.keypoints import detect_frame
+    from hmdo_geom.synth.keypoints import definition_keypoints, detect_frame
 
     world_doll = deformed.transformed(motion.object_R[k], motion.object_t[k])
+    # the honest model centres on the true pose's MediaPipe keypoints (its 3D keypoint definition)
     views_kp, raw = detect_frame(renderer.cameras, [{"hand": model.side, "keypoints": fk.keypoints,
+                                                        "detector_keypoints": definition_keypoints(
+                                                            model, motion.theta[k], dopts),
                                                         "occluders": [world_doll]}], rng, dopts,
                                    previous=previous)
     hand_frame = {"frame": k, "theta": motion.theta[k], "joints": fk.joints, "keypoints": fk.keypoints,

@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import shutil
-import subprocess
-import sys
 
 import pytest
 
 from hmdo_geom.capture.audit import AuditOptions, audit_session, format_report, trigger_timing
 from hmdo_geom.capture.client import TriggerClient
 from hmdo_geom.capture.emulator import EmulatorOptions, TriggerEmulator
+from hmdo_geom.capture.host_load import cpu_load
 from hmdo_geom.capture.recorder import RecordOptions, record_session
 from hmdo_geom.dataset import SessionLayout
 from hmdo_geom.fileio import read_json, write_json
@@ -224,18 +222,6 @@ def test_not_a_session(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(FileNotFoundError, match="manifest.json"):
         audit_session(tmp_path / "empty")
-
-
-@contextlib.contextmanager
-def cpu_load(n: int):
-    """``n`` busy-looping processes for the duration of the block (killed by their pid afterwards)."""
-    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
-    try:
-        yield
-    finally:
-        for p in procs:
-            p.kill()
-            p.wait()
 
 
 def _record(root, world, *, via_serial, n=20, rate=30.0, stop_after=None, emu_opts=None):

@@ -552,4 +552,4 @@ def relabel_by_3d(keypoints: Keypoints2D, cameras, options: MultiviewOptions | N
     if changed:
         logger.info("%d view detection(s) relabelled or dropped by 3D consistency", changed)
     return Keypoints2D(frames=np.asarray(kp.frames), cameras=tuple(kp.cameras), hands=sides, points=pts,
-                       confidence=conf, backend=kp.backend), changed
+                       confidence=conf, backend=kp.backend, model=kp.model), changed
