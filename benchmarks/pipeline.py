@@ -1,7 +1,11 @@
 """Pipeline benchmark: seconds per frame by stage, first frame and after, and Dask throughput, 1 vs 2 workers.
 
-Run: ``.venv/bin/python benchmarks/pipeline.py [--work DIR] [--frames 10] [--dask-sessions 4] [--dask-frames 3]``
-(``--skip-stages`` / ``--skip-dask`` run one half).
+Run: ``.venv/bin/python benchmarks/pipeline.py [--work DIR] [--frames 10] [--scale 0.25] [--dask-sessions 4]
+[--dask-frames 3]`` (``--skip-stages`` / ``--skip-dask`` run one half; ``--evaluate`` adds the errors against
+the session's truth). Issue 18's measurement, the paper's resolution beside 512×384, on the shared 2-core machine:
+``OMP_NUM_THREADS=1 nice -n 5 .venv/bin/python benchmarks/pipeline.py --scale 1.0 --frames 3 --skip-dask``
+and the same with ``--scale 0.25`` (another ``--work`` per scale: a cached session is reused only when its frame
+count matches, and its scale is not checked).
 
 Stage timings. A squeeze of the tiger doll at the paper's mesh sizes (object template 10,000 vertices from
 ``make_doll("tiger", 0, target_vertices=10000)``; the built hand model, ~7,000 vertices, against the paper's
@@ -13,8 +17,10 @@ reconstructs into a fresh folder). Inputs, named as such: the **simulated** keyp
 wall and CPU seconds (``time.process_time``, all threads of this process: the figure that depends least on
 the other jobs sharing the machine) are taken between consecutive progress callbacks of
 :func:`hmdo_geom.pipeline.reconstruct` (a stage's first unit includes its set-up). The paper's object-pose
-stage alone took 4.17 s per frame on a GPU; the goal here is ≤ 1 s per frame for the whole pipeline after
-the first frame, on 2 cores.
+stage alone took 4.17 s per frame on a GPU; the goals here (issue 18, rows at the end of the table, judged on
+CPU seconds) are ≤ 6 s for the whole first frame and ≤ 1.2 s per later frame, on 2 cores, at 2048×1536 with
+10 views: masks, object pose and the silhouette term at the working resolution (``--working-width``, default
+``ReconstructOptions.working_width`` = 512, so 2048×1536 runs at 512×384 and 512×384 is unchanged).
 
 Dask throughput. ``--dask-sessions`` short sequences (``--dask-frames`` frames each, same rig, doll and
 template, different seeds and interaction forms) reconstructed by :func:`hmdo_geom.scale.reconstruct_many` on
@@ -40,10 +46,22 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from hmdo_geom.cli import option_default  # noqa: E402
 from hmdo_geom.pipeline import STAGES, ReconstructOptions, reconstruct  # noqa: E402
 
 PAPER_POSE_S = 4.17
 FORMS = ("squeeze", "poke", "pinch", "rotate")
+#: issue 18's goals for the whole pipeline, seconds per frame on 2 cores (CPU seconds are compared: the machine
+#: is shared), at the paper's 2048×1536 and at 512×384
+GOAL_FIRST_S, GOAL_LATER_S = 6.0, 1.2
+#: evaluation metrics the accuracy table shows (key of hmdo_geom.evaluate's summary, label)
+ACCURACY = (("pose_rotation_error_deg", "object rotation error, deg"),
+            ("pose_translation_error_mm", "object translation error, mm"),
+            ("vertex_error_mm", "true vertex error, mm"),
+            ("contact_vertex_error_mm", "true vertex error in the contact region, mm"),
+            ("rigid_contact_vertex_error_mm", "  rigid template there, mm"),
+            ("miou", "mask mIoU (hand-occluded)"),
+            ("hand_joint_error_mm", "hand joint error, mm"))
 
 
 def build_inputs(work: Path, frames: int, scale: float, form: str, seed: int, name: str) -> dict:
@@ -85,16 +103,21 @@ def build_inputs(work: Path, frames: int, scale: float, form: str, seed: int, na
             "hand_model": hand_path}
 
 
-def stage_table(work: Path, frames: int, scale: float) -> str:
+def stage_table(work: Path, frames: int, scale: float, working_width: int | None = 512,
+                evaluate: bool = False) -> str:
     inp = build_inputs(work, frames, scale, "squeeze", 0, "squeeze_tiger")
     from hmdo_geom.mesh.io import load_mesh
     from hmdo_geom.rig import load_rig
+    from hmdo_geom.segment.resample import working_scale
 
-    n_cams = len(load_rig(inp["rig"]).names)
+    rig = load_rig(inp["rig"])
+    n_cams = len(rig.names)
+    W, H = rig.cameras[0].size_wh
+    ws = working_scale([c.size_wh for c in rig], working_width)
     out = work / "seq_stages"
     shutil.rmtree(out, ignore_errors=True)
     opts = ReconstructOptions(keypoints=inp["session"] / "kp2d.json", hand_model=inp["hand_model"],
-                              segment="classical")
+                              segment="classical", working_width=working_width)
     marks: list[tuple[str, int, float, float]] = []
     t_start, c_start = time.perf_counter(), time.process_time()
 
@@ -111,7 +134,8 @@ def stage_table(work: Path, frames: int, scale: float) -> str:
         prev_w, prev_c = w, c
     hand_v = len(load_mesh(out / "hand" / "000000.ply").vertices)
     obj_v = len(load_mesh(inp["template"] / "template.ply").vertices)
-    lines = [f"### Seconds per frame by stage: {n_cams} views at {scale} scale, hand {hand_v:,} vertices, "
+    lines = [f"### Seconds per frame by stage: {n_cams} views of {W}×{H} (scale {scale}; masks, pose and "
+             f"silhouettes at {round(W * ws)}×{round(H * ws)}), hand {hand_v:,} vertices, "
              f"object {obj_v:,} vertices, {frames} frames", "",
              "| stage | first frame wall s | first frame CPU s | later frames wall s/frame | later CPU s/frame |"
              " paper (GPU) s/frame |", "|---|---:|---:|---:|---:|---:|"]
@@ -140,10 +164,32 @@ def stage_table(work: Path, frames: int, scale: float) -> str:
                          f"{PAPER_POSE_S if stage == 'object_pose' else ''} |")
     lines.append(f"| **all stages** | {first[0]:.2f} | {first[1]:.2f} | **{after[0]:.2f}** | **{after[1]:.2f}** | "
                  f"≥ {PAPER_POSE_S:.2f} |")
-    lines += ["", f"Whole run: {wall_total:.1f} s wall, {cpu_total:.1f} s CPU; goal after the first frame ≤ 1 s "
-              f"per frame on 2 cores: later frames take {after[0]:.2f} s wall ({after[1]:.2f} s CPU) per frame, "
-              f"{PAPER_POSE_S / after[0]:.1f}× the paper's GPU object-pose stage alone."]
+
+    def met(cpu: float, goal: float) -> str:
+        return "**met**" if cpu <= goal else f"not met ({cpu / goal:.1f}× the goal)"
+
+    lines += [f"| goal: first frame ≤ {GOAL_FIRST_S:g} s (CPU s) | | {met(first[1], GOAL_FIRST_S)} | | | |",
+              f"| goal: later frames ≤ {GOAL_LATER_S:g} s/frame (CPU s) | | | | {met(after[1], GOAL_LATER_S)} | |",
+              "", f"Whole run: {wall_total:.1f} s wall, {cpu_total:.1f} s CPU "
+              f"(wall / CPU {wall_total / cpu_total:.2f}; "
+              f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores: the goals are judged on CPU "
+              f"seconds, which depend least on the other jobs); later frames take {after[0]:.2f} s wall "
+              f"({after[1]:.2f} s CPU) per frame, {PAPER_POSE_S / max(after[0], 1e-9):.1f}× the paper's GPU "
+              "object-pose stage alone."]
+    if evaluate:
+        lines += ["", accuracy_table(out, inp["session"])]
     return "\n".join(lines)
+
+
+def accuracy_table(seq: Path, session: Path) -> str:
+    """The reconstruction's errors against the synthetic session's truth (:func:`hmdo_geom.evaluate.evaluate_sequence`,
+    mask mIoU at its default working resolution)."""
+    from hmdo_geom.evaluate import evaluate_sequence
+
+    s = evaluate_sequence(seq, session)["summary"]
+    rows = [f"| {label} | {'' if s.get(k) is None else f'{s[k]:.3f}'} |" for k, label in ACCURACY]
+    return "\n".join([f"#### Accuracy against the session's truth ({seq.name})", "", "| metric | value |",
+                      "|---|---:|", *rows])
 
 
 #: (worker processes, library threads per worker) compared by the Dask table; threads 0: Dask's own defaults
@@ -211,11 +257,16 @@ def main(argv=None) -> int:
     ap.add_argument("--dask-population", type=int, default=100)
     ap.add_argument("--dask-configs", default="1x2,2x1,2x0",
                     help="WORKERSxTHREADS,... (threads: library threads per worker; 0: Dask's defaults)")
+    ap.add_argument("--working-width", type=int, default=option_default(ReconstructOptions, "working_width"),
+                    metavar="PX",
+                    help="ReconstructOptions.working_width (0: the images' own resolution)")
+    ap.add_argument("--evaluate", action="store_true",
+                    help="also print the pose and deformation errors against the session's truth")
     ap.add_argument("--skip-stages", action="store_true")
     ap.add_argument("--skip-dask", action="store_true")
     a = ap.parse_args(argv)
     if not a.skip_stages:
-        print(stage_table(a.work, a.frames, a.scale), flush=True)
+        print(stage_table(a.work, a.frames, a.scale, a.working_width or None, a.evaluate), flush=True)
         print()
     if not a.skip_dask:
         try:

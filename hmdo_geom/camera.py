@@ -8,6 +8,8 @@ the tilted model (14 coefficients) is not supported.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
@@ -240,7 +242,8 @@ class Camera:
         Parameters
         ----------
         uv : (N, 2) float64 pixels, optional
-            Default: every pixel centre, row-major, N = W * H.
+            Default: every pixel centre, row-major, N = W * H (their undistortion is computed once per
+        intrinsics and image size and cached: :func:`pixel_grid_normalized`).
         normalize : bool
             Unit directions when True; otherwise scaled so the camera-frame z component is 1
             (a ray caster's hit distance is then the z-depth).
@@ -249,9 +252,7 @@ class Camera:
         -------
         origins : (N, 3) float64 (the camera centre, repeated), directions : (N, 3) float64
         """
-        if uv is None:
-            uv = self.pixel_grid().reshape(-1, 2)
-        xy = self.undistort_pixels(uv)
+        xy = self.undistort_pixels(uv) if uv is not None else pixel_grid_normalized(self)
         d_cam = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
         if normalize:
             d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
@@ -273,6 +274,42 @@ class Camera:
     def with_pose(self, R: np.ndarray, t: np.ndarray) -> Camera:
         """The same camera moved to ``cam_from_world = (R, t)``."""
         return replace(self, R=R, t=t)
+
+
+#: bytes of undistorted pixel grids :func:`pixel_grid_normalized` keeps (16 B a pixel: 2048×1536 is 50 MB)
+GRID_CACHE_BYTES = 256 << 20
+_GRIDS: OrderedDict[tuple, np.ndarray] = OrderedDict()
+_GRIDS_LOCK = threading.Lock()
+
+
+def pixel_grid_normalized(camera: Camera) -> np.ndarray:
+    """(W·H, 2) float64 ideal normalised coordinates ``(x/z, y/z)`` of every pixel centre, row-major.
+
+    :meth:`Camera.undistort_pixels` of :meth:`Camera.pixel_grid`, computed once per intrinsics, distortion
+    and image size (the pose does not enter) and kept in a least-recently-used cache of at most
+    :data:`GRID_CACHE_BYTES`; the same values as the uncached computation, bit for bit. The returned array
+    is read-only (shared between callers).
+    """
+    key = (camera.size_wh, camera.K.tobytes(), _pad_dist(camera.dist).tobytes())
+    with _GRIDS_LOCK:
+        xy = _GRIDS.get(key)
+        if xy is not None:
+            _GRIDS.move_to_end(key)
+            return xy
+    xy = camera.undistort_pixels(camera.pixel_grid().reshape(-1, 2))
+    xy.setflags(write=False)
+    with _GRIDS_LOCK:
+        _GRIDS[key] = xy
+        total = sum(a.nbytes for a in _GRIDS.values())
+        while len(_GRIDS) > 1 and total > GRID_CACHE_BYTES:
+            total -= _GRIDS.popitem(last=False)[1].nbytes
+    return xy
+
+
+def clear_pixel_grid_cache() -> None:
+    """Empty the cache of :func:`pixel_grid_normalized` (frees its memory)."""
+    with _GRIDS_LOCK:
+        _GRIDS.clear()
 
 
 def stack_cameras(cameras: Sequence[Camera]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

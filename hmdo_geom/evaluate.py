@@ -52,12 +52,17 @@ class EvaluateOptions:
     region_threshold_mm : float, true displacement above which a vertex is in the contact region
     worse_margin_mm : float, a frame's contact-region error above the rigid template's by more than this counts
         as worse than rigid (``contact_frames_worse_than_rigid``)
+    working_width : int or None, pixels: the mask mIoU is measured on views at most this wide (the truth rig
+        scaled, the true masks area-averaged, :func:`hmdo_geom.segment.resample.resample_mask`; the pipeline's
+        own working resolution, ``ReconstructOptions.working_width``); None: at the truth's full resolution
+        (``hmdo evaluate --working-width 0``). 512×384 truth is measured as it is either way.
     """
 
     voxel_mm: float = 1.0
     contact_threshold_mm: float = 2.0
     region_threshold_mm: float = 1.0
     worse_margin_mm: float = 0.5
+    working_width: int | None = 512
 
 
 def rotation_error_deg(R_pred: np.ndarray, R_true: np.ndarray) -> float:
@@ -125,6 +130,17 @@ def _load_masks(truth: Path, cams, frame: int) -> np.ndarray | None:
     return np.stack(out)
 
 
+def _at_working_resolution(cams: list, masks: np.ndarray, working_width: int | None) -> tuple[list, np.ndarray]:
+    """The cameras and (V, H, W) bool masks at the working resolution (themselves when no wider)."""
+    from hmdo_geom.segment.resample import resample_mask, working_scale
+
+    scale = working_scale([c.size_wh for c in cams], working_width)
+    if scale == 1.0:
+        return cams, masks
+    cams = [c.scaled(scale) for c in cams]
+    return cams, np.stack([resample_mask(m, c.size_wh) for m, c in zip(masks, cams, strict=True)])
+
+
 def evaluate_sequence(seq: str | os.PathLike, truth_session: str | os.PathLike,
                       options: EvaluateOptions | None = None) -> dict:
     """Every metric of a reconstructed sequence against a synthetic session's ``truth/``.
@@ -169,6 +185,10 @@ def evaluate_sequence(seq: str | os.PathLike, truth_session: str | os.PathLike,
         summary["truth_correspondence"] = {
             "kind": "closest point on the true rest shape (the template's vertices are not the truth's)",
             "mean_mm": float(corr.distance.mean() * 1e3), "max_mm": float(corr.distance.max() * 1e3)}
+    if ev.rig is not None:
+        from hmdo_geom.segment.resample import working_scale
+
+        summary["masks_measured_at_scale"] = working_scale([c.size_wh for c in ev.rig], o.working_width)
     return {"seq": str(seq_root), "truth": str(session), "fps": fps, "available": available,
             "n_frames": len(rows), "summary": summary, "frames": rows}
 
@@ -304,7 +324,8 @@ def _frame_row(ev: _Inputs, k: int, series: _Series) -> dict:
         if masks is not None:
             from hmdo_geom import metrics
 
-            iou = metrics.mask_iou(obj, list(ev.rig), masks, occluder=hand)
+            cams, masks = _at_working_resolution(list(ev.rig), masks, ev.options.working_width)
+            iou = metrics.mask_iou(obj, cams, masks, occluder=hand)
             row["iou"] = {c.name: (float(v) if np.isfinite(v) else None) for c, v in zip(ev.rig, iou, strict=True)}
     if obj is not None and hand is not None:
         row["interaction"] = _interaction(ev, k, obj, hand, true_world, series)

@@ -97,6 +97,12 @@ class ReconstructOptions:
     overlay_frames : int, frames with mask/silhouette overlays from the pose stage
     deform : SequenceDeformOptions or None (defaults)
     seed : int, the pose search's seed (frame k uses seed + k)
+    working_width : int or None, pixels: the masks, the object pose and the deformation's silhouette term run on
+        images at most this wide: a rig whose widest camera is W > working_width is scaled by working_width / W
+        (:func:`hmdo_geom.segment.resample.working_scale`, :meth:`hmdo_geom.rig.Rig.scaled`), each image
+        area-averaged once per view and the masks written at that size (docs/reconstruction.md, "Working
+        resolution"). The default 512 runs 2048×1536 captures at 512×384 and leaves 512×384 input unchanged;
+        None: the images' own resolution. The hands always use the full-resolution keypoints and rig.
     """
 
     keypoints: Path | None = None
@@ -115,8 +121,11 @@ class ReconstructOptions:
     overlay_frames: int = 3
     deform: object = None
     seed: int = 0
+    working_width: int | None = 512
 
     def __post_init__(self) -> None:
+        if self.working_width is not None and not self.working_width >= 1:
+            raise ValueError(f"working_width: expected a positive pixel width or None, got {self.working_width}")
         if self.keypoints is None and self.detector is None:
             raise ValueError("keypoints: give a kp2d.json (--keypoints) or a detector (--detector)")
         if self.detector is not None:
@@ -185,6 +194,10 @@ class PipelineInputs:
     missing : dict frame -> list of str, the cameras that did not record a frame of ``frames`` (the session
         manifest's ``missing_frames``): those views are absent from every stage of that frame
     skipped : tuple of int, selected frames no camera recorded (left out of ``frames``, named in the reports)
+    scale : float in (0, 1], the working resolution relative to the images
+        (:func:`hmdo_geom.segment.resample.working_scale` of ``ReconstructOptions.working_width``)
+    working_rig : Rig, ``rig`` scaled by ``scale`` (``rig`` itself at 1): the cameras of the masks, the object
+        pose and the deformation
     """
 
     session: object
@@ -197,6 +210,12 @@ class PipelineInputs:
     fps: float
     missing: dict = field(default_factory=dict)
     skipped: tuple[int, ...] = ()
+    scale: float = 1.0
+    working_rig: object = None
+
+    def __post_init__(self) -> None:
+        if self.working_rig is None:
+            object.__setattr__(self, "working_rig", self.rig if self.scale == 1.0 else self.rig.scaled(self.scale))
 
     @property
     def span(self) -> list[int]:
@@ -216,6 +235,22 @@ def _check_image(path: Path) -> None:
         raise ValueError(f"{path}: unreadable frame (neither PNG nor JPEG data)")
 
 
+def _image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image file, pixels: a PNG's from its header (no decoding: a 2048×1536 frame
+    decodes in ~0.06 s), any other image by reading it."""
+    import struct
+
+    from hmdo_geom.fileio import read_image
+
+    with open(path, "rb") as f:
+        head = f.read(24)
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+        w, h = struct.unpack(">II", head[16:24])
+        return int(w), int(h)
+    img = read_image(path)
+    return img.shape[1], img.shape[0]
+
+
 def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.PathLike,
                  options: ReconstructOptions) -> PipelineInputs:
     """Check every input before any work; return what the stages need.
@@ -230,8 +265,8 @@ def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.Pa
     PipelineInputs
     """
     from hmdo_geom.deform.track import load_template_and_graph
-    from hmdo_geom.fileio import read_image
     from hmdo_geom.rig import Rig, load_rig
+    from hmdo_geom.segment.resample import working_scale
 
     session = read_session(session_root)
     rig_name = "rig" if isinstance(rig, Rig) else str(rig)
@@ -261,9 +296,9 @@ def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.Pa
         for k in shot:
             _check_image(paths[k])
         if shot:
-            img = read_image(paths[shot[0]])
-            if (img.shape[1], img.shape[0]) != tuple(cam.size_wh):
-                raise ValueError(f"{paths[shot[0]]}: image size {img.shape[1]}x{img.shape[0]} differs from rig "
+            iw, ih = _image_size(paths[shot[0]])
+            if (iw, ih) != tuple(cam.size_wh):
+                raise ValueError(f"{paths[shot[0]]}: image size {iw}x{ih} differs from rig "
                                  f"camera {cam.name!r} size_wh {cam.size_wh[0]}x{cam.size_wh[1]} (give the rig at "
                                  "the images' scale)")
     template, graph = load_template_and_graph(template_dir)
@@ -305,7 +340,8 @@ def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.Pa
         fps = session.manifest.fps if session.manifest is not None else 110.0
     absent = {k: v for k, v in absent.items() if k not in skipped}
     return PipelineInputs(session=session, rig=rig, template_dir=Path(template_dir), template=template, graph=graph,
-                          keypoints=kp, frames=tuple(frames), fps=float(fps), missing=absent, skipped=skipped)
+                          keypoints=kp, frames=tuple(frames), fps=float(fps), missing=absent, skipped=skipped,
+                          scale=working_scale([c.size_wh for c in rig], options.working_width))
 
 
 def _input_files(session_root: Path, rig_path, template_dir: Path, options: ReconstructOptions) -> list[Path]:
@@ -530,7 +566,7 @@ def _masks_stage(inputs: PipelineInputs, layout: SequenceLayout, options: Recons
     out = layout.masks
     rep = segment_session(inputs.session.root, method=options.segment, out=out, model=options.segment_model,
                           frames=list(inputs.frames), background_dir=options.background,
-                          template=TemplateLayout(inputs.template_dir).mesh,
+                          template=TemplateLayout(inputs.template_dir).mesh, scale=inputs.scale,
                           progress=None if progress is None else (lambda d, n: progress("masks", d, n)))
     views = max(len(inputs.rig.names) * len(inputs.frames) - sum(len(v) for v in inputs.missing.values()), 1)
     return out, int(np.ceil(rep["views_written"] * len(inputs.frames) / views)), rep
@@ -564,10 +600,10 @@ def _pose_stage(inputs: PipelineInputs, layout: SequenceLayout, options: Reconst
     from hmdo_geom.objpose.track import track_object
 
     before = _complete_records(layout.poses)
-    rep = track_object(inputs.session.root, inputs.rig, inputs.template, masks_dir, out=layout.root,
+    rep = track_object(inputs.session.root, inputs.working_rig, inputs.template, masks_dir, out=layout.root,
                        hands_dir=layout.root, options=options.pose_options(), seed=options.seed,
                        frames=list(inputs.frames), smoothing=options.pose_smoothing,
-                       overlay_frames=options.overlay_frames,
+                       overlay_frames=options.overlay_frames, resample_masks=inputs.scale != 1.0,
                        progress=None if progress is None else (lambda d, n: progress("object_pose", d, n)),
                        config={"tool": "hmdo reconstruct"})
     after = _complete_records(layout.poses)
@@ -586,9 +622,9 @@ def _deform_stage(inputs: PipelineInputs, layout: SequenceLayout, options: Recon
     posed = sorted(k for k in read_object_poses(layout.poses) if k in set(inputs.frames))
     if not posed:
         raise ValueError(f"{layout.poses}: no frame has an object pose; nothing to deform")
-    rep = deform_sequence(inputs.session.root, inputs.rig, inputs.template_dir, poses_path=layout.poses,
+    rep = deform_sequence(inputs.session.root, inputs.working_rig, inputs.template_dir, poses_path=layout.poses,
                           hands_dir=layout.root, out=layout.root, options=replace(o, frames=tuple(posed)),
-                          masks_dir=masks_dir,
+                          masks_dir=masks_dir, resample_masks=inputs.scale != 1.0,
                           progress=None if progress is None else (lambda d, n: progress("deform", d, n)))
     after = _complete_records(report_path)
     computed = sum(1 for k in posed if k in after and before.get(k) != after[k])

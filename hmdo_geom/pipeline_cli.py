@@ -99,6 +99,10 @@ def _register_reconstruct(groups: argparse._SubParsersAction) -> None:
                    help="deformation: outer iterations of the solve per frame")
     p.add_argument("--no-deform-metrics", action="store_true",
                    help="skip the per-frame intersection volume of the deform report")
+    p.add_argument("--working-width", type=int, default=ro("working_width"), metavar="PX",
+                   help="masks, object pose and the silhouette term run on images at most PX wide (a wider rig is "
+                        "scaled down, images area-averaged; 0: the images' own resolution); the hands use the "
+                        "full-resolution keypoints")
     p.add_argument("--overlays", type=int, default=ro("overlay_frames"),
                    help="frames with mask/silhouette overlays of the pose stage")
     p.add_argument("--no-report", action="store_true", help="skip report.json / report.html")
@@ -120,6 +124,9 @@ def _register_evaluate(groups: argparse._SubParsersAction) -> None:
                    "ROOT/suite.json)")
     p.add_argument("--voxel-mm", type=float, default=EvaluateOptions().voxel_mm,
                    help="voxel edge of the intersection volume, mm")
+    p.add_argument("--working-width", type=int, default=EvaluateOptions().working_width, metavar="PX",
+                   help="mask mIoU on views at most PX wide (truth masks area-averaged; 0: the truth's full "
+                        "resolution)")
     g = p.add_argument_group("benchmark suite (Tables 1-4 of the pipeline's results beside the paper's)")
     g.add_argument("--suite", type=Path, metavar="ROOT",
                    help="every sequence ROOT/<name> made by `hmdo reconstruct S1 S2 ... --out-root ROOT`; writes "
@@ -177,6 +184,8 @@ def _options(args: argparse.Namespace, session: Path, *, strict: bool = True):
         keypoints = session / "kp2d.json"
         if strict and not keypoints.is_file():
             raise FileNotFoundError(f"{keypoints}: no keypoints; pass --keypoints or --detector")
+    if args.working_width < 0:
+        raise ValueError(f"--working-width: expected a pixel width (0: full resolution), got {args.working_width}")
     if args.deform_iterations < 1 or args.population < 2 or args.generations < 1 or args.tracking_population < 2:
         raise ValueError("--population/--tracking-population (>= 2), --generations/--deform-iterations (>= 1)")
     pose = PoseSearchOptions(population=args.population, iterations=args.generations,
@@ -190,7 +199,8 @@ def _options(args: argparse.Namespace, session: Path, *, strict: bool = True):
                               segment_model=args.segment_model, background=_per_session(args.background, session),
                               frames=parse_range(args.frames),
                               noise_px=args.noise_px, hand_model=args.hand_model, pose=pose, deform=deform,
-                              overlay_frames=args.overlays, seed=args.seed)
+                              overlay_frames=args.overlays, seed=args.seed,
+                              working_width=args.working_width or None)
 
 
 def cmd_reconstruct(args: argparse.Namespace) -> int:
@@ -289,7 +299,8 @@ def _prefetch_on_cluster(args: argparse.Namespace, session: Path, rig: Path, opt
         rep = prefetch_session(client, session, args.out, list(inputs.frames), detect=detect, segment=segment,
                                cameras=list(inputs.rig.names), chunk=args.chunk, method=opts.segment,
                                model=opts.segment_model, template=TemplateLayout(args.template).mesh,
-                               background=getattr(opts, "background", None), rig=inputs.rig)
+                               background=getattr(opts, "background", None), rig=inputs.rig,
+                               scale=inputs.scale)
     finally:
         close_client(client, cluster=args.dask_workers is not None)
     log.info("on the cluster: %d detection and %d segmentation tasks, %d views segmented (%.1f s)",
@@ -331,11 +342,20 @@ def _reconstruct_many(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate_options(args: argparse.Namespace):
+    """EvaluateOptions of ``hmdo evaluate`` (``--working-width 0``: masks measured at full resolution)."""
+    from hmdo_geom.evaluate import EvaluateOptions
+
+    if args.working_width < 0:
+        raise ValueError(f"--working-width: expected a pixel width (0: full resolution), got {args.working_width}")
+    return EvaluateOptions(voxel_mm=args.voxel_mm, working_width=args.working_width or None)
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     import sys
 
     from hmdo_geom.dataset import SequenceLayout
-    from hmdo_geom.evaluate import EvaluateOptions, evaluate_sequence, markdown_table
+    from hmdo_geom.evaluate import evaluate_sequence, markdown_table
     from hmdo_geom.fileio import write_json
 
     if not args.voxel_mm > 0:
@@ -345,10 +365,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             raise ValueError("evaluate: give either SEQ --truth SESSION or --suite ROOT, not both")
         from hmdo_geom.suite.cli import run_suite
 
-        return run_suite(args, EvaluateOptions(voxel_mm=args.voxel_mm))
+        return run_suite(args, _evaluate_options(args))
     if args.seq is None or args.truth is None:
         raise ValueError("evaluate: expected SEQ --truth SESSION (one sequence) or --suite ROOT (many)")
-    res = evaluate_sequence(args.seq, args.truth, EvaluateOptions(voxel_mm=args.voxel_mm))
+    res = evaluate_sequence(args.seq, args.truth, _evaluate_options(args))
     out = args.json if args.json is not None else SequenceLayout(args.seq).evaluation
     write_json(out, res)
     sys.stdout.write(markdown_table(res) + "\n")

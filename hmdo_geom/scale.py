@@ -440,12 +440,12 @@ def reconstruct_many(jobs: Sequence[SessionJob], *, client=None, workers: int | 
 
 
 def _segment_chunk(session: str, out: str, frames: list[int], method: str, model: str | None,
-                   template: str | None, background: str | None) -> int:
+                   template: str | None, background: str | None, scale: float = 1.0) -> int:
     from hmdo_geom.segment.session import segment_session
 
     threads = os.environ.get(WORKER_THREADS_ENV)  # the worker's share of the cores (the masks do not depend on it)
     rep = segment_session(session, method=method, out=out, model=model, frames=frames, template=template,
-                          background_dir=background, workers=int(threads) if threads else None)
+                          background_dir=background, workers=int(threads) if threads else None, scale=scale)
     return int(rep["views_written"])
 
 
@@ -461,27 +461,28 @@ def _chunks(frames: Sequence[int], chunk: int) -> list[list[int]]:
 def submit_segment(client, session_root: str | os.PathLike, out: str | os.PathLike, frames: Sequence[int], *,
                    method: str = "classical", model: str | os.PathLike | None = None,
                    template: str | os.PathLike | None = None, background: str | os.PathLike | None = None,
-                   chunk: int = 4) -> list:
+                   chunk: int = 4, scale: float = 1.0) -> list:
     """The futures of :func:`segment_distributed` (each: the number of views its chunk wrote)."""
     args = (str(session_root), str(out))
     opt = [None if v is None else str(v) for v in (model, template, background)]
-    return [client.submit(_segment_chunk, *args, c, str(method), *opt, pure=False)
+    return [client.submit(_segment_chunk, *args, c, str(method), *opt, float(scale), pure=False)
             for c in _chunks(frames, chunk)]
 
 
 def segment_distributed(client, session_root: str | os.PathLike, out: str | os.PathLike, frames: Sequence[int], *,
                         method: str = "classical", model: str | os.PathLike | None = None,
                         template: str | os.PathLike | None = None, background: str | os.PathLike | None = None,
-                        chunk: int = 4) -> int:
+                        chunk: int = 4, scale: float = 1.0) -> int:
     """Segment a session's frames as Dask tasks of ``chunk`` frames each into the masks folder ``out``.
 
     The views are independent (one image and its plate), so the masks equal :func:`segment_session`'s in
     one process; views already on disk are kept. ``background``: the plates folder (default
-    ``SESSION/background``). Returns the number of views written.
+    ``SESSION/background``); ``scale``: the working resolution (:func:`hmdo_geom.segment.session.segment_session`).
+    Returns the number of views written.
     """
     require_distributed()
     futs = submit_segment(client, session_root, out, frames, method=method, model=model, template=template,
-                          background=background, chunk=chunk)
+                          background=background, chunk=chunk, scale=scale)
     return int(sum(client.gather(futs)))
 
 
@@ -604,7 +605,7 @@ def prefetch_session(client, session_root: str | os.PathLike, seq: str | os.Path
                      detect: bool, segment: bool, cameras: Sequence[str] | None = None, chunk: int = 4,
                      method: str = "classical", model: str | os.PathLike | None = None,
                      template: str | os.PathLike | None = None, background: str | os.PathLike | None = None,
-                     rig=None) -> dict:
+                     rig=None, scale: float = 1.0) -> dict:
     """One session's detection (``SEQ/kp2d.json``) and per-frame segmentation (``SEQ/masks``) as Dask tasks.
 
     Both sets of tasks are submitted at once (detection first) so the workers stay busy; the pipeline then
@@ -612,6 +613,7 @@ def prefetch_session(client, session_root: str | os.PathLike, seq: str | os.Path
     With ``rig`` (:class:`~hmdo_geom.rig.Rig` at the images' scale) the detection is the pipeline's own
     multi-view detection, one task for the whole session (it tracks from frame to frame), so the keypoints
     equal a serial ``hmdo reconstruct --detector mediapipe``'s; without, plain MediaPipe in ``chunk``-frame tasks.
+    ``scale``: the masks' working resolution (:attr:`hmdo_geom.pipeline.PipelineInputs.scale`).
     Returns ``{"kp2d": path or None, "detect_tasks", "segment_tasks", "views_written"}``.
     """
     from hmdo_geom.dataset import SequenceLayout
@@ -625,7 +627,7 @@ def prefetch_session(client, session_root: str | os.PathLike, seq: str | os.Path
     else:
         det = submit_detect(client, session_root, frames, chunk=chunk, cameras=cameras) if detect else []
     seg = submit_segment(client, session_root, SequenceLayout(seq).masks, frames, method=method, model=model,
-                         template=template, background=background, chunk=chunk) if segment else []
+                         template=template, background=background, chunk=chunk, scale=scale) if segment else []
     if det:
         write_detected(kp_path, client.gather(det), cameras, config={"chunk": int(chunk), "tasks": len(det)})
     views = int(sum(client.gather(seg))) if seg else 0

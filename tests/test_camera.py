@@ -75,6 +75,42 @@ def test_pixel_rays_hit_the_points_they_came_from():
     assert full_d.shape == (32 * 24, 3)
 
 
+def test_cached_pixel_grid_rays_equal_uncached_bit_for_bit():
+    from dataclasses import replace
+
+    import hmdo_geom.camera as camera_mod
+
+    rng = np.random.default_rng(5)
+    cam = _camera(DISTS[8], rng).scaled(1 / 16)  # 128×96, 8 distortion coefficients
+    camera_mod.clear_pixel_grid_cache()
+    uv = cam.pixel_grid().reshape(-1, 2)
+    ref_o, ref_d = cam.pixel_rays(uv, normalize=False)  # explicit pixels: never cached
+    o1, d1 = cam.pixel_rays(normalize=False)  # computes and caches
+    o2, d2 = cam.pixel_rays(normalize=False)  # from the cache
+    assert np.array_equal(d1, ref_d) and np.array_equal(d2, ref_d) and np.array_equal(o2, ref_o)
+    # the cache is keyed by intrinsics and size, not the pose: a moved camera rotates the same grid
+    moved = cam.with_pose(rotvec_to_matrix(np.array([0.1, -0.3, 0.2])), np.array([0.1, 0.0, 0.4]))
+    assert np.array_equal(moved.pixel_rays()[1], moved.pixel_rays(uv)[1])
+    # other intrinsics (a changed distortion, another size) are other entries, never a stale grid
+    other = replace(cam, dist=cam.dist * 0.5)
+    assert np.array_equal(other.pixel_rays()[1], other.pixel_rays(uv)[1])
+    assert not np.array_equal(other.pixel_rays()[1], cam.pixel_rays()[1])
+    half = cam.scaled(0.5)
+    assert np.array_equal(half.pixel_rays()[1], half.pixel_rays(half.pixel_grid().reshape(-1, 2))[1])
+    # a full cache evicts the least recently used grid and stays within its byte budget
+    budget = camera_mod.GRID_CACHE_BYTES
+    try:
+        camera_mod.GRID_CACHE_BYTES = 2 * 128 * 96 * 16
+        camera_mod.clear_pixel_grid_cache()
+        for c in (cam, other, half, cam):
+            c.pixel_rays()
+        assert sum(a.nbytes for a in camera_mod._GRIDS.values()) <= camera_mod.GRID_CACHE_BYTES
+        assert np.array_equal(cam.pixel_rays()[1], cam.pixel_rays(uv)[1])
+    finally:
+        camera_mod.GRID_CACHE_BYTES = budget
+        camera_mod.clear_pixel_grid_cache()
+
+
 def test_scaled_camera_keeps_pixel_centres():
     cam = _camera(DISTS[0], np.random.default_rng(4))
     small = cam.scaled(0.25)

@@ -23,7 +23,7 @@ Reading of the equations (the paper leaves these open; all are options):
 - **N** is the number of penetrating vertices that **affect** ``v̂``, i.e. with ``I(v̂, p̂_i) ≥ cutoff``
   (the paper's 0.02). So the displacement is the *mean* influence of the contacts within reach, not a
   sum, and contacts below the cut-off are ignored altogether. Many weak far contacts thus dilute a
-  strong near one; ``Reduction.MAX`` (beyond the paper) takes the strongest contact instead.
+  strong near one; ``Reduction.MAX`` (beyond the paper, the default) takes the strongest contact instead.
 - **Units.** ``d`` and ``G`` enter Eq. 11 in millimetres by default (``units_mm``), so ``λ_c`` is per
   millimetre: at the default 0.1 a 5 mm dent reaches ``ln(5 / 0.02) / 0.1 ≈ 55 mm`` along the surface (the
   paper's 0.2, whose unit it does not state, would be 28 mm; see :attr:`ContactOptions.lambda_c`). With
@@ -135,8 +135,14 @@ class ContactOptions:
         0.77 of the rigid template's moved-vertex error with normals, 0.58 with penetration directions at
         λ_c = 0.1/mm).
     reduction : Reduction
-        ``MEAN`` is Eq. 10; ``MAX`` moves a vertex by its strongest contact's influence instead (with
-        ``PENETRATION`` directions: along the influence-weighted mean direction).
+        ``MEAN`` is Eq. 10; ``MAX`` (the default) moves a vertex by its strongest contact's influence instead
+        (with ``PENETRATION`` directions: along the influence-weighted mean direction). Eq. 10's mean over every
+        contact within reach lets the many weak far contacts of a deep press dilute the near one, so the dent
+        comes out shallower and narrower than the press (measured with ``benchmarks/deformation_e2e.py``,
+        tracked hands, estimated poses and masks, mean moved-vertex error, mean → max: tuning draws dog pinch
+        2.14 → 1.57, goat squeeze 3.18 → 3.12, ox pinch 2.42 → 1.87, snake rotate 8.01 → 7.81 mm; with the
+        true hand and pose 1.65 → 0.99, 2.23 → 2.07, 1.89 → 1.34, 2.02 → 1.46 mm; on 11 held-aside suite
+        sequences lower in 8, equal in 1, higher by ≤ 0.13 mm in 2).
     max_depth : float, metres
         A ray hit farther than this from its vertex is replaced by the closest hand point.
     geodesic_radius : float or None, metres
@@ -161,7 +167,7 @@ class ContactOptions:
     units_mm: bool = True
     ray_direction: RayDirection = RayDirection.INWARD_NORMAL
     diffusion_direction: DiffusionDirection = DiffusionDirection.PENETRATION
-    reduction: Reduction = Reduction.MEAN
+    reduction: Reduction = Reduction.MAX
     max_depth: float = 0.05
     geodesic_radius: float | None = None
     geodesic_cache_mb: float = 256.0

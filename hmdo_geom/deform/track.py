@@ -27,6 +27,7 @@ in for E_temp and the solve starts from the identity.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import time
@@ -81,13 +82,18 @@ class SequenceDeformOptions:
     def to_dict(self) -> dict:
         """JSON-ready record of the options (``config`` of ``deform.json``; the pipeline's manifest holds it too).
 
-        Records ``deform`` (terms as strings), ``contact``, ``metrics``, ``intersection`` and ``voxel_mm``;
-        ``frames`` and ``evidence_margin_mm`` are not part of it.
+        Records ``deform`` (terms as strings), ``contact`` (the defaults written out when None, so that a
+        changed default is a changed configuration), ``metrics``, ``intersection``, ``voxel_mm`` and
+        ``evidence_margin_mm``; ``frames`` is not part of it (a rerun on other frames keeps the solved ones).
         """
+        from hmdo_geom.deform.contact import ContactOptions
+
         d = asdict(self.deform)
         d["terms"] = [str(t) for t in self.deform.terms]
-        return {"deform": d, "contact": asdict(self.contact) if self.contact is not None else None,
-                "metrics": self.metrics, "intersection": self.intersection, "voxel_mm": self.voxel_mm}
+        contact = {k: (str(v) if isinstance(v, str) else v)
+                   for k, v in asdict(self.contact if self.contact is not None else ContactOptions()).items()}
+        return {"deform": d, "contact": contact, "metrics": self.metrics, "intersection": self.intersection,
+                "voxel_mm": self.voxel_mm, "evidence_margin_mm": self.evidence_margin_mm}
 
 
 def load_template_and_graph(template_dir: str | os.PathLike):
@@ -131,9 +137,15 @@ def read_hand(hands_dir: str | os.PathLike, frame: int) -> TriMesh | None:
     return concatenate(meshes) if meshes else None
 
 
-def read_masks(masks_dir: str | os.PathLike | None, camera_names, frame: int) -> list[np.ndarray | None] | None:
-    """Object masks of a frame, one per camera (None where a file is missing); None without a folder."""
+def read_masks(masks_dir: str | os.PathLike | None, camera_names, frame: int, *,
+               sizes_wh=None) -> list[np.ndarray | None] | None:
+    """Object masks of a frame, one per camera (None where a file is missing); None without a folder.
+
+    ``sizes_wh`` (one (w, h) per camera, optional): each mask resampled to it when its file holds the same view
+    at another resolution (:func:`hmdo_geom.segment.resample.resample_mask`).
+    """
     from hmdo_geom.fileio import read_image
+    from hmdo_geom.segment.resample import resample_mask
 
     if masks_dir is None:
         return None
@@ -144,7 +156,8 @@ def read_masks(masks_dir: str | os.PathLike | None, camera_names, frame: int) ->
             out.append(None)
             continue
         m = read_image(p, unchanged=True)
-        out.append((m if m.ndim == 2 else m[..., 0]) > 127)
+        m = (m if m.ndim == 2 else m[..., 0]) > 127
+        out.append(m if sizes_wh is None else resample_mask(m, sizes_wh[len(out)], where=str(p)))
     return out
 
 
@@ -200,6 +213,11 @@ def load_state(out: str | os.PathLike, frame: int, world_from_object, *, n_nodes
                         energies={}, energies_initial={}, n_iterations=its, seconds=0.0, reason=reason)
 
 
+def _solve_config(config: dict) -> dict:
+    """The part of a ``deform.json`` config that changes the solved meshes (not which metrics are reported)."""
+    return {k: config.get(k) for k in ("deform", "contact", "evidence_margin_mm")}
+
+
 def _frame_complete(layout, frame: int, done: dict) -> bool:
     return frame in done and layout.object(frame).is_file() and all(
         layout.contact(frame, e).is_file() for e in (".npz", ".ply", ".png"))
@@ -213,6 +231,10 @@ def bound_by_evidence(result: DeformResult, rigid: np.ndarray, world_from_object
     the deepest penetration of the tracked hand into the rigid template) plus ``margin_mm`` (the tracked
     hand's uncertainty): a deformation pushed beyond that by an inconsistent hand or pose is not evidence.
     An overshooting displacement field is scaled uniformly (its shape, smooth and with fixed topology, kept).
+    The graph map is affine in its parameters and the identity is the rest shape, so scaling the parameters'
+    departure from the identity by the same factor gives exactly the scaled vertices: the bounded parameters
+    are what the next frame warm-starts from and what the state file keeps (a runaway solve, e.g. a thin ear
+    swung round by its base's rotation, no longer comes back in every later frame).
 
     Parameters
     ----------
@@ -223,8 +245,8 @@ def bound_by_evidence(result: DeformResult, rigid: np.ndarray, world_from_object
 
     Returns
     -------
-    (DeformResult, dict) : the bounded result (the solver's parameters untouched: they only warm-start the
-        next frame) and the record ``{"reach_mm", "allowed_mm", "max_displacement_mm", "clamped", "scale"}``
+    (DeformResult, dict) : the bounded result (vertices and parameters) and the record ``{"reach_mm",
+        "allowed_mm", "max_displacement_mm", "clamped", "scale"}``
     """
     from dataclasses import replace
 
@@ -236,13 +258,18 @@ def bound_by_evidence(result: DeformResult, rigid: np.ndarray, world_from_object
            "clamped": scale < 1.0, "scale": scale}
     if scale == 1.0:
         return result, rec
+    from hmdo_geom.deform.graph import identity_params
+
     R, t = world_from_object
     V = rigid + scale * D
-    return replace(result, vertices=V, vertices_object=(V - t) @ R), rec
+    x = np.asarray(result.params, dtype=np.float64)
+    x0 = identity_params(len(x))
+    return replace(result, vertices=V, vertices_object=(V - t) @ R, params=x0 + scale * (x - x0)), rec
 
 
 def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out, *,
-                    options: SequenceDeformOptions | None = None, masks_dir=None, progress=None) -> dict:
+                    options: SequenceDeformOptions | None = None, masks_dir=None, progress=None,
+                    resample_masks: bool = False) -> dict:
     """Deform the template frame after frame and write meshes, contact maps and the report.
 
     Parameters
@@ -256,6 +283,8 @@ def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out,
     options : SequenceDeformOptions, optional
     masks_dir : MASKS folder (<camera>/<frame:06d>.png), optional (silhouette term off without it)
     progress : callable(done, total), optional
+    resample_masks : bool, masks at another resolution of the rig's views are resampled to the rig cameras' size
+        (:func:`read_masks`; the pipeline's working resolution); otherwise they are used as they are
 
     Returns
     -------
@@ -281,6 +310,9 @@ def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out,
     report_path = layout.stage_report(STAGE)
     prior = read_json(report_path) if report_path.is_file() else {}
     done = {int(r["frame"]): r for r in prior.get("frames", [])}
+    if done and _solve_config(prior.get("config") or {}) != _solve_config(json.loads(json.dumps(o.to_dict()))):
+        log.info("%s: solved with other options; every frame is solved again", report_path)
+        done = {}
     deformer = FrameDeformer(template, graph, o.deform, source=str(Path(template_dir) / "graph.npz"))
     diffuser = ContactDiffuser(template, o.contact)
     report = {"stage": "deform", "units": {"energies": "λ·Σ|r|², residuals in mm / px", "seconds": "s"},
@@ -310,7 +342,7 @@ def deform_sequence(session_root, rig, template_dir, poses_path, hands_dir, out,
         if prev_frame is not None and prev_frame != k - 1:
             previous = None
         hand = read_hand(hands_dir, k)
-        masks = read_masks(masks_dir, rig.names, k)
+        masks = read_masks(masks_dir, rig.names, k, sizes_wh=[c.size_wh for c in rig] if resample_masks else None)
         if masks is not None:  # a view the session did not record has no mask, whatever the masks folder holds
             masks = [m if session.recorded(c, k) else None for c, m in zip(rig.names, masks, strict=True)]
         t0 = time.perf_counter()

@@ -32,6 +32,8 @@ __all__ = ["FrameTarget", "SilhouetteRenderer", "mask_roi", "project_bbox", "iou
 
 #: z-depth (metres, pixel directions have camera z = 1) standing for "no hand on this pixel".
 FAR_DEPTH = 1000.0
+#: side of the tiles (pixels) in which :class:`SilhouetteRenderer` undistorts its pixel rays on demand
+RAY_TILE_PX = 32
 Box = tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive), pixels
 
 
@@ -225,7 +227,7 @@ class SilhouetteRenderer:
         self._nthreads = int(nthreads)
         self._hand_cache: tuple[TriMesh, o3d.t.geometry.RaycastingScene, np.ndarray] | None = None
         self.max_rays_per_call = int(max_rays_per_call)
-        self._grids: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._grids: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # centre, rays, tiles done
         #: Candidate poses evaluated so far (each pose counts once, whatever the number of views).
         self.n_evaluations = 0
         self._hull: np.ndarray | None = None
@@ -250,16 +252,39 @@ class SilhouetteRenderer:
             self._hand_cache = (hand, build_scene([hand], nthreads=self._nthreads), _hull_points(hand.vertices))
         return self._hand_cache[1], self._hand_cache[2]
 
-    def _ray_grid(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
-        """(3,) centre and (H, W, 3) float32 z-unit directions of every pixel (undistorted once per camera)."""
+    def _ray_grid(self, cam: Camera, box: Box) -> tuple[np.ndarray, np.ndarray]:
+        """(3,) float32 centre and (H, W, 3) float32 z-unit directions of the pixels, valid inside ``box``.
+
+        The directions are undistorted tile by tile (:data:`RAY_TILE_PX` pixels a side), each tile once per
+        camera, when a box first needs it: a search at several resolutions pays only for the pixels its
+        regions of interest cover (its first frame undistorted every pixel of every level before).
+        """
         key = (cam.name, cam.size_wh, cam.K.tobytes(), cam.dist.tobytes(), cam.R.tobytes(), cam.t.tobytes())
-        if key not in self._grids:
+        entry = self._grids.get(key)
+        w, h = cam.size_wh
+        T = RAY_TILE_PX
+        if entry is None:
             if len(self._grids) > 64:
                 self._grids.clear()
-            o, d = cam.pixel_rays(normalize=False)
-            w, h = cam.size_wh
-            self._grids[key] = (o[0].astype(np.float32), d.astype(np.float32).reshape(h, w, 3))
-        return self._grids[key]
+            entry = (cam.center.astype(np.float32), np.zeros((h, w, 3), np.float32),
+                     np.zeros((-(-h // T), -(-w // T)), bool))
+            self._grids[key] = entry
+        centre, grid, done = entry
+        x0, y0, x1, y1 = box
+        todo = np.argwhere(~done[y0 // T:-(-y1 // T), x0 // T:-(-x1 // T)]) + (y0 // T, x0 // T)
+        if len(todo):
+            slots = [(ty * T, min(h, ty * T + T), tx * T, min(w, tx * T + T)) for ty, tx in todo]
+            uv = np.concatenate([np.stack(np.meshgrid(np.arange(xa, xb, dtype=np.float64),
+                                                      np.arange(ya, yb, dtype=np.float64)), axis=-1).reshape(-1, 2)
+                                 for ya, yb, xa, xb in slots])
+            d = cam.pixel_rays(uv, normalize=False)[1].astype(np.float32)  # one undistortion for all new tiles
+            k = 0
+            for ya, yb, xa, xb in slots:
+                n = (yb - ya) * (xb - xa)
+                grid[ya:yb, xa:xb] = d[k:k + n].reshape(yb - ya, xb - xa, 3)
+                k += n
+            done[todo[:, 0], todo[:, 1]] = True
+        return centre, grid
 
     def prepare(self, cameras: Sequence[Camera], masks: np.ndarray | None, *, scale: float = 1.0,
                 rois: Sequence[Box | None] | None = None, hand_mesh: TriMesh | None = None) -> FrameTarget:
@@ -307,7 +332,7 @@ class SilhouetteRenderer:
                 level_rois.append(None)
                 continue
             level_rois.append((x0, y0, x1, y1))
-            centre, grid = self._ray_grid(c)
+            centre, grid = self._ray_grid(c, (x0, y0, x1, y1))
             dirs = grid[y0:y1, x0:x1].reshape(-1, 3)
             origins = np.broadcast_to(centre, dirs.shape)
             depth = np.full((y1 - y0, x1 - x0), FAR_DEPTH, dtype=np.float32)

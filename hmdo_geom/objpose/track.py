@@ -63,9 +63,16 @@ def mask_frames(masks_dir: Path, cameras: list[str], absent: dict[int, list[str]
                   if all(k in have or c in absent.get(k, ()) for c, have in zip(cameras, sets, strict=True)))
 
 
-def read_masks(masks_dir: Path, rig: Rig, frame: int, absent=()) -> np.ndarray:
-    """(V, H, W) bool masks of one frame in rig order, less the cameras named in ``absent`` (views not recorded);
-    raises ValueError on a size mismatch."""
+def read_masks(masks_dir: Path, rig: Rig, frame: int, absent=(), *, resample: bool = False) -> np.ndarray:
+    """(V, H, W) bool masks of one frame in rig order, less the cameras named in ``absent`` (views not recorded).
+
+    A mask whose size differs from its rig camera's raises ValueError (rig/mask camera mismatch), unless
+    ``resample``: then a mask of the same view at another resolution (e.g. full-resolution masks for a rig at
+    the pipeline's working resolution) is resampled to the camera's size
+    (:func:`hmdo_geom.segment.resample.resample_mask`).
+    """
+    from hmdo_geom.segment.resample import resample_mask
+
     out = []
     for cam in (c for c in rig if c.name not in absent):
         path = Path(masks_dir) / cam.name / f"{frame:06d}.png"
@@ -73,10 +80,10 @@ def read_masks(masks_dir: Path, rig: Rig, frame: int, absent=()) -> np.ndarray:
         if m.ndim == 3:
             m = m[..., 0]
         w, h = cam.size_wh
-        if m.shape != (h, w):
+        if m.shape != (h, w) and not resample:
             raise ValueError(f"{path}: mask is {m.shape[1]}x{m.shape[0]} but rig camera {cam.name!r} is {w}x{h} "
                              "(rig/mask camera mismatch)")
-        out.append(m > 127)
+        out.append(resample_mask(m > 127, cam.size_wh, where=f"{path}: rig camera {cam.name!r}"))
     return np.stack(out)
 
 
@@ -108,13 +115,15 @@ def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_di
                  out: str | Path, hands_dir: str | Path | None = None, options: PoseSearchOptions | None = None,
                  seed: int = 0, frames: list[int] | None = None, smoothing: float = 0.3,
                  smoothing_tolerance: float = 0.002, overlay_frames: int = 3,
-                 progress: Callable[[int, int], None] | None = None, config: dict | None = None) -> dict:
+                 progress: Callable[[int, int], None] | None = None, config: dict | None = None,
+                 resample_masks: bool = False) -> dict:
     """Object pose for every frame of a session.
 
     Parameters
     ----------
     session_root : capture session (its images back the overlays; its frame count bounds ``frames``)
-    rig : Rig at the masks' resolution; template : TriMesh, object frame
+    rig : Rig at the masks' resolution, or, with ``resample_masks``, at the resolution to search at (the
+        overlays are drawn at it); template : TriMesh, object frame
     masks_dir : MASKS/<camera>/<frame:06d>.png (0/255)
     out : SEQ folder
     hands_dir : folder with ``hand/<frame:06d>.ply`` (world frame), optional; SESSION/truth may stand in
@@ -125,6 +134,8 @@ def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_di
     overlay_frames : how many frames (spread over the sequence) get overlays
     progress : callable(done, total), optional
     config : extra provenance (the command line)
+    resample_masks : bool, masks at another resolution of the rig's views are resampled to the rig's
+        (:func:`read_masks`; the pipeline's working resolution) instead of refused
 
     Returns
     -------
@@ -144,7 +155,7 @@ def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_di
     track = _Tracker(rig=rig, template=template, renderer=SilhouetteRenderer(template), options=o, seed=seed,
                      smoothing=smoothing, smoothing_tolerance=smoothing_tolerance, masks_dir=masks_dir,
                      hands_dir=hands_dir, session=session, out=out, overlay_at=_overlay_frames(frames, overlay_frames),
-                     absent=absent)
+                     absent=absent, resample_masks=resample_masks)
     records: list[dict] = []
     history: list[Pose] = []
     previous: Pose | None = None
@@ -176,7 +187,8 @@ class _Tracker:
     """The inputs every frame's pose search shares (see :func:`track_object`'s parameters).
 
     ``overlay_at`` is the set of frame indices that get overlays; ``session`` the capture session or None;
-    ``absent`` {frame: cameras that did not record it}: those views are left out of the frame's search.
+    ``absent`` {frame: cameras that did not record it}: those views are left out of the frame's search;
+    ``resample_masks``: masks at another resolution are resampled to the rig's (:func:`read_masks`).
     """
 
     rig: Rig
@@ -192,6 +204,7 @@ class _Tracker:
     out: Path
     overlay_at: set
     absent: dict
+    resample_masks: bool = False
 
 
 def _log_absent(absent: dict, frames: list[int], n_cams: int) -> None:
@@ -281,7 +294,7 @@ def _track_frame(tr: _Tracker, k: int, previous: Pose | None,
     ``history`` is appended to, or a new empty list after a failure)
     """
     gone = tr.absent.get(k, ())
-    masks = read_masks(tr.masks_dir, tr.rig, k, gone)
+    masks = read_masks(tr.masks_dir, tr.rig, k, gone, resample=tr.resample_masks)
     hand = _frame_hand(tr.hands_dir, k)
     cams = [c for c in tr.rig if c.name not in gone]
     hist = list(history)
@@ -330,6 +343,10 @@ def _write_overlays(tr: _Tracker, k: int, pose: Pose, hand: TriMesh | None, mask
     sils = tr.renderer.render_pose(cams, pose.R, pose.t, hand_mesh=hand)  # the projected box alone is cast
     for ci, cam in enumerate(cams):
         img = tr.session.image(cam.name, k) if tr.session is not None else None
+        if img is not None and (img.shape[1], img.shape[0]) != cam.size_wh:  # the working resolution's picture
+            import cv2
+
+            img = cv2.resize(img, cam.size_wh, interpolation=cv2.INTER_AREA)
         write_png(tr.out / "overlays" / "pose" / cam.name / f"{k:06d}.png", _overlay(img, masks[ci], sils[ci]))
 
 

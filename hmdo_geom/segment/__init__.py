@@ -7,6 +7,7 @@
   ``learn`` extra; exported to ONNX.
 * :mod:`~hmdo_geom.segment.infer` — the exported net through ``cv2.dnn`` (no torch).
 * :mod:`~hmdo_geom.segment.session` — the per-session driver writing ``MASKS/<cam>/<frame:06d>.png``.
+* :mod:`~hmdo_geom.segment.resample` — images and masks at the pipeline's working resolution.
 
 Never imports :mod:`hmdo_geom.synth` nor reads ``SESSION/truth``.
 """

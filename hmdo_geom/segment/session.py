@@ -27,6 +27,7 @@ import numpy as np
 from hmdo_geom.dataset import provenance, read_session
 from hmdo_geom.fileio import read_image, read_json, write_json, write_png
 from hmdo_geom.segment.classical import ClassicalOptions, segment_classical
+from hmdo_geom.segment.resample import working_image
 
 log = logging.getLogger(__name__)
 
@@ -112,7 +113,8 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
                     out: str | os.PathLike, options: ClassicalOptions | None = None,
                     model: str | os.PathLike | None = None, frames: Sequence[int] | str | None = None,
                     background_dir: str | os.PathLike | None = None, template: str | os.PathLike | None = None,
-                    progress: Callable[[int, int], None] | None = None, workers: int | None = None) -> dict:
+                    progress: Callable[[int, int], None] | None = None, workers: int | None = None,
+                    scale: float = 1.0) -> dict:
     """Write the object masks of every (camera, frame) of a session.
 
     Parameters
@@ -128,6 +130,10 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
     progress : callback ``(done, total)`` after each view
     workers : threads segmenting the views of a frame at once (classical; default: the CPU count); the
         masks do not depend on it. The network runs one view at a time (one ``cv2.dnn`` net is not thread-safe)
+    scale : float in (0, 1], the working resolution relative to the images: each image (and each plate, once) is
+        area-averaged (``cv2.INTER_AREA``) to ``round(W·scale) × round(H·scale)`` pixels — the size of
+        :meth:`hmdo_geom.camera.Camera.scaled` — before it is segmented, and the mask is written at that size
+        (1: the images' own resolution, no resampling). A folder of masks at another scale is refused.
 
     Returns
     -------
@@ -136,6 +142,8 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
     per-view ``area_px`` and seconds, mean seconds.
     """
     method = SegmentMethod(method)
+    if not 0 < scale <= 1:
+        raise ValueError(f"scale: expected a working resolution 0 < scale <= 1 of the images, got {scale}")
     session = read_session(session_root)
     root = Path(session_root)
     out = Path(out)
@@ -156,7 +164,7 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
     plates: dict[str, np.ndarray] = {}
     net = None
     if method is SegmentMethod.CLASSICAL:
-        plates = load_plates(root, cams, background_dir)
+        plates = {c: working_image(p, scale) for c, p in load_plates(root, cams, background_dir).items()}
         folder = Path(background_dir) if background_dir is not None else root / "background"
         inputs += [p for p in (folder / f"{c}.png" for c in cams) if p.is_file()]
         if o.remove_hand and o.object_colors is None:
@@ -174,6 +182,9 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
     views: dict[str, dict] = {}
     if report_path.is_file():
         old = read_json(report_path)
+        if float(old.get("scale", 1.0)) != float(scale) and any(out.glob("*/*.png")):
+            raise ValueError(f"{report_path}: scale: the masks there are at scale {old.get('scale', 1.0)}, "
+                             f"not {scale} (write them into another folder)")
         if old.get("method") == method.value:
             views = dict(old.get("views", {}))
     total = len(cams) * len(frame_list)
@@ -184,6 +195,7 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
     def one_view(cam: str, f: int) -> tuple[np.ndarray, float]:
         image = session.image(cam, f)
         t0 = time.perf_counter()
+        image = working_image(image, scale)
         if net is not None:
             mask = net.segment(image, options=o)
         else:
@@ -223,7 +235,7 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
     if empty:
         log.warning("%d view(s) have an empty object mask (e.g. %s)", len(empty), empty[0])
     report = {
-        "method": method.value, "session": str(root), "cameras": cams, "frames": frame_list,
+        "method": method.value, "scale": float(scale), "session": str(root), "cameras": cams, "frames": frame_list,
         "views_written": written, "views_kept": kept, "missing_views": absent, "empty_views": empty,
         "mean_seconds_per_view": float(np.mean(seconds)) if seconds else None,
         "options": o.to_dict(), "model": None if net is None else net.describe(),

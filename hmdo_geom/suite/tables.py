@@ -195,7 +195,7 @@ def table2(ctx: SequenceContext, settings=()) -> dict:
         recs = []
         for r in first:
             k = int(r["frame"])
-            res = estimate_pose(list(ctx.rig), read_masks(ctx.masks_dir, ctx.rig, k), ctx.template,
+            res = estimate_pose(list(ctx.rig), read_masks(ctx.masks_dir, ctx.rig, k, resample=True), ctx.template,
                                 hand_mesh=score.hand(k), options=o, seed=ctx.seed() + k, renderer=renderer)
             recs.append(score(k, res.R, res.t, res.seconds))
         out["rerun: " + _label(pop, iters, o.init, o.method)] = {"pipeline": False, "population": int(pop),
@@ -234,7 +234,7 @@ def table4(ctx: SequenceContext, settings=()) -> dict:
                 previous = Pose(R=np.asarray(R, float), t=np.asarray(t, float)) if r.get("ok") else None
                 last = k
                 continue
-            res = estimate_pose(list(ctx.rig), read_masks(ctx.masks_dir, ctx.rig, k), ctx.template,
+            res = estimate_pose(list(ctx.rig), read_masks(ctx.masks_dir, ctx.rig, k, resample=True), ctx.template,
                                 hand_mesh=score.hand(k), previous=previous, options=o, seed=ctx.seed() + k,
                                 renderer=renderer)
             rows.append(score(k, res.R, res.t, res.seconds))
@@ -306,7 +306,7 @@ def table3(ctx: SequenceContext, workdir: Path, *, evaluate_options=None, full_e
             o = SequenceDeformOptions(deform=replace(deform, terms=terms), contact=contact, metrics=False,
                                       voxel_mm=voxel_mm, frames=posed)
             deform_sequence(ctx.session, ctx.rig, ctx.template_dir, poses_path=ctx.pair.seq, hands_dir=ctx.pair.seq,
-                            out=folder, options=o, masks_dir=ctx.masks_dir)
+                            out=folder, options=o, masks_dir=ctx.masks_dir, resample_masks=True)
         ev = evaluate_sequence(folder, ctx.pair.truth, evaluate_options)
         out[name] = _t3_record(ev, "rigid template" if terms is None else "re-solved")
         if terms is not None:

@@ -31,7 +31,7 @@ def sphere() -> TriMesh:
 
 #: Eq. 10-11 as the paper writes them (λ_c = 0.2 per mm, along the vertex normal); the defaults spread wider
 #: along the penetration direction (ContactOptions' docstring), tested in test_the_defaults_push_where_the_hand_does
-PAPER = ContactOptions(lambda_c=0.2, diffusion_direction=DiffusionDirection.VERTEX_NORMAL)
+PAPER = ContactOptions(lambda_c=0.2, diffusion_direction=DiffusionDirection.VERTEX_NORMAL, reduction=Reduction.MEAN)
 
 
 @pytest.fixture(scope="module")

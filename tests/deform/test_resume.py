@@ -54,13 +54,13 @@ class _Interrupt(Exception):
     pass
 
 
-def _run(root, out, stop_after=None):
+def _run(root, out, stop_after=None, options=None):
     def progress(done, total):
         if stop_after is not None and done == stop_after:
             raise _Interrupt
 
     return deform_sequence(root / "session", root / "rig.json", root / "template", root / "seq", root / "seq", out,
-                           options=SequenceDeformOptions(metrics=False), progress=progress)
+                           options=options or SequenceDeformOptions(metrics=False), progress=progress)
 
 
 def _outputs(out, k):
@@ -103,3 +103,20 @@ def test_state_round_trip_and_mismatch(case, tmp_path):
     assert load_state(out, 9, _pose(1), n_nodes=80, n_vertices=642) is None
     with pytest.raises(ValueError, match="another template"):
         load_state(out, 1, _pose(1), n_nodes=81, n_vertices=642)
+
+
+def test_rerun_with_other_options_solves_again(case, tmp_path):
+    """A folder written with other options is not taken as done (its frames would silently be the old ones)."""
+    from hmdo_geom.deform.solver import DeformOptions
+
+    out = tmp_path / "out"
+    _run(case, out)
+    before = _outputs(out, 1)[0]
+    stamp = (out / "object" / "000001.ply").stat().st_mtime_ns
+    _run(case, out)  # same options: every frame kept, not rewritten
+    assert (out / "object" / "000001.ply").stat().st_mtime_ns == stamp
+    other = SequenceDeformOptions(metrics=False, deform=DeformOptions(max_iterations=1))
+    rep = _run(case, out, options=other)
+    assert rep["config"]["deform"]["max_iterations"] == 1
+    assert all(f["n_iterations"] <= 1 for f in rep["frames"])
+    assert np.abs(_outputs(out, 1)[0] - before).max() > 1e-6
