@@ -93,7 +93,7 @@ def slambook_table(root: Path) -> None:
     true = seq.cam_from_world
     rows = {"Open3D hybrid odometry (default)": (consecutive_errors(raw, true), t1 - t0),
             "ours, chained (default --pose-method)": (consecutive_errors(ch, true), t3 - t2),
-            "ours, pose-graph (odometry + coloured ICP / FPFH where poor)": (consecutive_errors(est, true), t2 - t1)}
+            "ours, pose-graph (odometry + coloured ICP, FPFH where poor)": (consecutive_errors(est, true), t2 - t1)}
     n = len(seq.color_paths) - 1
     print("\n### slambook2: relative pose error of consecutive pairs (mm / deg) against pose.txt\n")
     print("| method | " + " | ".join(f"{i + 1}→{i + 2}" for i in range(n)) + " | worst | mean | time s |")

@@ -38,10 +38,9 @@ class PoseMethod(StrEnum):
 
     ``chained`` (default): hybrid RGB-D odometry from the previous motion + point-to-plane ICP, chained. The
     ``pose-graph`` method (verified odometry, coloured-ICP and global fallbacks, loop closures, Open3D's pose
-    graph) measures better on real wide-baseline frames and on most orbit scans (benchmarks/rgbd_poses.py)
-    but is 10-20x slower, not repeatable (on one 20-frame pig orbit its loop closure cut the drift from
-    38 mm to 3.5 mm in some runs and raised it to 47 mm in others), and on the fuse test's scan ends 1 mm
-    farther from the doll; it stays an option until it wins everywhere, and no test claims its loop closure.
+    graph; repeatable: seeded single-threaded RANSAC, candidates in a fixed order) measures better on real
+    wide-baseline frames and on the orbit scans of benchmarks/rgbd_poses.py (ATE and the fused surface's
+    distance to the doll), but costs 10-20x the time of ``chained``; it stays an option for that reason.
     """
 
     CHAINED = "chained"

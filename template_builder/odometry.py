@@ -5,7 +5,7 @@ Every pair ``(s, t)`` of frames is registered from a few initial guesses and the
 1. Open3D's hybrid RGB-D odometry (``compute_rgbd_odometry`` with ``RGBDOdometryJacobianFromHybridTerm``,
    photometric + depth terms, coarse-to-fine image pyramid), started from the identity and, for consecutive
    frames, from the previous motion (constant velocity);
-2. a global guess from FPFH features matched by RANSAC (wide baselines, e.g. five frames of a room);
+2. a global guess from FPFH features matched by a seeded RANSAC (wide baselines, e.g. five frames of a room);
 3. each guess refined by multi-scale coloured ICP (Park, Zhou and Koltun 2017) on voxel-downsampled clouds.
 
 The candidates, the raw odometry included, are scored on the finest clouds (fraction of source points within
@@ -47,10 +47,12 @@ class PoseOptions:
     icp_iterations : tuple of int
         Coloured-ICP iterations per level (same length as ``icp_scales``).
     refine : bool
-        Try coloured ICP from the best odometry result when it verifies below ``refine_below_fitness``.
+        Refine the best odometry result by coloured ICP (always: on a 32-frame pig orbit hybrid odometry
+        converged 88 mm / 9° off for one pair and verified at fitness 0.71, where ICP from it reached 0.86
+        and the right pose; refining only below a fitness let that pair through and bent the whole orbit).
     global_init : bool
-        Try an FPFH + RANSAC guess (wide baselines) when odometry verifies below ``refine_below_fitness``.
-    refine_below_fitness : float
+        Try an FPFH + RANSAC guess (wide baselines) when odometry verifies below ``global_below_fitness``.
+    global_below_fitness : float
     replace_margin : float
         A refined or global candidate replaces the odometry result only when its fitness is higher by this much.
     verify_voxels : float
@@ -79,7 +81,7 @@ class PoseOptions:
     edge_prune_threshold : float
         Loop edges whose line-process weight falls below are pruned (Choi, Zhou and Koltun 2015).
     seed : int
-        Seed of Open3D's RANSAC.
+        Seed of the FPFH RANSAC (:func:`ransac_rigid`).
     """
 
     odometry_iterations: tuple[int, ...] = (20, 10, 5)
@@ -89,7 +91,7 @@ class PoseOptions:
     icp_iterations: tuple[int, ...] = (50, 30, 14)
     refine: bool = True
     global_init: bool = True
-    refine_below_fitness: float = 0.5
+    global_below_fitness: float = 0.5
     replace_margin: float = 0.05
     verify_voxels: float = 1.5
     verify_intensity: float = 0.1
@@ -333,8 +335,83 @@ def colored_icp(src: Frame, dst: Frame, init: np.ndarray, voxel: float, options:
     return T
 
 
+def feature_matches(src_features: np.ndarray, dst_features: np.ndarray) -> np.ndarray:
+    """(M, 2) int64 mutual nearest neighbours ``(source, target)`` in feature space, by source index.
+
+    Parameters
+    ----------
+    src_features, dst_features : (Ns, D), (Nt, D) float64, one descriptor (e.g. FPFH, D = 33) per point
+    """
+    from scipy.spatial import cKDTree
+
+    if len(src_features) == 0 or len(dst_features) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    _, st = cKDTree(dst_features).query(src_features)
+    _, ts = cKDTree(src_features).query(dst_features)
+    s = np.nonzero(ts[st] == np.arange(len(src_features)))[0]
+    return np.stack([s, st[s]], axis=1).astype(np.int64)
+
+
+def kabsch_batch(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(B, 4, 4) least-squares rigid motions mapping each point set ``p[b]`` (B, K, 3) onto ``q[b]`` (metres)."""
+    mp, mq = p.mean(axis=1, keepdims=True), q.mean(axis=1, keepdims=True)
+    u, _, vt = np.linalg.svd(np.einsum("bki,bkj->bij", q - mq, p - mp))
+    d = np.sign(np.linalg.det(u @ vt))
+    D = np.tile(np.eye(3), (len(p), 1, 1))
+    D[:, 2, 2] = d
+    R = u @ D @ vt
+    out = np.tile(np.eye(4), (len(p), 1, 1))
+    out[:, :3, :3] = R
+    out[:, :3, 3] = mq[:, 0] - np.einsum("bij,bj->bi", R, mp[:, 0])
+    return out
+
+
+def ransac_rigid(p: np.ndarray, q: np.ndarray, inlier_m: float, *, n_hypotheses: int = 20000,
+                 edge_similarity: float = 0.9, seed: int = 0, batch: int = 512) -> tuple[np.ndarray | None, int]:
+    """``q_from_p`` (4, 4) by RANSAC over putative matches ``p[i] ↔ q[i]`` (M, 3) metres; deterministic.
+
+    Three-point samples drawn from ``numpy.random.default_rng(seed)``; a sample passes when its edge lengths
+    agree within ``edge_similarity`` (Open3D's ``CorrespondenceCheckerBasedOnEdgeLength``); the hypothesis
+    with the most matches within ``inlier_m`` wins (ties: the first drawn) and is refitted to its inliers.
+    Unlike Open3D's multi-threaded RANSAC, the result does not depend on thread scheduling.
+
+    Returns
+    -------
+    q_from_p : (4, 4) float64 or None (fewer than 3 matches, or no sample passed)
+    n_inliers : int
+    """
+    m = len(p)
+    if m < 3:
+        return None, 0
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, m, size=(n_hypotheses, 3))
+    idx = idx[(idx[:, 0] != idx[:, 1]) & (idx[:, 1] != idx[:, 2]) & (idx[:, 0] != idx[:, 2])]
+    lp = np.linalg.norm(p[idx] - p[np.roll(idx, 1, axis=1)], axis=2)
+    lq = np.linalg.norm(q[idx] - q[np.roll(idx, 1, axis=1)], axis=2)
+    ok = np.all((lp >= edge_similarity * lq) & (lq >= edge_similarity * lp), axis=1) & (lp.min(axis=1) > 0)
+    idx = idx[ok]
+    if len(idx) == 0:
+        return None, 0
+    best_T, best_n = None, -1
+    for a in range(0, len(idx), batch):
+        T = kabsch_batch(p[idx[a:a + batch]], q[idx[a:a + batch]])
+        r = np.einsum("bij,mj->bmi", T[:, :3, :3], p) + T[:, None, :3, 3] - q[None]
+        n_in = ((r ** 2).sum(axis=2) <= inlier_m ** 2).sum(axis=1)
+        k = int(np.argmax(n_in))
+        if n_in[k] > best_n:
+            best_T, best_n = T[k], int(n_in[k])
+    inl = ((p @ best_T[:3, :3].T + best_T[:3, 3] - q) ** 2).sum(axis=1) <= inlier_m ** 2
+    if inl.sum() >= 3:
+        best_T = kabsch_batch(p[inl][None], q[inl][None])[0]
+    return best_T, best_n
+
+
 def global_guess(src: Frame, dst: Frame, voxel: float, options: PoseOptions) -> np.ndarray | None:
-    """FPFH + RANSAC ``dst_from_src`` (4, 4) on the coarsest clouds; None when it finds nothing."""
+    """FPFH + RANSAC ``dst_from_src`` (4, 4) on the coarsest clouds; None when it finds nothing.
+
+    FPFH features (Open3D) matched mutually, then :func:`ransac_rigid` seeded with ``options.seed``: the same
+    frames give the same guess in every run (Open3D's own RANSAC does not, even seeded, on several threads).
+    """
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -344,13 +421,10 @@ def global_guess(src: Frame, dst: Frame, voxel: float, options: PoseOptions) -> 
             f.fpfh = reg.compute_fpfh_feature(pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5.0 * v, max_nn=100))
     if len(src.clouds[0].points) < 30 or len(dst.clouds[0].points) < 30:
         return None
-    o3d.utility.random.seed(options.seed)
-    r = reg.registration_ransac_based_on_feature_matching(
-        src.clouds[0], dst.clouds[0], src.fpfh, dst.fpfh, True, 1.5 * v,
-        reg.TransformationEstimationPointToPoint(False), 3,
-        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(1.5 * v)],
-        reg.RANSACConvergenceCriteria(100000, 0.999))
-    return np.asarray(r.transformation) if r.fitness > 0 else None
+    match = feature_matches(np.asarray(src.fpfh.data).T, np.asarray(dst.fpfh.data).T)
+    p, q = np.asarray(src.clouds[0].points)[match[:, 0]], np.asarray(dst.clouds[0].points)[match[:, 1]]
+    T, n_in = ransac_rigid(p, q, 1.5 * v, seed=options.seed)
+    return T if T is not None and n_in >= 3 else None
 
 
 def verify(src: Frame, dst: Frame, T: np.ndarray, voxel: float, options: PoseOptions) -> tuple[float, float]:
@@ -393,8 +467,8 @@ def register_pair(s: int, t: int, src: Frame, dst: Frame, guesses: dict[str, np.
     """Register frame ``s`` into frame ``t`` from the named guesses (module docstring).
 
     ``guesses`` maps a name to a ``cam_t_from_cam_s`` (4, 4) guess. Hybrid odometry runs from each (the
-    best-verified result is the reference); coloured ICP refinements of it and, when the reference verifies
-    poorly (fitness below ``refine_below_fitness``), a refined FPFH + RANSAC guess replace it only when their
+    best-verified result is the reference); a coloured ICP refinement of it and, when the reference verifies
+    poorly (fitness below ``global_below_fitness``), a refined FPFH + RANSAC guess replace it only when their
     fitness is higher by ``replace_margin`` (ICP optimises nearly the verified quantity, so a tie is no evidence).
     """
     odo: dict[str, np.ndarray] = {}
@@ -404,14 +478,14 @@ def register_pair(s: int, t: int, src: Frame, dst: Frame, guesses: dict[str, np.
     scored = {k: verify(src, dst, T, voxel, options) for k, T in odo.items()}
     best = max(scored, key=lambda k: (scored[k][0], -scored[k][1]))
     cands = dict(odo)
-    poor = scored[best][0] < options.refine_below_fitness
-    if options.refine and poor:
+    poor = scored[best][0] < options.global_below_fitness
+    if options.refine:
         cands[f"icp({best})"] = colored_icp(src, dst, odo[best], voxel, options)
     if options.global_init and poor:
         G = global_guess(src, dst, voxel, options)
         if G is not None:
             cands["icp(global)"] = colored_icp(src, dst, G, voxel, options)
-    for k in cands.keys() - scored.keys():
+    for k in [k for k in cands if k not in scored]:  # insertion order: the same choice in every run
         scored[k] = verify(src, dst, cands[k], voxel, options)
         if scored[k][0] > scored[best][0] + options.replace_margin:
             best = k

@@ -4,11 +4,12 @@ A model made of separate shells that touch or interpenetrate (a toy car's body, 
 snowman of overlapping spheres; CAD exports) has to become *one* surface: the boundary of the union of
 the parts' solids. :func:`find_parts` labels the edge-connected shells, keeps those with a noticeable
 share of the area, and joins two parts when their surfaces come within a tolerance of each other or
-one lies inside the other; the parts joined (directly or through others) to the largest one form the
-model. :func:`part_thickness` measures each part by casting rays inward along its normals (Open3D
-``RaycastingScene``), :func:`union_voxel_size` picks the voxel from the thinnest part within a memory
-budget, and :func:`outer_faces` keeps the faces on the union's boundary (a face buried inside another
-part has the solid on both sides: generalised winding number > 1/2 just in front of and just behind it).
+one holds points of the other (nested or interpenetrating); the parts joined (directly or through
+others) to the largest one form the model. :func:`part_thickness` measures each part by casting rays
+inward along its normals (Open3D ``RaycastingScene``), :func:`union_voxel_size` picks the voxel from
+the thinnest part within a memory budget, and :func:`outer_faces` keeps the faces on the union's
+boundary (a face buried inside another part has the solid on both sides: generalised winding number
+> 1/2 just in front of and just behind it).
 The volumetric pass of :mod:`template_builder.repair` then voxelises the union, reduces it to genus 0
 and extracts its boundary with the distance to the outer faces as the level-set field.
 """
@@ -84,7 +85,12 @@ def face_components(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 
 def _touching(v: np.ndarray, f: np.ndarray, labels: np.ndarray, idx: list[int], tol: float) -> np.ndarray:
-    """(P, P) bool over ``idx``: surfaces within ``tol`` (vertices and face centres tested), or nested."""
+    """(P, P) bool over ``idx``: surfaces within ``tol``, or one part's solid holding points of the other.
+
+    Tested points: each part's vertices and face centres. Overlap is "any tested point of one part inside the
+    other" (winding number > 1/2), which covers nesting and interpenetration alike; testing one point only
+    missed a wheel cutting 1 cm into a car's body whose nearest vertex lay 0.6 mm off the body's side.
+    """
     import igl
 
     k = len(idx)
@@ -96,7 +102,7 @@ def _touching(v: np.ndarray, f: np.ndarray, labels: np.ndarray, idx: list[int], 
             if b == a or adj[a, b]:
                 continue
             d2, _, _ = igl.point_mesh_squared_distance(pts[b], v, fi)
-            inside = abs(float(igl.fast_winding_number(v, fi, pts[b][:1])[0])) > 0.5
+            inside = bool((np.abs(np.asarray(igl.fast_winding_number(v, fi, pts[b]))) > 0.5).any())
             adj[a, b] = adj[b, a] = bool(np.min(d2) <= tol * tol) or inside
     return adj
 
@@ -110,7 +116,8 @@ def find_parts(v: np.ndarray, f: np.ndarray, *, contact_tolerance: float, min_ar
     v : (N, 3) float64, metres
     f : (F, 3) int64
     contact_tolerance : float, metres
-        Two parts touch when a vertex or face centre of one is this close to the other's surface.
+        Two parts touch when a vertex or face centre of one is this close to the other's surface (they
+        overlap when one of them lies inside the other's solid).
     min_area_fraction : float
         Parts with less than this share of the total area are never joined (specks, fusion noise).
     max_parts : int

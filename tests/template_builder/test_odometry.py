@@ -95,3 +95,36 @@ def test_pose_options_are_checked():
         PoseOptions(icp_scales=(2.0, 1.0), icp_iterations=(10,))
     with pytest.raises(ValueError, match="loop_min_gap"):
         PoseOptions(loop_min_gap=1)
+
+
+def test_ransac_rigid_recovers_a_motion_among_outliers_and_repeats():
+    from template_builder.odometry import ransac_rigid
+
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-0.1, 0.1, size=(300, 3))
+    T = _pose([0.3, -0.2, 0.5], [0.05, -0.02, 0.1])
+    q = p @ T[:3, :3].T + T[:3, 3] + rng.normal(0, 0.0005, size=p.shape)
+    q[:180] = rng.uniform(-0.2, 0.2, size=(180, 3))  # 60 % wrong matches
+    est, n_in = ransac_rigid(p, q, 0.002, seed=0)
+    t, r = relative_pose_error(est, T)
+    assert t < 0.001 and np.degrees(r) < 0.2 and 110 <= n_in <= 125
+    again, _ = ransac_rigid(p, q, 0.002, seed=0)
+    assert np.array_equal(est, again)
+    assert ransac_rigid(p[:2], q[:2], 0.002)[0] is None
+
+
+def test_pose_graph_repeats_itself(tmp_path):
+    """Same frames twice → the same poses: the FPFH RANSAC is seeded and single-threaded, candidates are tried
+    in a fixed order (a set's order changed with the interpreter's string hashing). The global guess is
+    forced on every pair so that the formerly unrepeatable step runs."""
+    from hmdo_geom.synth.dolls import make_doll
+    from hmdo_geom.synth.scan import ScanOptions, write_scan
+
+    write_scan(tmp_path / "scan", make_doll("pig", seed=0, target_vertices=6000),
+               ScanOptions(n_frames=8, n_turns=0.4, size_wh=(160, 120)), seed=0)
+    seq = read_rgbd_folder(tmp_path / "scan")
+    opts = FuseOptions(pose_method="pose-graph", poses=PoseOptions(global_below_fitness=1.01))
+    a, b = estimate_poses(seq, opts), estimate_poses(seq, opts)
+    assert a.report["loop_candidates"] > 0
+    assert a.report == b.report
+    assert np.abs(np.array(a.cam_from_world) - np.array(b.cam_from_world)).max() < 1e-9

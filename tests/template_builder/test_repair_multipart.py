@@ -136,3 +136,18 @@ def test_cli_parts_flag(tmp_path):
                  "--voxels", "32", "--parts", "largest", "--graph-nodes", "0"]) == 0
     rep = json.loads((tmp_path / "t" / "template.json").read_text())
     assert rep["valid"] and rep["volumetric_pass"] is None
+
+
+def test_a_part_cutting_into_another_is_joined_without_a_vertex_near_the_crossing():
+    """A wheel sunk 7 mm into a box's side: no vertex or face centre of either part lies within the contact
+    tolerance of the other's surface (closest 0.33 mm, tolerance 0.25 mm) and the wheel's first vertex is
+    outside the box, so the former test (distance, or the first point inside) left the wheel out, as it did
+    a wheel of car seed 101."""
+    mesh = concatenate([box([0, 0, 0], [0.1, 0.06, 0.03]), cylinder([0, 0.033, 0], [0, -1, 0], 0.01, 0.02)])
+    diag = topology_report(mesh).bbox_diagonal
+    parts = find_parts(mesh.vertices, mesh.faces, contact_tolerance=0.002 * diag, min_area_fraction=0.01)
+    assert parts.n_parts == 2 and parts.joined.all()
+    # apart by 1 mm, the same shapes stay two models
+    apart = concatenate([box([0, 0, 0], [0.1, 0.06, 0.03]), cylinder([0, 0.041, 0], [0, -1, 0], 0.01, 0.02)])
+    far = find_parts(apart.vertices, apart.faces, contact_tolerance=0.002 * diag, min_area_fraction=0.01)
+    assert not far.joined[1]
