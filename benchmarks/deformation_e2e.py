@@ -62,33 +62,40 @@ def make_session(root: Path, doll: str, form: str, seed: int, a: argparse.Namesp
     return out
 
 
-def moved_vertex_errors(session: Path, template_dir: Path, seq: Path, deformed_dir: Path) -> list[dict]:
-    """Per frame: mean error (mm) over the truly moved vertices of the rigid template and of the deformation."""
+def moved_frames(session: Path, poses: Path, deformed_dir: Path):
+    """Per deformed frame with truly moved vertices (> 1 mm from rest): ``(frame, moved (N,) bool, deepest dent mm,
+    truth (N, 3) world metres, deformed (N, 3) world metres)``, over the frames of ``poses`` (SEQ or poses.json)."""
     from hmdo_geom.dataset import read_object_poses as read_poses
     from hmdo_geom.fileio import read_json
     from hmdo_geom.mesh.io import load_mesh
 
     rest = load_mesh(session / "truth" / "object.ply").vertices
-    template = load_mesh(template_dir / "template.ply").vertices
     true_poses = {int(f["frame"]): (np.asarray(f["R"]), np.asarray(f["t"]))
                   for f in read_json(session / "truth" / "object_poses.json")["frames"]}
-    est = read_poses(seq)
-    rows = []
-    for k in sorted(est):
+    for k in sorted(read_poses(poses)):
         path = deformed_dir / "object" / f"{k:06d}.ply"
         if not path.is_file():
             continue
         obj = load_mesh(session / "truth" / "object" / f"{k:06d}.ply").vertices
-        moved = np.linalg.norm(obj - rest, axis=1) > 1e-3
-        if not moved.any():
-            continue
-        R, t = true_poses[k]
-        true_w = obj @ R.T + t
+        disp = np.linalg.norm(obj - rest, axis=1)
+        moved = disp > 1e-3
+        if moved.any():
+            R, t = true_poses[k]
+            yield k, moved, float(disp.max() * 1e3), obj @ R.T + t, load_mesh(path).vertices
+
+
+def moved_vertex_errors(session: Path, template_dir: Path, seq: Path, deformed_dir: Path) -> list[dict]:
+    """Per frame: mean error (mm) over the truly moved vertices of the rigid template and of the deformation."""
+    from hmdo_geom.dataset import read_object_poses as read_poses
+    from hmdo_geom.mesh.io import load_mesh
+
+    template = load_mesh(template_dir / "template.ply").vertices
+    est = read_poses(seq)
+    rows = []
+    for k, moved, dent_mm, true_w, deformed in moved_frames(session, seq, deformed_dir):
         Re, te = est[k]
         rigid = template @ Re.T + te
-        deformed = load_mesh(path).vertices
-        rows.append({"frame": k, "n_moved": int(moved.sum()),
-                     "dent_mm": float(np.linalg.norm(obj - rest, axis=1).max() * 1e3),
+        rows.append({"frame": k, "n_moved": int(moved.sum()), "dent_mm": dent_mm,
                      "rigid_mm": float(np.linalg.norm(rigid - true_w, axis=1)[moved].mean() * 1e3),
                      "deformed_mm": float(np.linalg.norm(deformed - true_w, axis=1)[moved].mean() * 1e3)})
     return rows
@@ -135,33 +142,19 @@ DECOMPOSITION = {"pipeline": (False, False), "true hand": (False, True), "true p
 FAR_MM = 20.0
 
 
-def far_field(session: Path, template_dir: Path, poses: Path, deformed_dir: Path) -> tuple[float, float]:
+def far_field(session: Path, poses: Path, deformed_dir: Path) -> tuple[float, float]:
     """Share of the truly moved vertices > :data:`FAR_MM` from the true hand and their mean error (mm), all frames."""
-    from hmdo_geom.dataset import read_object_poses as read_poses
-    from hmdo_geom.fileio import read_json
     from hmdo_geom.mesh.closest import closest_surface_points
     from hmdo_geom.mesh.io import load_mesh
 
-    rest = load_mesh(session / "truth" / "object.ply").vertices
-    true_poses = {int(f["frame"]): (np.asarray(f["R"]), np.asarray(f["t"]))
-                  for f in read_json(session / "truth" / "object_poses.json")["frames"]}
     n_far = n_moved = 0
     err_far = []
-    for k in sorted(read_poses(poses)):
-        path = deformed_dir / "object" / f"{k:06d}.ply"
-        if not path.is_file():
-            continue
-        obj = load_mesh(session / "truth" / "object" / f"{k:06d}.ply").vertices
-        moved = np.linalg.norm(obj - rest, axis=1) > 1e-3
-        if not moved.any():
-            continue
-        R, t = true_poses[k]
-        true_w = (obj @ R.T + t)[moved]
+    for k, moved, _, true_w, deformed in moved_frames(session, poses, deformed_dir):
         hand = load_mesh(session / "truth" / "hand" / f"{k:06d}.ply")
-        far = closest_surface_points(hand, true_w).distance * 1e3 > FAR_MM
+        far = closest_surface_points(hand, true_w[moved]).distance * 1e3 > FAR_MM
         n_far += int(far.sum())
         n_moved += int(moved.sum())
-        err_far.append(np.linalg.norm(load_mesh(path).vertices[moved][far] - true_w[far], axis=1) * 1e3)
+        err_far.append(np.linalg.norm(deformed[moved][far] - true_w[moved][far], axis=1) * 1e3)
     errs = np.concatenate(err_far) if err_far else np.zeros(0)
     return (n_far / n_moved if n_moved else float("nan")), (float(errs.mean()) if errs.size else float("nan"))
 
@@ -178,7 +171,7 @@ def decompose(root: Path, session: Path, template: Path, seq: Path, margin: floa
         rows = moved_vertex_errors(session, template, poses, dest)
         out[name] = (float(np.mean([r["rigid_mm"] for r in rows])), float(np.mean([r["deformed_mm"] for r in rows])))
         if name == "true hand + pose":
-            out["far"] = far_field(session, template, poses, dest)
+            out["far"] = far_field(session, poses, dest)
     return out
 
 

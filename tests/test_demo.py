@@ -39,9 +39,10 @@ def test_the_demo_runs_every_stage_and_reports_its_accuracy(demo):
     assert s["capture"]["frames"] == 3 and s["capture"]["cameras"] == 6 and s["capture"]["trigger pulses"] == 3
     r = s["reconstruction"]["summary"]
     # calibrated rig + scanned template + classical masks against the world's truth
-    # MediaPipe on 6 views of 3 frames at 512×384: its landmarks sit a few mm from the model's keypoints (the wrist
-    # ~1 cm), ~7.5 mm measured; 10 mm still fails a hand fitted to the wrong detections (tens of mm)
-    assert r["hand_joint_error_mm"] < 10.0
+    # MediaPipe on 6 views of 3 frames at 512×384, fitted through MediaPipe's keypoint definition
+    # (hmdo_geom/hand/keypoint_definition.py): 5.4 mm measured; without the map (its landmarks a few mm from the
+    # model's keypoints, the wrist ~1 cm) 7.5 mm, and a hand fitted to wrong detections is tens of mm off
+    assert r["hand_joint_error_mm"] < 7.0
     assert r["pose_rotation_error_deg"] < 4.0 and r["pose_translation_error_mm"] < 5.0
     assert r["miou"] > 0.85
     assert r["truth_correspondence"]["mean_mm"] < 2.0 and r["vertex_error_mm"] < 6.0

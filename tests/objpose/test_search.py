@@ -35,7 +35,8 @@ def scene():
     return list(rig), doll, R, t
 
 
-def _masks(cams, mesh, R, t):
+def render_masks(cams, mesh, R, t):
+    """(V, H, W) bool silhouettes of `mesh` posed by (R, t) in each camera, ray cast at the pixel centres."""
     caster = RayCaster(mesh)
     out = []
     for c in cams:
@@ -60,7 +61,7 @@ def test_uniform_rotations_cover_so3_and_roulette_prefers_small_loss():
 
 def test_centroids_triangulate_near_the_object(scene):
     cams, doll, R, t = scene
-    masks = _masks(cams, doll, R, t)
+    masks = render_masks(cams, doll, R, t)
     c = triangulate_centroids(cams, masks)
     centre = R @ (0.5 * (doll.vertices.min(0) + doll.vertices.max(0))) + t
     assert np.linalg.norm(c - centre) < 0.03  # silhouette centroids are not the box centre's image
@@ -68,7 +69,7 @@ def test_centroids_triangulate_near_the_object(scene):
 
 def test_ga_recovers_a_known_pose_deterministically_by_seed(scene):
     cams, doll, R, t = scene
-    masks = _masks(cams, doll, R, t)
+    masks = render_masks(cams, doll, R, t)
     o = PoseSearchOptions(population=150, iterations=10, **TINY)
     a = estimate_pose(cams, masks, doll, options=o, seed=3)
     b = estimate_pose(cams, masks, doll, options=o, seed=3)
@@ -83,7 +84,7 @@ def test_ga_recovers_a_known_pose_deterministically_by_seed(scene):
 
 def test_plain_ga_and_cma_also_find_the_pose(scene):
     cams, doll, R, t = scene
-    masks = _masks(cams, doll, R, t)
+    masks = render_masks(cams, doll, R, t)
     for method in ("ga", "cma"):
         res = estimate_pose(cams, masks, doll, options=PoseSearchOptions(population=150, iterations=10,
                                                                          method=method, **TINY), seed=1)
@@ -95,7 +96,7 @@ def test_non_initial_step_tracks_a_small_motion(scene):
     cams, doll, R, t = scene
     dR = rotvec_to_matrix(np.array([0.0, 0.03, 0.05]))
     R1, t1 = dR @ R, t + np.array([0.006, -0.004, 0.002])
-    masks = _masks(cams, doll, R1, t1)
+    masks = render_masks(cams, doll, R1, t1)
     o = PoseSearchOptions(tracking_population=120, tracking_iterations=1, **TINY)
     res = estimate_pose(cams, masks, doll, previous=Pose(R=R, t=t), options=o, seed=0)
     deg, mm = _errors(res, R1, t1)
@@ -115,7 +116,7 @@ def test_empty_masks_give_a_result_with_a_reason(scene):
 
 def test_level_width_scales_the_levels_to_the_masks_width(scene):
     cams, doll, R, t = scene
-    masks = _masks(cams, doll, R, t)
+    masks = render_masks(cams, doll, R, t)
     w = cams[0].size_wh[0]
     base = dict(TINY, population=30, iterations=2, flip_check=False)
     a = estimate_pose(cams, masks, doll, options=PoseSearchOptions(**base), seed=2)
@@ -135,7 +136,7 @@ def test_poses_measured_in_one_pass_equal_separate_measurements(scene):
     from hmdo_geom.objpose.silhouette import SilhouetteRenderer
 
     cams, doll, R, t = scene
-    masks = _masks(cams, doll, R, t)
+    masks = render_masks(cams, doll, R, t)
     renderer = SilhouetteRenderer(doll)
     Rs = np.stack([R, rotvec_to_matrix(np.array([0.0, 0.1, 0.0])) @ R, R])
     ts = np.stack([t, t + [0.004, 0.0, 0.0], t + [0.3, 0.0, 0.0]])  # the last projects outside some views
@@ -163,7 +164,7 @@ def test_final_half_resolution_refinement_makes_tracking_more_precise():
     for seed in range(4):
         rv = np.array([0.3, -0.2, 2.0]) + 0.1 * seed
         R = rotvec_to_matrix(rv)
-        masks = _masks(cams, doll, R, t)
+        masks = render_masks(cams, doll, R, t)
         prev = Pose(R=rotvec_to_matrix(rv + 0.015), t=t + np.array([0.003, -0.002, 0.002]))
         for n in errs:
             res = estimate_pose(cams, masks, doll, previous=prev, options=PoseSearchOptions(final_evaluations=n),

@@ -6,22 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hmdo_geom.mesh.rays import RayCaster
 from hmdo_geom.objpose.estimate import Pose, PoseSearchOptions, estimate_pose
 from hmdo_geom.segment.resample import resample_mask
 from hmdo_geom.synth.rig import SynthRigOptions, make_rig
 from hmdo_geom.transforms import rotvec_to_matrix
 
-from .test_search import chiral_object
-
-
-def _masks(cams, mesh, R, t):
-    caster = RayCaster(mesh)
-    out = []
-    for c in cams:
-        o, d = c.pixel_rays(normalize=False)
-        out.append(caster.cast(o, d, world_from_body={0: (R, t)}).hit.reshape(c.size_wh[1], c.size_wh[0]))
-    return np.stack(out)
+from .test_search import chiral_object, render_masks
 
 
 def _angle_deg(Ra, Rb):
@@ -35,7 +25,7 @@ def frames():
     doll = chiral_object()
     R = rotvec_to_matrix(np.array([0.3, -0.2, 2.0]))
     t = np.array([0.02, -0.01, 0.03])
-    masks = _masks(full, doll, R, t)
+    masks = render_masks(full, doll, R, t)
     small = np.stack([resample_mask(m, c.size_wh) for m, c in zip(masks, work, strict=True)])
     return full, work, masks, small, doll, R, t
 
