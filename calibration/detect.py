@@ -18,7 +18,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -227,4 +227,47 @@ def detect_session(session, board: Board, *, options: DetectOptions | None = Non
                 progress(i + 1, len(jobs))
     n_ok = sum(len(out.usable(c)) for c in cams)
     log.info("board found in %d of %d images", n_ok, len(jobs))
+    return out
+
+
+def merge_detections(*sessions: SessionDetections) -> SessionDetections:
+    """The detections of several sessions of one rig as one, frames renumbered one after another.
+
+    The cameras must not have moved between the sessions (the rig bundle adjustment holds every
+    cam_from_rig fixed across frames); the board may differ in pose only (one board definition). Use:
+    a ring session that sees a two-sided board held upright, plus a short session in which the board
+    is turned to face each camera in turn, tilted (docs/calibration.md, "two-sided boards") — the upright
+    views alone leave the principal points weakly determined, and the camera rotations follow them.
+
+    Parameters
+    ----------
+    *sessions : SessionDetections, the same cameras (and image sizes) in each
+
+    Returns
+    -------
+    SessionDetections with session k's frame f numbered ``f + sum of the earlier sessions' frame spans``
+
+    Raises
+    ------
+    ValueError : no sessions, or the sessions' cameras or image sizes differ
+    """
+    if not sessions:
+        raise ValueError("merge_detections: expected at least one SessionDetections")
+    first = sessions[0]
+    out = SessionDetections(cameras=list(first.cameras), size_wh=dict(first.size_wh))
+    offset = 0
+    for k, s in enumerate(sessions):
+        if sorted(s.cameras) != sorted(first.cameras):
+            raise ValueError(f"merge_detections: session {k} has cameras {sorted(s.cameras)}, expected "
+                             f"{sorted(first.cameras)} (one rig)")
+        for c, wh in s.size_wh.items():
+            if tuple(out.size_wh.setdefault(c, wh)) != tuple(wh):
+                raise ValueError(f"merge_detections: session {k}: camera {c!r} images are {tuple(wh)}, expected "
+                                 f"{tuple(out.size_wh[c])}")
+        span = 0
+        for c, views in s.views.items():
+            for f, d in views.items():
+                out.views.setdefault(c, {})[f + offset] = replace(d, frame=d.frame + offset)
+                span = max(span, f + 1)
+        offset += span
     return out
