@@ -92,6 +92,10 @@ def _register_board_calibrations(sub: argparse._SubParsersAction) -> None:
             p.add_argument("--ba", default="pycolmap", choices=("pycolmap", "scipy"),
                            help="global bundle adjustment: pycolmap's (Ceres; OPENCV cameras, k3 = 0) or ours "
                                 "(scipy Levenberg–Marquardt; k3 refined unless --fix-k3)")
+            p.add_argument("--also-session", type=Path, action="append", default=[], metavar="DIR",
+                           help="another board session of the same rig, bundle-adjusted with SESSION (repeatable): "
+                                "e.g. a take with the board tilted to face each camera, which pins the principal "
+                                "points an upright two-sided ring leaves loose (docs/calibration.md)")
             p.add_argument("--initial", type=Path, help="rig.json whose intrinsics to start from")
             p.add_argument("--fix-intrinsics", action="store_true", help="keep the --initial intrinsics fixed")
             p.add_argument("--easymocap", type=Path, help="also write intri.yml/extri.yml into this folder")
@@ -182,6 +186,27 @@ def _detect(session_root: Path, board, threads: int):
     return session, dets
 
 
+def _merge_also(dets, roots: list[Path], board, threads: int):
+    """``dets`` with the detections of the ``--also-session`` folders appended (frames after SESSION's own)."""
+    from calibration.detect import merge_detections
+
+    if not roots:
+        return dets
+    more = []
+    for root in roots:
+        extra, d = _detect(root, board, threads)
+        if extra.manifest is None:
+            raise ValueError(f"{root}: --also-session: no manifest.json (a synchronised board session is expected)")
+        more.append(d)
+    try:
+        merged = merge_detections(dets, *more)
+    except ValueError as exc:
+        raise ValueError(f"--also-session: {exc}") from None
+    log.info("%d more session(s) merged: %d board views in all", len(roots),
+             sum(len(dets_c) for dets_c in merged.views.values()))
+    return merged
+
+
 def _write_outputs(out: Path, rig, report: dict, dets, board, args, session_root: Path) -> None:
     from calibration.diagnostics import coverage_image
     from hmdo_geom.dataset import provenance
@@ -232,6 +257,7 @@ def cmd_charuco(args: argparse.Namespace) -> int:
     if session.manifest is None:
         raise ValueError(f"{args.session}: no manifest.json: an unsynchronised session gives intrinsics only "
                          f"(use `hmdo calib intrinsics`)")
+    dets = _merge_also(dets, args.also_session, board, args.threads)
     initial = load_rig(args.initial) if args.initial else None
     if args.fix_intrinsics and initial is None:
         raise ValueError("--fix-intrinsics: needs --initial rig.json")

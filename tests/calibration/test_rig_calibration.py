@@ -197,3 +197,31 @@ def test_compare_rigs_is_gauge_free():
     assert abs(s.rotation_gauge_free_deg[2] - 0.05 * 5 / 6) < 2e-3
     assert s.center_mm.max() < 0.05  # the rigid fit uses the axes too: a turn leaks a little into centres
     assert np.all(np.delete(s.rotation_gauge_free_deg, 2) < 0.05 / 6 + 2e-3)
+
+
+def test_cli_also_session_bundle_adjusts_both_takes(synth, tmp_path, capsys):
+    """A second take of the same rig (board tilted more) joins the first in one bundle adjustment; a take of
+    another rig is refused in one line."""
+    import json
+
+    root, true, _ = synth
+    rig = make_rig(SynthRigOptions(n_cameras=3, elevation_range_deg=(40.0, 60.0)), seed=0)
+    take2 = tmp_path / "take2"
+    write_board_session(take2, rig, BOARD, options=BoardSessionOptions(n_frames=6, scale=0.25, max_tilt_deg=45),
+                        seed=1)
+    out = tmp_path / "calib" / "rig.json"
+    assert main(["calib", "charuco", str(root), "--board", str(root / "board.json"), "--out", str(out),
+                 "--also-session", str(take2)]) == 0
+    images = json.loads((out.parent / "rig_report.json").read_text())["images"]
+    frames = {r["frame"] for r in images}
+    assert len(images) == 3 * (14 + 6) and frames == set(range(20))  # take 2's frames follow take 1's
+    s = compare_rigs(load_rig(out), true).summary()
+    assert s["max_rotation_deg"] < 0.5 and s["max_center_mm"] < 2.0  # the single-take bounds still hold
+    other = tmp_path / "other"
+    write_board_session(other, make_rig(SynthRigOptions(n_cameras=2), seed=3), BOARD,
+                        options=BoardSessionOptions(n_frames=3, scale=0.25), seed=2)
+    capsys.readouterr()
+    assert main(["calib", "charuco", str(root), "--board", str(root / "board.json"), "--out", str(tmp_path / "x.json"),
+                 "--also-session", str(other)]) == 2
+    (line,) = _err_lines(capsys)
+    assert "--also-session" in line and "cameras" in line
