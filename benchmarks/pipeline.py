@@ -3,9 +3,9 @@
 Run: ``.venv/bin/python benchmarks/pipeline.py [--work DIR] [--frames 10] [--scale 0.25] [--dask-sessions 4]
 [--dask-frames 3]`` (``--skip-stages`` / ``--skip-dask`` run one half; ``--evaluate`` adds the errors against
 the session's truth). Issue 18's measurement, the paper's resolution beside 512×384, on the shared 2-core machine:
-``OMP_NUM_THREADS=1 nice -n 5 .venv/bin/python benchmarks/pipeline.py --scale 1.0 --frames 3 --skip-dask``
-and the same with ``--scale 0.25`` (another ``--work`` per scale: a cached session is reused only when its frame
-count matches, and its scale is not checked).
+``OMP_NUM_THREADS=1 nice -n 5 .venv/bin/python benchmarks/pipeline.py --scale 0.25 1.0 --work W512 W2048
+--frames 10 --skip-dask``: both sizes in one run, then side by side (one ``--work`` per scale: a cached session is
+reused only when its frame count matches, and its scale is not checked).
 
 Stage timings. A squeeze of the tiger doll at the paper's mesh sizes (object template 10,000 vertices from
 ``make_doll("tiger", 0, target_vertices=10000)``; the built hand model, ~7,000 vertices, against the paper's
@@ -104,7 +104,9 @@ def build_inputs(work: Path, frames: int, scale: float, form: str, seed: int, na
 
 
 def stage_table(work: Path, frames: int, scale: float, working_width: int | None = 512,
-                evaluate: bool = False) -> str:
+                evaluate: bool = False, summary: dict | None = None) -> str:
+    """The stage table of one size (``scale`` of the synthetic rig's 2048×1536); ``summary``, when given, receives
+    {stage: (first-frame wall, CPU, later wall, CPU per frame)} and the size, for :func:`sizes_table`."""
     inp = build_inputs(work, frames, scale, "squeeze", 0, "squeeze_tiger")
     from hmdo_geom.mesh.io import load_mesh
     from hmdo_geom.rig import load_rig
@@ -152,6 +154,8 @@ def stage_table(work: Path, frames: int, scale: float, working_width: int | None
         after += later
         paper = f"{PAPER_POSE_S:.2f}" if stage == "object_pose" else ""
         lines.append(f"| {stage} | {f0[0]:.2f} | {f0[1]:.2f} | {later[0]:.2f} | {later[1]:.2f} | {paper} |")
+        if summary is not None:
+            summary[stage] = (*f0, *later)
     from hmdo_geom.fileio import read_json
 
     for stage, path, label in (("object_pose", out / "poses.json", "object_pose: search only (poses.json)"),
@@ -162,8 +166,14 @@ def stage_table(work: Path, frames: int, scale: float, working_width: int | None
             later_s = [v for k, v in secs.items() if k != k0]
             lines.append(f"| ↳ {label} | {secs[k0]:.2f} | | {np.mean(later_s) if later_s else float('nan'):.2f} | | "
                          f"{PAPER_POSE_S if stage == 'object_pose' else ''} |")
+            if summary is not None:
+                summary[f"↳ {stage} " + ("search" if stage == "object_pose" else "solve") + " only"] = (
+                    secs[k0], np.nan, np.mean(later_s) if later_s else np.nan, np.nan)
     lines.append(f"| **all stages** | {first[0]:.2f} | {first[1]:.2f} | **{after[0]:.2f}** | **{after[1]:.2f}** | "
                  f"≥ {PAPER_POSE_S:.2f} |")
+    if summary is not None:
+        summary["all"] = (*first, *after)
+        summary["size"] = f"{W}×{H}"
 
     def met(cpu: float, goal: float) -> str:
         return "**met**" if cpu <= goal else f"not met ({cpu / goal:.1f}× the goal)"
@@ -179,6 +189,26 @@ def stage_table(work: Path, frames: int, scale: float, working_width: int | None
     if evaluate:
         lines += ["", accuracy_table(out, inp["session"])]
     return "\n".join(lines)
+
+
+def sizes_table(summaries: list[dict]) -> str:
+    """The stages of several sizes side by side (one run of this script): wall s and CPU s, first frame and
+    per later frame, each size in its own columns."""
+    if not summaries:
+        return ""
+    sizes = [s["size"] for s in summaries]
+    head = " | ".join(f"{z} first wall / CPU | {z} later wall / CPU" for z in sizes)
+    rows = [f"### Stages side by side (wall s / CPU s; later: per frame; load average {os.getloadavg()[0]:.1f} on "
+            f"{os.cpu_count()} cores)", "", f"| stage | {head} |", "|---|" + "---:|" * (2 * len(sizes))]
+    keys = [k for k in summaries[0] if k != "size"]
+    for k in keys:
+        cells = []
+        for s in summaries:
+            fw, fc, lw, lc = s.get(k, (np.nan,) * 4)
+            cells += [f"{fw:.2f}" + ("" if np.isnan(fc) else f" / {fc:.2f}"),
+                      f"{lw:.2f}" + ("" if np.isnan(lc) else f" / {lc:.2f}")]
+        rows.append(f"| {k} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
 
 
 def accuracy_table(seq: Path, session: Path) -> str:
@@ -248,9 +278,12 @@ def dask_table(work: Path, n_sessions: int, frames: int, scale: float, populatio
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--work", type=Path, default=Path("/tmp/hmdo_bench_pipeline"))
+    ap.add_argument("--work", type=Path, nargs="+", default=[Path("/tmp/hmdo_bench_pipeline")],
+                    help="work folder(s), one per --scale (a cached session's scale is not checked)")
     ap.add_argument("--n-frames", "--frames", dest="frames", type=int, default=10)
-    ap.add_argument("--scale", type=float, default=0.25)
+    ap.add_argument("--scale", type=float, nargs="+", default=[0.25],
+                    help="render scale(s) of the 2048×1536 rig; several: their stage tables one after the other "
+                         "and side by side, in one run")
     ap.add_argument("--dask-sessions", type=int, default=4)
     ap.add_argument("--dask-frames", type=int, default=3)
     ap.add_argument("--dask-scale", type=float, default=0.125)
@@ -265,15 +298,24 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-stages", action="store_true")
     ap.add_argument("--skip-dask", action="store_true")
     a = ap.parse_args(argv)
+    if len(a.work) != len(a.scale) and not a.skip_stages:
+        ap.error(f"--work: give one folder per --scale ({len(a.scale)}), got {len(a.work)}")
     if not a.skip_stages:
-        print(stage_table(a.work, a.frames, a.scale, a.working_width or None, a.evaluate), flush=True)
-        print()
+        summaries: list[dict] = []
+        for work, scale in zip(a.work, a.scale, strict=True):
+            summaries.append({})
+            print(stage_table(work, a.frames, scale, a.working_width or None, a.evaluate, summaries[-1]), flush=True)
+            print()
+        if len(summaries) > 1:
+            print(sizes_table(summaries), flush=True)
+            print()
     if not a.skip_dask:
         try:
             configs = tuple(tuple(int(x) for x in c.split("x")) for c in a.dask_configs.split(","))
         except ValueError:
             ap.error(f"--dask-configs: expected WORKERSxTHREADS,..., got {a.dask_configs!r}")
-        print(dask_table(a.work, a.dask_sessions, a.dask_frames, a.dask_scale, a.dask_population, configs), flush=True)
+        print(dask_table(a.work[0], a.dask_sessions, a.dask_frames, a.dask_scale, a.dask_population, configs),
+              flush=True)
     return 0
 
 

@@ -102,8 +102,18 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
     return atomic_write_bytes(path, buf.tobytes())
 
 
-def read_image(path: str | os.PathLike, *, unchanged: bool = False) -> np.ndarray:
-    """Read an image file; colour images come back RGB, (H, W, 3) uint8."""
+def read_image(path: str | os.PathLike, *, unchanged: bool = False,
+               size_wh: tuple[int, int] | None = None) -> np.ndarray:
+    """Read an image file; colour images come back RGB, (H, W, 3) uint8.
+
+    Parameters
+    ----------
+    path : image file
+    unchanged : bool, the file's own channels and depth (``cv2.IMREAD_UNCHANGED``) instead of 8-bit colour
+    size_wh : (w, h) pixels or None: the decoded image area-averaged (``cv2.INTER_AREA``) to this size before
+        the RGB reorder (the same pixels as resizing the RGB image, without a full-size copy); None or the
+        file's own size: as decoded
+    """
     import cv2
 
     path = Path(path)
@@ -112,9 +122,25 @@ def read_image(path: str | os.PathLike, *, unchanged: bool = False) -> np.ndarra
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED if unchanged else cv2.IMREAD_COLOR)
     if img is None:
         raise ValueError(f"{path}: not an image OpenCV can read")
+    if size_wh is not None and tuple(int(x) for x in size_wh) != (img.shape[1], img.shape[0]):
+        img = cv2.resize(img, tuple(int(x) for x in size_wh), interpolation=cv2.INTER_AREA)
     if img.ndim == 3 and img.shape[2] == 3:
         img = img[:, :, ::-1]
     return np.ascontiguousarray(img)
+
+
+def image_size(path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) of an image file, pixels: a PNG's from its header (no decoding: a 2048×1536 frame
+    decodes in ~0.06 s), any other image by reading it."""
+    import struct
+
+    with open(path, "rb") as f:
+        head = f.read(24)
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+        w, h = struct.unpack(">II", head[16:24])
+        return int(w), int(h)
+    img = read_image(path)
+    return img.shape[1], img.shape[0]
 
 
 def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:

@@ -235,22 +235,6 @@ def _check_image(path: Path) -> None:
         raise ValueError(f"{path}: unreadable frame (neither PNG nor JPEG data)")
 
 
-def _image_size(path: Path) -> tuple[int, int]:
-    """(width, height) of an image file, pixels: a PNG's from its header (no decoding: a 2048×1536 frame
-    decodes in ~0.06 s), any other image by reading it."""
-    import struct
-
-    from hmdo_geom.fileio import read_image
-
-    with open(path, "rb") as f:
-        head = f.read(24)
-    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
-        w, h = struct.unpack(">II", head[16:24])
-        return int(w), int(h)
-    img = read_image(path)
-    return img.shape[1], img.shape[0]
-
-
 def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.PathLike,
                  options: ReconstructOptions) -> PipelineInputs:
     """Check every input before any work; return what the stages need.
@@ -265,6 +249,7 @@ def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.Pa
     PipelineInputs
     """
     from hmdo_geom.deform.track import load_template_and_graph
+    from hmdo_geom.fileio import image_size
     from hmdo_geom.rig import Rig, load_rig
     from hmdo_geom.segment.resample import working_scale
 
@@ -296,7 +281,7 @@ def check_inputs(session_root: str | os.PathLike, rig, template_dir: str | os.Pa
         for k in shot:
             _check_image(paths[k])
         if shot:
-            iw, ih = _image_size(paths[shot[0]])
+            iw, ih = image_size(paths[shot[0]])
             if (iw, ih) != tuple(cam.size_wh):
                 raise ValueError(f"{paths[shot[0]]}: image size {iw}x{ih} differs from rig "
                                  f"camera {cam.name!r} size_wh {cam.size_wh[0]}x{cam.size_wh[1]} (give the rig at "
@@ -558,15 +543,25 @@ def hand_stage(layout: SequenceLayout, options: ReconstructOptions, kp, kp_path,
 
 
 def _masks_stage(inputs: PipelineInputs, layout: SequenceLayout, options: ReconstructOptions,
-                 progress: Progress | None) -> tuple[Path, int, dict | None]:
+                 progress: Progress | None, images: dict) -> tuple[Path, int, dict | None]:
+    """The masks stage: a given folder, or the session segmented into ``SEQ/masks`` at the working resolution;
+    the working images of the pose overlays' frames are put into ``images`` ({(camera, frame): image}) for the
+    pose stage, which then decodes no image again."""
     if options.masks is not None:
         return Path(options.masks), 0, None
+    from hmdo_geom.objpose.track import overlay_frames_of
     from hmdo_geom.segment.session import segment_session
+
+    keep = overlay_frames_of(list(inputs.frames), options.overlay_frames)
+
+    def on_image(cam: str, f: int, image: np.ndarray) -> None:
+        if f in keep:
+            images[(cam, f)] = image
 
     out = layout.masks
     rep = segment_session(inputs.session.root, method=options.segment, out=out, model=options.segment_model,
                           frames=list(inputs.frames), background_dir=options.background,
-                          template=TemplateLayout(inputs.template_dir).mesh, scale=inputs.scale,
+                          template=TemplateLayout(inputs.template_dir).mesh, scale=inputs.scale, on_image=on_image,
                           progress=None if progress is None else (lambda d, n: progress("masks", d, n)))
     views = max(len(inputs.rig.names) * len(inputs.frames) - sum(len(v) for v in inputs.missing.values()), 1)
     return out, int(np.ceil(rep["views_written"] * len(inputs.frames) / views)), rep
@@ -596,14 +591,14 @@ def _complete_records(path: Path, key: str = "frames") -> dict[int, str]:
 
 
 def _pose_stage(inputs: PipelineInputs, layout: SequenceLayout, options: ReconstructOptions, masks_dir: Path,
-                progress: Progress | None) -> tuple[dict, int]:
+                progress: Progress | None, images: dict | None = None) -> tuple[dict, int]:
     from hmdo_geom.objpose.track import track_object
 
     before = _complete_records(layout.poses)
     rep = track_object(inputs.session.root, inputs.working_rig, inputs.template, masks_dir, out=layout.root,
                        hands_dir=layout.root, options=options.pose_options(), seed=options.seed,
                        frames=list(inputs.frames), smoothing=options.pose_smoothing,
-                       overlay_frames=options.overlay_frames, resample_masks=inputs.scale != 1.0,
+                       overlay_frames=options.overlay_frames, resample_masks=inputs.scale != 1.0, images=images,
                        progress=None if progress is None else (lambda d, n: progress("object_pose", d, n)),
                        config={"tool": "hmdo reconstruct"})
     after = _complete_records(layout.poses)
@@ -693,13 +688,15 @@ def reconstruct(session_root: str | os.PathLike, rig, template_dir: str | os.Pat
 
         t0 = time.perf_counter()
         log_absent_views("masks", inputs)
-        masks_dir, n, reports["masks"] = _masks_stage(inputs, layout, options, progress)
+        images: dict = {}  # the working images of the overlay frames, from the masks stage to the pose stage
+        masks_dir, n, reports["masks"] = _masks_stage(inputs, layout, options, progress, images)
         timer.record("masks", time.perf_counter() - t0, len(frames), n, folder=str(masks_dir),
                      given=options.masks is not None, **absent)
 
         t0 = time.perf_counter()
         log_absent_views("object_pose", inputs)
-        reports["object_pose"], n = _pose_stage(inputs, layout, options, masks_dir, progress)
+        reports["object_pose"], n = _pose_stage(inputs, layout, options, masks_dir, progress, images)
+        images.clear()
         rp = reports["object_pose"]
         timer.record("object_pose", time.perf_counter() - t0, len(frames), n, n_ok=rp["n_ok"],
                      miou_mean=rp["miou_mean"], seconds_first_frame=rp["seconds_initial_mean"],

@@ -51,6 +51,19 @@ def test_working_resolution_masks_pose_and_overlays(case):
             assert read_image(half / "masks" / cam.name / f"{k:06d}.png", unchanged=True).shape == (96, 128)
     over = sorted((half / "overlays" / "pose").glob("*/*.png"))
     assert over and read_image(over[0]).shape == (96, 128, 3) and read_image(over[0]).max() > 0
+    # the picture under each overlay (kept from the masks stage, not decoded again) is that view's image at the
+    # working size: the pixels neither mask nor silhouette cover are its halves exactly (another view's or
+    # frame's image, or a full-size one cropped, would differ over most of the frame)
+    from hmdo_geom.dataset import read_session
+    from hmdo_geom.segment.resample import working_image
+
+    session = read_session(case["session"])
+    for path in over:
+        k, cam = int(path.stem), path.parent.name
+        img, mask = read_image(path), read_image(half / "masks" / cam / path.name, unchanged=True) > 127
+        plain = ~mask & (img != (0, 0, 0)).any(axis=-1) & ~(img == (220, 0, 0)).all(axis=-1)
+        expect = (working_image(session.image(cam, k), 0.5) * 0.5).astype(np.uint8)
+        assert plain.mean() > 0.5 and (img[plain] == expect[plain]).all(), path
     assert read_json(half / "manifest.json")["provenance"]["config"]["working_width"] == 128
     assert (half / "reports" / "deform.json").is_file()
     # the poses agree to within about a working pixel at the object (fx / 2 of the half-size rig: 2.3 mm at
@@ -73,3 +86,30 @@ def test_working_width_leaves_smaller_images_alone_and_is_checked(case):
     assert inputs.scale == 1.0 and inputs.working_rig is inputs.rig
     with pytest.raises(ValueError, match="working_width"):
         ReconstructOptions(keypoints=case["keypoints"], working_width=0)
+
+
+def test_segment_session_hands_out_each_working_image_once(case, tmp_path):
+    """``on_image`` gets every segmented view's image at the working size, the very pixels segmented (the area
+    average of the decoded image: ``read_image(size_wh=...)`` resizes before the RGB reorder), once each."""
+    from hmdo_geom.dataset import read_session
+    from hmdo_geom.fileio import image_size, read_image
+    from hmdo_geom.segment.resample import working_image
+    from hmdo_geom.segment.session import segment_session
+
+    session = read_session(case["session"])
+    got: dict = {}
+
+    def keep(cam, f, image):
+        assert (cam, f) not in got
+        got[(cam, f)] = image
+
+    segment_session(case["session"], out=tmp_path / "masks", frames=[0, 1], template=case["template"], scale=0.5,
+                    on_image=keep)
+    assert set(got) == {(c, f) for c in session.camera_names for f in (0, 1)}
+    for (cam, f), image in got.items():
+        full = session.image(cam, f)
+        assert image.shape == (full.shape[0] // 2, full.shape[1] // 2, 3)
+        assert np.array_equal(image, working_image(full, 0.5)), (cam, f)
+    path = session.frames[session.camera_names[0]][0]
+    assert image_size(path) == (full.shape[1], full.shape[0])
+    assert np.array_equal(read_image(path, size_wh=image_size(path)), read_image(path))

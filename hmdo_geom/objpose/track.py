@@ -31,7 +31,7 @@ from hmdo_geom.rig import Rig
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["read_masks", "mask_frames", "smooth_pose", "track_object"]
+__all__ = ["read_masks", "mask_frames", "overlay_frames_of", "smooth_pose", "track_object"]
 
 STAGE = "object_pose"
 
@@ -116,7 +116,7 @@ def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_di
                  seed: int = 0, frames: list[int] | None = None, smoothing: float = 0.3,
                  smoothing_tolerance: float = 0.002, overlay_frames: int = 3,
                  progress: Callable[[int, int], None] | None = None, config: dict | None = None,
-                 resample_masks: bool = False) -> dict:
+                 resample_masks: bool = False, images: dict | None = None) -> dict:
     """Object pose for every frame of a session.
 
     Parameters
@@ -136,6 +136,9 @@ def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_di
     config : extra provenance (the command line)
     resample_masks : bool, masks at another resolution of the rig's views are resampled to the rig's
         (:func:`read_masks`; the pipeline's working resolution) instead of refused
+    images : {(camera, frame): (h, w, 3) uint8 RGB image at the rig's resolution} or None: the overlays' pictures
+        where given (the pipeline's masks stage keeps those of :func:`overlay_frames_of`), else decoded from the
+        session
 
     Returns
     -------
@@ -154,8 +157,9 @@ def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_di
     done = _resumable_records(layout, cfg)
     track = _Tracker(rig=rig, template=template, renderer=SilhouetteRenderer(template), options=o, seed=seed,
                      smoothing=smoothing, smoothing_tolerance=smoothing_tolerance, masks_dir=masks_dir,
-                     hands_dir=hands_dir, session=session, out=out, overlay_at=_overlay_frames(frames, overlay_frames),
-                     absent=absent, resample_masks=resample_masks)
+                     hands_dir=hands_dir, session=session, out=out,
+                     overlay_at=overlay_frames_of(frames, overlay_frames), absent=absent,
+                     resample_masks=resample_masks, images=images or {})
     records: list[dict] = []
     history: list[Pose] = []
     previous: Pose | None = None
@@ -188,7 +192,8 @@ class _Tracker:
 
     ``overlay_at`` is the set of frame indices that get overlays; ``session`` the capture session or None;
     ``absent`` {frame: cameras that did not record it}: those views are left out of the frame's search;
-    ``resample_masks``: masks at another resolution are resampled to the rig's (:func:`read_masks`).
+    ``resample_masks``: masks at another resolution are resampled to the rig's (:func:`read_masks`);
+    ``images``: {(camera, frame): image at the rig's resolution} the overlays use instead of the session's files.
     """
 
     rig: Rig
@@ -205,6 +210,7 @@ class _Tracker:
     overlay_at: set
     absent: dict
     resample_masks: bool = False
+    images: dict | None = None
 
 
 def _log_absent(absent: dict, frames: list[int], n_cams: int) -> None:
@@ -262,8 +268,9 @@ def _resumable_records(layout: SequenceLayout, cfg: dict) -> dict[int, dict]:
     return done
 
 
-def _overlay_frames(frames: list[int], overlay_frames: int) -> set:
-    """``overlay_frames`` frame indices spread evenly over ``frames`` (first and last included)."""
+def overlay_frames_of(frames: list[int], overlay_frames: int) -> set:
+    """The ``overlay_frames`` frames of ``frames`` (in processing order) that get overlays, spread evenly over
+    them (first and last included): the set of frame numbers."""
     overlay_at = set(np.unique(np.linspace(0, len(frames) - 1, max(0, overlay_frames)).round().astype(int))
                      .tolist()) if overlay_frames else set()
     return {frames[i] for i in overlay_at}
@@ -342,12 +349,28 @@ def _write_overlays(tr: _Tracker, k: int, pose: Pose, hand: TriMesh | None, mask
     session image (``masks``: (C, H, W) per camera of ``cams``, the rig's cameras that recorded frame ``k``)."""
     sils = tr.renderer.render_pose(cams, pose.R, pose.t, hand_mesh=hand)  # the projected box alone is cast
     for ci, cam in enumerate(cams):
-        img = tr.session.image(cam.name, k) if tr.session is not None else None
-        if img is not None and (img.shape[1], img.shape[0]) != cam.size_wh:  # the working resolution's picture
-            import cv2
+        write_png(tr.out / "overlays" / "pose" / cam.name / f"{k:06d}.png",
+                  _overlay(_overlay_image(tr, cam, k), masks[ci], sils[ci]))
 
-            img = cv2.resize(img, cam.size_wh, interpolation=cv2.INTER_AREA)
-        write_png(tr.out / "overlays" / "pose" / cam.name / f"{k:06d}.png", _overlay(img, masks[ci], sils[ci]))
+
+def _overlay_image(tr: _Tracker, cam, k: int) -> np.ndarray | None:
+    """The picture under an overlay, at ``cam``'s (working) resolution: ``tr.images``' when it has the view,
+    else the session's image area-averaged as decoded (:func:`hmdo_geom.segment.resample.read_working_image`);
+    None without a session."""
+    img = (tr.images or {}).get((cam.name, k))
+    if img is not None and (img.shape[1], img.shape[0]) == tuple(cam.size_wh):
+        return img
+    if tr.session is None:
+        return None
+    paths = tr.session.frames.get(cam.name, []) if cam.name not in tr.session.videos else []
+    if 0 <= k < len(paths) and tr.session.recorded(cam.name, k):
+        return read_image(paths[k], size_wh=cam.size_wh)
+    img = tr.session.image(cam.name, k)
+    if (img.shape[1], img.shape[0]) != tuple(cam.size_wh):  # the working resolution's picture
+        import cv2
+
+        img = cv2.resize(img, cam.size_wh, interpolation=cv2.INTER_AREA)
+    return img
 
 
 def _report(records: list[dict], *, seconds_total: float, hands_dir, provenance_: dict) -> dict:

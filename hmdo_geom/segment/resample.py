@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["resample_mask", "working_image", "working_scale", "working_size"]
+__all__ = ["read_working_image", "resample_mask", "working_image", "working_scale", "working_size"]
 
 
 def working_scale(sizes_wh, working_width: int | None) -> float:
@@ -40,6 +40,26 @@ def working_image(image: np.ndarray, scale: float) -> np.ndarray:
     import cv2
 
     return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+
+
+def read_working_image(session, camera: str, frame: int, scale: float) -> np.ndarray:
+    """(h, w, 3) uint8 RGB image of ``camera`` at ``frame`` of ``session`` at the working ``scale``: the same
+    pixels as ``working_image(session.image(camera, frame), scale)``, an image file area-averaged as decoded
+    (:func:`hmdo_geom.fileio.read_image` ``size_wh``: no full-size RGB copy; a 2048×1536 PNG's decode is most
+    of its cost).
+
+    Parameters
+    ----------
+    session : hmdo_geom.dataset.Session; camera : str; frame : int, a frame ``camera`` recorded
+    scale : float in (0, 1], :func:`working_scale`
+    """
+    paths = session.frames.get(camera, []) if camera not in session.videos else []
+    if scale == 1.0 or not 0 <= frame < len(paths) or not session.recorded(camera, frame):
+        return working_image(session.image(camera, frame), scale)  # checks and messages: Session.image's
+    from hmdo_geom.fileio import image_size, read_image
+
+    path = paths[frame]
+    return read_image(path, size_wh=working_size(image_size(path), scale))
 
 
 def resample_mask(mask: np.ndarray, size_wh: tuple[int, int], *, where: str = "mask") -> np.ndarray:

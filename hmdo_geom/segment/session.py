@@ -27,7 +27,7 @@ import numpy as np
 from hmdo_geom.dataset import provenance, read_session
 from hmdo_geom.fileio import read_image, read_json, write_json, write_png
 from hmdo_geom.segment.classical import ClassicalOptions, segment_classical
-from hmdo_geom.segment.resample import working_image
+from hmdo_geom.segment.resample import read_working_image
 
 log = logging.getLogger(__name__)
 
@@ -74,18 +74,30 @@ def plate_path(session_root: str | os.PathLike, camera: str, background_dir: str
     return take[0] if take else None
 
 
-def load_plates(session_root: Path, cameras: Sequence[str], background_dir: str | os.PathLike | None = None
-                ) -> dict[str, np.ndarray]:
-    """{camera: (H, W, 3) uint8 RGB plate} (:func:`plate_path`); a missing plate raises FileNotFoundError."""
+def load_plates(session_root: Path, cameras: Sequence[str], background_dir: str | os.PathLike | None = None, *,
+                scale: float = 1.0, pool: ThreadPoolExecutor | None = None) -> dict[str, np.ndarray]:
+    """{camera: (H, W, 3) uint8 RGB plate} (:func:`plate_path`); a missing plate raises FileNotFoundError.
+
+    ``scale``: each plate area-averaged to the working resolution as it is decoded
+    (:func:`hmdo_geom.segment.resample.working_image`'s pixels); ``pool``: threads decoding the plates at once
+    (OpenCV releases the GIL).
+    """
+    from hmdo_geom.fileio import image_size
+    from hmdo_geom.segment.resample import working_size
+
     folder = Path(background_dir) if background_dir is not None else Path(session_root) / "background"
-    plates = {}
+    paths = {}
     for cam in cameras:
         path = plate_path(session_root, cam, background_dir)
         if path is None:
             raise FileNotFoundError(f"{folder / (cam + '.png')}: no background plate for camera {cam!r} (record an "
                                     "empty-studio frame per camera, or pass --background DIR)")
-        plates[cam] = read_image(path)
-    return plates
+        paths[cam] = path
+
+    def one(path: Path) -> np.ndarray:
+        return read_image(path, size_wh=None if scale == 1.0 else working_size(image_size(path), scale))
+
+    return dict(zip(paths, (pool.map if pool is not None else map)(one, paths.values()), strict=True))
 
 
 def template_colors(template: str | os.PathLike | None) -> np.ndarray | None:
@@ -114,7 +126,7 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
                     model: str | os.PathLike | None = None, frames: Sequence[int] | str | None = None,
                     background_dir: str | os.PathLike | None = None, template: str | os.PathLike | None = None,
                     progress: Callable[[int, int], None] | None = None, workers: int | None = None,
-                    scale: float = 1.0) -> dict:
+                    scale: float = 1.0, on_image: Callable[[str, int, np.ndarray], None] | None = None) -> dict:
     """Write the object masks of every (camera, frame) of a session.
 
     Parameters
@@ -134,6 +146,9 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
         area-averaged (``cv2.INTER_AREA``) to ``round(W·scale) × round(H·scale)`` pixels — the size of
         :meth:`hmdo_geom.camera.Camera.scaled` — before it is segmented, and the mask is written at that size
         (1: the images' own resolution, no resampling). A folder of masks at another scale is refused.
+    on_image : callable(camera, frame, image) or None, given each segmented view's (h, w, 3) uint8 RGB image at
+        the working resolution (from a worker thread), so a later stage can reuse it instead of decoding the
+        file again (the pipeline's pose overlays)
 
     Returns
     -------
@@ -161,10 +176,24 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
         frame_list = frame_indices(frames, session.n_frames)
     except ValueError as exc:
         raise ValueError(f"{root}: {exc}") from None
+    # the views of a frame are independent: OpenCV and numpy release the GIL, so threads overlap them
+    n_threads = 1 if method is SegmentMethod.NET else max(1, min(workers or os.cpu_count() or 1, len(cams)))
+    pool = ThreadPoolExecutor(max_workers=n_threads)
+    try:
+        return _segment_frames(session, root, out, method, o, model, frame_list, background_dir, inputs, progress,
+                               scale, on_image, pool)
+    finally:
+        pool.shutdown()
+
+
+def _segment_frames(session, root: Path, out: Path, method: SegmentMethod, o: ClassicalOptions, model, frame_list,
+                    background_dir, inputs: list, progress, scale: float, on_image, pool) -> dict:
+    """:func:`segment_session` after its checks, the views of each frame on the threads of ``pool``."""
+    cams = session.camera_names
     plates: dict[str, np.ndarray] = {}
     net = None
     if method is SegmentMethod.CLASSICAL:
-        plates = {c: working_image(p, scale) for c, p in load_plates(root, cams, background_dir).items()}
+        plates = load_plates(root, cams, background_dir, scale=scale, pool=pool)
         folder = Path(background_dir) if background_dir is not None else root / "background"
         inputs += [p for p in (folder / f"{c}.png" for c in cams) if p.is_file()]
         if o.remove_hand and o.object_colors is None:
@@ -193,9 +222,10 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
     absent: list[str] = []  # camera/frame of the views the session did not record
 
     def one_view(cam: str, f: int) -> tuple[np.ndarray, float]:
-        image = session.image(cam, f)
+        image = read_working_image(session, cam, f, scale)
+        if on_image is not None:
+            on_image(cam, f, image)
         t0 = time.perf_counter()
-        image = working_image(image, scale)
         if net is not None:
             mask = net.segment(image, options=o)
         else:
@@ -209,25 +239,22 @@ def segment_session(session_root: str | os.PathLike, *, method: SegmentMethod | 
         write_png(out / cam / f"{f:06d}.png", mask.astype(np.uint8) * 255)
         return mask, dt
 
-    # the views of a frame are independent: OpenCV and numpy release the GIL, so threads overlap them
-    n_threads = 1 if net is not None else max(1, min(workers or os.cpu_count() or 1, len(cams)))
-    with ThreadPoolExecutor(max_workers=n_threads) as pool:
-        for f in frame_list:
-            todo = [cam for cam in cams if session.recorded(cam, f) and not (out / cam / f"{f:06d}.png").is_file()]
-            results = dict(zip(todo, pool.map(lambda c, f=f: one_view(c, f), todo), strict=True))
-            for cam in cams:
-                if not session.recorded(cam, f):
-                    absent.append(f"{cam}/{f:06d}")
-                elif cam in results:
-                    mask, dt = results[cam]
-                    seconds.append(dt)
-                    views[f"{cam}/{f:06d}"] = {"area_px": int(mask.sum()), "seconds": round(dt, 4)}
-                    written += 1
-                else:
-                    kept += 1
-                done += 1
-                if progress is not None:
-                    progress(done, total)
+    for f in frame_list:
+        todo = [cam for cam in cams if session.recorded(cam, f) and not (out / cam / f"{f:06d}.png").is_file()]
+        results = dict(zip(todo, pool.map(lambda c, f=f: one_view(c, f), todo), strict=True))
+        for cam in cams:
+            if not session.recorded(cam, f):
+                absent.append(f"{cam}/{f:06d}")
+            elif cam in results:
+                mask, dt = results[cam]
+                seconds.append(dt)
+                views[f"{cam}/{f:06d}"] = {"area_px": int(mask.sum()), "seconds": round(dt, 4)}
+                written += 1
+            else:
+                kept += 1
+            done += 1
+            if progress is not None:
+                progress(done, total)
     if absent:
         log.debug("%d view(s) not recorded (manifest missing_frames), no mask written: e.g. %s", len(absent),
                   absent[0])
