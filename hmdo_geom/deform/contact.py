@@ -142,7 +142,9 @@ class ContactOptions:
         tracked hands, estimated poses and masks, mean moved-vertex error, mean → max: tuning draws dog pinch
         2.14 → 1.57, goat squeeze 3.18 → 3.12, ox pinch 2.42 → 1.87, snake rotate 8.01 → 7.81 mm; with the
         true hand and pose 1.65 → 0.99, 2.23 → 2.07, 1.89 → 1.34, 2.02 → 1.46 mm; on 11 held-aside suite
-        sequences lower in 8, equal in 1, higher by ≤ 0.13 mm in 2).
+        sequences lower in 8, equal in 1, higher by ≤ 0.13 mm in 2). The max does not depend on how many
+        template vertices a press covers; the mean does. On the ``stiff`` material's narrow dents the mean's
+        dilution is closer to the truth: three stiff draws 1.27 / 3.78 / 1.49 → 1.42 / 3.92 / 1.54 mm.
     max_depth : float, metres
         A ray hit farther than this from its vertex is replaced by the closest hand point.
     geodesic_radius : float or None, metres
