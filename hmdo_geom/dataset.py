@@ -468,7 +468,8 @@ class SequenceLayout:
 
     @property
     def masks(self) -> Path:
-        """``masks/``: the object masks the pipeline segmented, ``masks/<camera>/<frame:06d>.png``."""
+        """``masks/``: the object masks the pipeline segmented, ``masks/<camera>/<frame:06d>.png``
+        (grey levels: :func:`encode_mask`)."""
         return self.root / "masks"
 
     def stage_report(self, stage: str) -> Path:
@@ -674,3 +675,26 @@ def hand_mesh_paths(folder: str | os.PathLike, frame: int) -> list[Path]:
     folder = Path(folder)
     one = folder / f"{frame:06d}.ply"
     return [one] if one.is_file() else sorted(folder.glob(f"{frame:06d}_*.ply"))
+
+
+#: grey level of an object pixel in a mask PNG (any value > 127 reads as object)
+MASK_OBJECT = 255
+#: grey level of a pixel where an unmodelled occluder (the segmenter's skin: forearm, hand) is seen in front;
+#: below 128, so every reader that thresholds at 127 sees background there
+MASK_OCCLUDER = 64
+
+
+def encode_mask(obj: np.ndarray, occluder: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) uint8 mask image: :data:`MASK_OBJECT` on ``obj``, :data:`MASK_OCCLUDER` on ``occluder`` pixels that
+    are not object, 0 elsewhere (both (H, W) bool)."""
+    out = np.where(np.asarray(obj, bool), MASK_OBJECT, 0).astype(np.uint8)
+    if occluder is not None:
+        out[np.asarray(occluder, bool) & (out == 0)] = MASK_OCCLUDER
+    return out
+
+
+def decode_mask(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(object, occluder) (H, W) bool of a mask image (grey or its first channel): object > 127, occluder in
+    (0, 127] (a plain 0/255 mask has no occluder pixels)."""
+    m = image if image.ndim == 2 else image[..., 0]
+    return m > 127, (m > 0) & (m <= 127)

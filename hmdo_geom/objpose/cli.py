@@ -28,7 +28,9 @@ def register(groups: argparse._SubParsersAction) -> None:
     p.add_argument("--rig", required=True, type=Path, help="rig.json at the masks' resolution")
     p.add_argument("--template", required=True, type=Path,
                    help="template folder (its template.ply; a bare mesh .ply/.obj/.off also works), object frame")
-    p.add_argument("--masks", required=True, type=Path, help="MASKS/<camera>/<frame:06d>.png, 0/255")
+    p.add_argument("--masks", required=True, type=Path,
+                   help="MASKS/<camera>/<frame:06d>.png: 255 object, 64 skin seen in front (hides the object), "
+                        "0 background")
     p.add_argument("--hands", type=Path,
                    help="folder holding hand/<frame:06d>.ply in the world frame (a SEQ, or SESSION/truth for "
                         "ground-truth hands); without it no hand occlusion")

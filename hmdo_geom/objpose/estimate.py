@@ -223,12 +223,15 @@ class PoseProblem:
     rois : per view box at the masks' resolution (None: view left out)
     hand_mesh : world-frame hand, optional
     previous : (6,) previous sample, optional (regulariser), lambda_o : its weight
+    occluded : (V, H, W) bool, optional: pixels hidden whatever the depth (:meth:`SilhouetteRenderer.prepare`)
     """
 
     def __init__(self, renderer: SilhouetteRenderer, cameras: list[Camera], masks: np.ndarray, rois, *,
-                 hand_mesh: TriMesh | None, previous: np.ndarray | None, lambda_o: float) -> None:
+                 hand_mesh: TriMesh | None, previous: np.ndarray | None, lambda_o: float,
+                 occluded: np.ndarray | None = None) -> None:
         self.renderer = renderer
         self.cameras, self.masks, self.rois, self.hand = cameras, masks, rois, hand_mesh
+        self.occluded = occluded
         v = renderer.template.vertices
         lo, hi = v.min(0), v.max(0)
         self.center = 0.5 * (lo + hi)
@@ -240,7 +243,7 @@ class PoseProblem:
     def frame(self, scale: float):
         if scale not in self._frames:
             self._frames[scale] = self.renderer.prepare(self.cameras, self.masks, scale=scale, rois=self.rois,
-                                                        hand_mesh=self.hand)
+                                                        hand_mesh=self.hand, occluded=self.occluded)
         return self._frames[scale]
 
     def pose_arrays(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -381,7 +384,8 @@ def _single_threaded_blas():
 def estimate_pose(cameras: list[Camera], masks: np.ndarray, template: TriMesh, *, hand_mesh: TriMesh | None = None,
                   previous: Pose | None = None, options: PoseSearchOptions | None = None, seed: int = 0,
                   renderer: SilhouetteRenderer | None = None,
-                  also_measure: Callable[[np.ndarray, np.ndarray], list[Pose]] | None = None) -> PoseResult:
+                  also_measure: Callable[[np.ndarray, np.ndarray], list[Pose]] | None = None,
+                  occluded: np.ndarray | None = None) -> PoseResult:
     """Object pose of one frame from multi-view masks (Eq. 5), occluded by the hand (Eq. 6).
 
     Parameters
@@ -390,6 +394,8 @@ def estimate_pose(cameras: list[Camera], masks: np.ndarray, template: TriMesh, *
     masks : (V, H, W) bool, visible object pixels per view
     template : TriMesh, the rigid template in its object frame, metres
     hand_mesh : TriMesh, world frame, optional; hides the object behind it
+    occluded : (V, H, W) bool, optional: pixels where an unmodelled occluder is seen (the segmenter's skin outside
+        the object: the forearm); the object is hidden there (:meth:`SilhouetteRenderer.prepare`)
     previous : Pose, optional; the previous frame's pose (tracking: population around it, regulariser)
     options : PoseSearchOptions
     seed : int, the search's only randomness
@@ -403,11 +409,11 @@ def estimate_pose(cameras: list[Camera], masks: np.ndarray, template: TriMesh, *
     """
     with _single_threaded_blas():
         return _estimate_pose(cameras, masks, template, hand_mesh=hand_mesh, previous=previous, options=options,
-                              seed=seed, renderer=renderer, also_measure=also_measure)
+                              seed=seed, renderer=renderer, also_measure=also_measure, occluded=occluded)
 
 
 def _estimate_pose(cameras, masks, template, *, hand_mesh, previous, options, seed, renderer,
-                   also_measure=None) -> PoseResult:
+                   also_measure=None, occluded=None) -> PoseResult:
     t0 = time.perf_counter()
     o = options or PoseSearchOptions()
     cameras = list(cameras)
@@ -429,7 +435,8 @@ def _estimate_pose(cameras, masks, template, *, hand_mesh, previous, options, se
     margin = o.roi_margin if previous is None else o.tracking_roi_margin
     rois = [mask_roi(m, margin=margin, extra=b) if u else None
             for m, b, u in zip(masks, prev_box, used, strict=True)]
-    problem = PoseProblem(renderer, cameras, masks, rois, hand_mesh=hand_mesh, previous=None, lambda_o=o.lambda_o)
+    problem = PoseProblem(renderer, cameras, masks, rois, hand_mesh=hand_mesh, previous=None, lambda_o=o.lambda_o,
+                          occluded=occluded)
     prev_x = None if previous is None else problem.sample_of(previous.R, previous.t)
     problem.previous = prev_x
     if prev_x is None:
@@ -483,7 +490,7 @@ def _estimate_pose(cameras, masks, template, *, hand_mesh, previous, options, se
     R, t = R[0], t[0]
     extra = list(also_measure(R, t)) if also_measure is not None else []
     all_ious = pose_ious(renderer, cameras, masks, np.stack([R] + [p.R for p in extra]),
-                         np.stack([t] + [p.t for p in extra]), hand_mesh=hand_mesh, views=used)
+                         np.stack([t] + [p.t for p in extra]), hand_mesh=hand_mesh, views=used, occluded=occluded)
     ious = all_ious[0]
     miou = float(np.nanmean(ious))
     reason = "" if miou >= o.min_miou else f"search did not converge: best mIoU {miou:.3f} < min_miou {o.min_miou}"
@@ -493,7 +500,8 @@ def _estimate_pose(cameras, masks, template, *, hand_mesh, previous, options, se
 
 
 def pose_ious(renderer: SilhouetteRenderer, cameras: list[Camera], masks: np.ndarray, R: np.ndarray, t: np.ndarray,
-              *, hand_mesh: TriMesh | None = None, views: np.ndarray | None = None) -> np.ndarray:
+              *, hand_mesh: TriMesh | None = None, views: np.ndarray | None = None,
+              occluded: np.ndarray | None = None) -> np.ndarray:
     """Per-view IoU (masks' resolution, exact) of the posed template's hand-occluded silhouette with ``masks``.
 
     Parameters
@@ -520,7 +528,7 @@ def pose_ious(renderer: SilhouetteRenderer, cameras: list[Camera], masks: np.nda
         bs = [b[i] for b in boxes if b[i] is not None]
         rois.append(None if not bs else (min(b[0] for b in bs), min(b[1] for b in bs), max(b[2] for b in bs),
                                          max(b[3] for b in bs)))
-    frame = renderer.prepare(cameras, masks, scale=1.0, rois=rois, hand_mesh=hand_mesh)
+    frame = renderer.prepare(cameras, masks, scale=1.0, rois=rois, hand_mesh=hand_mesh, occluded=occluded)
     out = np.full((len(R), V), np.nan)
     if frame.n_rays:
         vals = renderer.iou(frame, R, t)

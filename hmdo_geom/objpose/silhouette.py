@@ -287,7 +287,8 @@ class SilhouetteRenderer:
         return centre, grid
 
     def prepare(self, cameras: Sequence[Camera], masks: np.ndarray | None, *, scale: float = 1.0,
-                rois: Sequence[Box | None] | None = None, hand_mesh: TriMesh | None = None) -> FrameTarget:
+                rois: Sequence[Box | None] | None = None, hand_mesh: TriMesh | None = None,
+                occluded: np.ndarray | None = None) -> FrameTarget:
         """Pixel rays of every view's ROI at ``scale``, hand depth folded into their length.
 
         Parameters
@@ -298,10 +299,15 @@ class SilhouetteRenderer:
         rois : per view box (x0, y0, x1, y1) at the masks' resolution, None for a view to skip;
             default the whole image
         hand_mesh : TriMesh, world frame, optional; its pixels hide the object behind it
+        occluded : (V, H, W) bool at the masks' resolution, optional: pixels where something not modelled is seen
+            in front (the segmenter's skin outside the object's mask: the forearm and any part of the hand the
+            tracked mesh misses); the object is hidden there whatever its depth
         """
         V = len(cameras)
         if masks is not None and (masks.ndim != 3 or masks.shape[0] != V):
             raise ValueError(f"masks: expected shape ({V}, H, W), got {masks.shape}")
+        if occluded is not None and (occluded.ndim != 3 or occluded.shape[0] != V):
+            raise ValueError(f"occluded: expected shape ({V}, H, W), got {occluded.shape}")
         if rois is None:
             rois = [(0, 0, c.size_wh[0], c.size_wh[1]) for c in cameras]
         o_parts, d_parts, t_parts, starts, views, areas, level_rois, sizes = [], [], [], [], [], [], [], []
@@ -352,6 +358,11 @@ class SilhouetteRenderer:
                         t_hand = scene.cast_rays(o3d.core.Tensor.from_numpy(rays))["t_hit"].numpy()
                         depth[hy0 - y0:hy1 - y0, hx0 - x0:hx1 - x0] = np.where(
                             np.isfinite(t_hand), t_hand, FAR_DEPTH).reshape(hy1 - hy0, hx1 - hx0)
+            if occluded is not None and occluded[i].any():
+                occ = occluded[i].astype(np.float32)
+                if (w, h) != cam.size_wh:
+                    occ = cv2.resize(occ, (w, h), interpolation=cv2.INTER_AREA)
+                depth[occ[y0:y1, x0:x1] >= 0.5] = 0.0  # a zero-length ray never reaches the object
             target = soft[y0:y1, x0:x1].ravel()
             area = float(soft.sum(dtype=np.float64))
             yy, xx = np.mgrid[y0:y1, x0:x1]

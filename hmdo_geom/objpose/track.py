@@ -71,9 +71,17 @@ def read_masks(masks_dir: Path, rig: Rig, frame: int, absent=(), *, resample: bo
     the pipeline's working resolution) is resampled to the camera's size
     (:func:`hmdo_geom.segment.resample.resample_mask`).
     """
+    return read_mask_labels(masks_dir, rig, frame, absent, resample=resample)[0]
+
+
+def read_mask_labels(masks_dir: Path, rig: Rig, frame: int, absent=(), *, resample: bool = False
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(object, occluder) (V, H, W) bool of one frame (:func:`read_masks`; the occluder pixels are the mask's
+    :data:`~hmdo_geom.dataset.MASK_OCCLUDER` grey: skin seen in front, all False in a plain 0/255 mask)."""
+    from hmdo_geom.dataset import decode_mask
     from hmdo_geom.segment.resample import resample_mask
 
-    out = []
+    obj, occ = [], []
     for cam in (c for c in rig if c.name not in absent):
         path = Path(masks_dir) / cam.name / f"{frame:06d}.png"
         m = read_image(path, unchanged=True)
@@ -83,8 +91,10 @@ def read_masks(masks_dir: Path, rig: Rig, frame: int, absent=(), *, resample: bo
         if m.shape != (h, w) and not resample:
             raise ValueError(f"{path}: mask is {m.shape[1]}x{m.shape[0]} but rig camera {cam.name!r} is {w}x{h} "
                              "(rig/mask camera mismatch)")
-        out.append(resample_mask(m > 127, cam.size_wh, where=f"{path}: rig camera {cam.name!r}"))
-    return np.stack(out)
+        o, c = decode_mask(m)
+        obj.append(resample_mask(o, cam.size_wh, where=f"{path}: rig camera {cam.name!r}"))
+        occ.append(resample_mask(c, cam.size_wh, where=f"{path}: rig camera {cam.name!r}"))
+    return np.stack(obj), np.stack(occ)
 
 
 def smooth_pose(raw: Pose, history: list[Pose], weight: float) -> Pose:
@@ -124,7 +134,7 @@ def track_object(session_root: str | Path, rig: Rig, template: TriMesh, masks_di
     session_root : capture session (its images back the overlays; its frame count bounds ``frames``)
     rig : Rig at the masks' resolution, or, with ``resample_masks``, at the resolution to search at (the
         overlays are drawn at it); template : TriMesh, object frame
-    masks_dir : MASKS/<camera>/<frame:06d>.png (0/255)
+    masks_dir : MASKS/<camera>/<frame:06d>.png (255 object, 64 occluder, 0; :func:`hmdo_geom.dataset.encode_mask`)
     out : SEQ folder
     hands_dir : folder with ``hand/<frame:06d>.ply`` (world frame), optional; SESSION/truth may stand in
     options : PoseSearchOptions; seed : int (frame k uses seed + k)
@@ -301,7 +311,7 @@ def _track_frame(tr: _Tracker, k: int, previous: Pose | None,
     ``history`` is appended to, or a new empty list after a failure)
     """
     gone = tr.absent.get(k, ())
-    masks = read_masks(tr.masks_dir, tr.rig, k, gone, resample=tr.resample_masks)
+    masks, occluded = read_mask_labels(tr.masks_dir, tr.rig, k, gone, resample=tr.resample_masks)
     hand = _frame_hand(tr.hands_dir, k)
     cams = [c for c in tr.rig if c.name not in gone]
     hist = list(history)
@@ -313,7 +323,8 @@ def _track_frame(tr: _Tracker, k: int, previous: Pose | None,
         return [] if sm is raw else [sm]
 
     res = estimate_pose(cams, masks, tr.template, hand_mesh=hand, previous=previous, options=tr.options,
-                        seed=tr.seed + k, renderer=tr.renderer, also_measure=smoothed)
+                        seed=tr.seed + k, renderer=tr.renderer, also_measure=smoothed,
+                        occluded=occluded if occluded.any() else None)
     rec = {"frame": k, "complete": True, "ok": res.ok, "reason": res.reason, "initial": previous is None,
            "n_evaluations": res.n_evaluations, "seconds": res.seconds, "fitness": res.fitness,
            "hand": hand is not None}

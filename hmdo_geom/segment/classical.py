@@ -486,6 +486,19 @@ def segment_classical(image: np.ndarray, background: np.ndarray, options: Classi
     -------
     (H, W) bool, True on visible object pixels.
     """
+    return segment_classical_labels(image, background, options)[0]
+
+
+def segment_classical_labels(image: np.ndarray, background: np.ndarray, options: ClassicalOptions | None = None
+                             ) -> tuple[np.ndarray, np.ndarray]:
+    """The object mask of :func:`segment_classical` and the skin seen in front of everything else.
+
+    Returns
+    -------
+    (object, skin) : (H, W) bool each, disjoint. ``skin``: foreground pixels the skin model took out of the
+        object (the hand, and the forearm that the tracked hand mesh does not model); the object may lie behind
+        them. All False with ``remove_hand`` off.
+    """
     o = options or ClassicalOptions()
     fg = clean_mask(foreground_mask(image, background, o), o)
     skin = None
@@ -498,7 +511,7 @@ def segment_classical(image: np.ndarray, background: np.ndarray, options: Classi
         if skin is not None:
             exclude |= skin
         obj = drop_small_components(grabcut_refine(image, obj, o, exclude=exclude), o.min_area_frac, o.min_area_px)
-    return obj
+    return obj, (np.zeros_like(obj) if skin is None else skin & ~obj)
 
 
 def _open(mask: np.ndarray, radius: int) -> np.ndarray:

@@ -32,7 +32,8 @@ def register(groups: argparse._SubParsersAction) -> None:
                     example="hmdo object segment session/ --method classical --template template/ --out masks/")
     p.add_argument("session", type=Path, help="capture session folder (cams/, background/, manifest.json)")
     p.add_argument("--method", choices=("classical", "net"), default="classical")
-    p.add_argument("--out", required=True, type=Path, help="masks folder: <cam>/<frame:06d>.png, 0/255 (resumes)")
+    p.add_argument("--out", required=True, type=Path, help="masks folder: <cam>/<frame:06d>.png, 255 object / 64 skin "
+                   "in front / 0 (resumes)")
     p.add_argument("--segment-model", type=Path,
                    help="ONNX network (--method net), from `hmdo object train-segmenter`")
     add_deprecated_alias(p, "--model", "--segment-model", dest="segment_model", type=Path)

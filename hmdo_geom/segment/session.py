@@ -2,7 +2,7 @@
 
 Output (CONVENTIONS "Masks folders")::
 
-    MASKS/<camera>/<frame:06d>.png   uint8 0/255, the object's visible pixels
+    MASKS/<camera>/<frame:06d>.png   uint8: 255 the object's visible pixels, 64 skin seen in front (classical)
     MASKS/segmentation.json          provenance, options, per-view mask areas and timings
 
 Masks already on disk are kept (a rerun resumes); each is written atomically. The driver reads only what a
@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hmdo_geom.dataset import provenance, read_session
+from hmdo_geom.dataset import encode_mask, provenance, read_session
 from hmdo_geom.fileio import read_image, read_json, write_json, write_png
-from hmdo_geom.segment.classical import ClassicalOptions, segment_classical
+from hmdo_geom.segment.classical import ClassicalOptions, segment_classical_labels
 from hmdo_geom.segment.resample import read_working_image
 
 log = logging.getLogger(__name__)
@@ -227,16 +227,16 @@ def _segment_frames(session, root: Path, out: Path, method: SegmentMethod, o: Cl
             on_image(cam, f, image)
         t0 = time.perf_counter()
         if net is not None:
-            mask = net.segment(image, options=o)
+            mask, skin = net.segment(image, options=o), None
         else:
             plate = plates[cam]
             if plate.shape != image.shape:
                 raise ValueError(f"{Path(background_dir or root / 'background') / (cam + '.png')}: plate "
                                  f"size {plate.shape[1]}×{plate.shape[0]} differs from the camera's image "
                                  f"size {image.shape[1]}×{image.shape[0]} (frame {f})")
-            mask = segment_classical(image, plate, o)
+            mask, skin = segment_classical_labels(image, plate, o)
         dt = time.perf_counter() - t0
-        write_png(out / cam / f"{f:06d}.png", mask.astype(np.uint8) * 255)
+        write_png(out / cam / f"{f:06d}.png", encode_mask(mask, skin))
         return mask, dt
 
     for f in frame_list:

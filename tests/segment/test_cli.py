@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hmdo_geom.cli import main
-from hmdo_geom.dataset import SessionManifest, write_session_manifest
+from hmdo_geom.dataset import MASK_OBJECT, MASK_OCCLUDER, SessionManifest, decode_mask, write_session_manifest
 from hmdo_geom.fileio import read_image, write_png
 from hmdo_geom.frame_range import FrameRange
 from hmdo_geom.mesh.io import save_mesh
@@ -38,8 +38,12 @@ def test_segment_writes_masks_and_resumes(session, tiny_scene, tmp_path, capsys)
     assert rc == 0
     for v in tiny_scene["views"]:
         m = read_image(out / v.camera / "000000.png", unchanged=True)
-        assert m.dtype == np.uint8 and set(np.unique(m)) <= {0, 255}
-        assert iou(m > 0, v.object_mask) > 0.85
+        assert m.dtype == np.uint8 and set(np.unique(m)) <= {0, MASK_OCCLUDER, MASK_OBJECT}
+        obj, occ = decode_mask(m)
+        assert iou(obj, v.object_mask) > 0.85
+        # the grey pixels are the skin seen in front (the finger), not the object: 0.79 of them on the true hand,
+        # the rest its 1–2 px rim (the skin model's opening and the blend of skin and background)
+        assert occ.sum() > 20 and v.hand_mask[occ].mean() > 0.7 and not (occ & obj).any()
         assert not (out / v.camera / "000001.png").exists()
     rep = json.loads((out / "segmentation.json").read_text())
     assert rep["views_written"] == 2 and rep["provenance"]["tool"] == "hmdo object segment"
