@@ -180,7 +180,7 @@ def table2(ctx: SequenceContext, settings=()) -> dict:
     """
     from hmdo_geom.objpose.estimate import estimate_pose
     from hmdo_geom.objpose.silhouette import SilhouetteRenderer
-    from hmdo_geom.objpose.track import read_masks
+    from hmdo_geom.objpose.track import read_mask_labels
 
     score = _PoseScorer(ctx)
     base = ctx.pose_options()
@@ -195,8 +195,9 @@ def table2(ctx: SequenceContext, settings=()) -> dict:
         recs = []
         for r in first:
             k = int(r["frame"])
-            res = estimate_pose(list(ctx.rig), read_masks(ctx.masks_dir, ctx.rig, k, resample=True), ctx.template,
-                                hand_mesh=score.hand(k), options=o, seed=ctx.seed() + k, renderer=renderer)
+            masks, occluded = read_mask_labels(ctx.masks_dir, ctx.rig, k, resample=True)
+            res = estimate_pose(list(ctx.rig), masks, ctx.template, hand_mesh=score.hand(k), options=o,
+                                seed=ctx.seed() + k, renderer=renderer, occluded=occluded)
             recs.append(score(k, res.R, res.t, res.seconds))
         out["rerun: " + _label(pop, iters, o.init, o.method)] = {"pipeline": False, "population": int(pop),
                                                      "iterations": int(iters), "init": str(o.init),
@@ -209,7 +210,7 @@ def table4(ctx: SequenceContext, settings=()) -> dict:
     tracking rerun per (population, iterations) chained from the pipeline's initial frames (raw, unsmoothed)."""
     from hmdo_geom.objpose.estimate import Pose, estimate_pose
     from hmdo_geom.objpose.silhouette import SilhouetteRenderer
-    from hmdo_geom.objpose.track import read_masks
+    from hmdo_geom.objpose.track import read_mask_labels
 
     score = _PoseScorer(ctx)
     base = ctx.pose_options()
@@ -234,9 +235,9 @@ def table4(ctx: SequenceContext, settings=()) -> dict:
                 previous = Pose(R=np.asarray(R, float), t=np.asarray(t, float)) if r.get("ok") else None
                 last = k
                 continue
-            res = estimate_pose(list(ctx.rig), read_masks(ctx.masks_dir, ctx.rig, k, resample=True), ctx.template,
-                                hand_mesh=score.hand(k), previous=previous, options=o, seed=ctx.seed() + k,
-                                renderer=renderer)
+            masks, occluded = read_mask_labels(ctx.masks_dir, ctx.rig, k, resample=True)
+            res = estimate_pose(list(ctx.rig), masks, ctx.template, hand_mesh=score.hand(k), previous=previous,
+                                options=o, seed=ctx.seed() + k, renderer=renderer, occluded=occluded)
             rows.append(score(k, res.R, res.t, res.seconds))
             previous, last = (res.pose if res.ok else None), k
         out["rerun raw: " + _label(pop, iters, "uniform", o.method)] = {
