@@ -173,7 +173,10 @@ def test_sigint_during_record_keeps_the_session(tmp_path):
                              str(tmp_path / "rig.json"), "--trigger", "emulate", "--cameras", "sim",
                              "--n-frames", "400", "--rate-hz", "20", "--out", str(out),
                              "--replay", str(_replay(tmp_path))],
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            # a child inherits an ignored SIGINT, and Python then installs no KeyboardInterrupt
+                            # handler: give it the default disposition whatever an earlier test left in pytest
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and len(list(out.glob("cams/*/*.png"))) < 6:
